@@ -1,0 +1,208 @@
+"""What one agent may know, validated: its own body, the load's model, its gains, its trajectory.
+
+A controller is built from an :class:`AgentConfig` and nothing else. The scenario loader
+(``cotransport_sim.scenario``) and the ROS agent node both produce one; neither can put another
+agent's attachments, lasers or sensor data into it because there is no field for them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Vec2 = tuple[float, float]
+Pose2 = tuple[float, float, float]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CircleTrajectory(Strict):
+    """p_d(t) = centre + radius (cos phi, sin phi), phi = phase + dir 2 pi t / period."""
+
+    type: Literal["circle"]
+    center: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    radius: PositiveFloat
+    period_s: PositiveFloat
+    phase: FiniteFloat = 0.0
+    direction: Literal["ccw", "cw"] = "ccw"
+
+
+class WaypointTrajectory(Strict):
+    """Timed waypoints ``[t, x, y]``, joined by a C1 cubic Hermite spline (rest at both ends)."""
+
+    type: Literal["waypoints"]
+    points: list[tuple[FiniteFloat, FiniteFloat, FiniteFloat]] = Field(min_length=2)
+
+    @field_validator("points")
+    @classmethod
+    def _increasing_times(cls, v: list[tuple[float, float, float]]):
+        ts = [p[0] for p in v]
+        if any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+            raise ValueError("waypoint times must be strictly increasing")
+        return v
+
+
+Trajectory = Annotated[CircleTrajectory | WaypointTrajectory, Field(discriminator="type")]
+
+
+class LeaderGains(Strict):
+    """Nominal leader, eqs. (20)-(24)."""
+
+    kp: tuple[NonNegFloat, NonNegFloat] = (40.0, 40.0)
+    kd: tuple[NonNegFloat, NonNegFloat] = (30.0, 30.0)
+    k_theta: NonNegFloat = 20.0
+    k_omega: NonNegFloat = 15.0
+    heading_sign_from: Literal["velocity", "position"] = "velocity"
+    """Vector in gamma of eq. (22): ``velocity`` uses p_d_dot (what (23) and the text intend);
+    ``position`` is the literal p_d of (22)."""
+    trajectory: Trajectory | None = None
+
+
+class TrustConfig(Strict):
+    """Dynamic trust, eqs. (45)-(49)."""
+
+    enabled: bool = True
+    initial: PositiveFloat | None = None
+    """psi_i(h)[0]; ``None`` means n - 1 (at least 1), the paper's optimistic value."""
+    tau_max: Annotated[float, Field(gt=0, lt=1)] = 0.2
+    """Bound of |tau|; < 1 keeps every update factor 1 + tau positive."""
+    error_scale: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
+        default_factory=lambda: {"d": 0.01, "v": 0.01, "omega": 0.01}
+    )
+    """tau(e) = -tau_max tanh(e / scale), per barrier kind (units of that h)."""
+    sign: Literal["decreasing", "paper_nondecreasing"] = "decreasing"
+    """``decreasing``: trust falls when the system turns out less safe than predicted (the
+    paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""
+    psi_min: PositiveFloat = 0.5
+    psi_max: PositiveFloat = 10.0
+    apply_to: Literal["input", "correction"] = "input"
+    """``input``: u = u_bar / psi (eq. 49); ``correction``: u = u_nom + (u_bar - u_nom) / psi."""
+
+    @model_validator(mode="after")
+    def _range(self):
+        if self.psi_min > self.psi_max:
+            raise ValueError("psi_min must not exceed psi_max")
+        return self
+
+
+class QPConfig(Strict):
+    """The safety QP (43) and its OSQP settings."""
+
+    max_constraints: Annotated[int, Field(ge=2, le=512)] = 64
+    eps_abs: PositiveFloat = 1e-9
+    eps_rel: PositiveFloat = 1e-9
+    max_iter: Annotated[int, Field(ge=10)] = 20000
+    polish: bool = True
+    slack_weights: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
+        default_factory=lambda: {"d": 1e8, "v": 1e4, "omega": 1e4}
+    )
+    """Fallback QP: weight of each barrier kind's squared slack (collision is kept hardest)."""
+
+
+class PerceptionConfig(Strict):
+    """Scan -> obstacle points -> clusters -> tracks (section IV-D)."""
+
+    cluster_tolerance_m: PositiveFloat = 0.3
+    track_gate_m: PositiveFloat = 0.5
+    max_obstacles: Annotated[int, Field(ge=1, le=128)] = 12
+    activation_range_m: PositiveFloat | None = None
+    """Only obstacle points within this distance of the load's protected points raise a
+    barrier; ``None`` uses every detection."""
+
+
+class FollowerGains(Strict):
+    """Nominal follower (25)-(26) and the safety layer (27)-(49)."""
+
+    k_a: NonNegFloat = 20.0
+    v_smoothing: PositiveFloat = 0.05
+    """F_d = k_a v / sqrt(|v|^2 + v_smoothing^2): eq. (25), smooth at v = 0."""
+    delta_p: PositiveFloat = 0.5
+    delta_v: PositiveFloat = 1.0
+    delta_omega: PositiveFloat = 0.6
+    c1: PositiveFloat = 2.0
+    c2: PositiveFloat = 4.0
+    pole_limit: PositiveFloat = 50.0
+    """Bound on |lambda| from eq. (44); keeps gains finite when a ratio blows up."""
+    pole_rule: Literal["recursive", "paper"] = "recursive"
+    """``recursive``: lambda_2 from y_1 = h_dot - lambda_1 h of (17)-(19) (what guarantees
+    forward invariance); ``paper``: the literal h_ddot / h_dot of (44)."""
+    alpha_v: PositiveFloat = 2.0
+    alpha_omega: PositiveFloat = 2.0
+    max_point_force_n: PositiveFloat | None = None
+    """Optional input bound (beyond the paper) on each attachment point's force."""
+    trust: TrustConfig = TrustConfig()
+    qp: QPConfig = QPConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+
+
+class LaserSpec(Strict):
+    """A laser rangefinder mounted at ``mount = (x, y, yaw)`` in the load frame."""
+
+    mount: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+    fov_deg: Annotated[float, Field(gt=0, le=360)] = 180.0
+    beams: Annotated[int, Field(ge=1, le=4096)] = 90
+    range_min: NonNegFloat = 0.05
+    range_max: PositiveFloat = 5.0
+    noise_std: NonNegFloat | None = None
+    """Gaussian range noise (m); ``None`` takes ``noise.laser_range_std``."""
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.range_min >= self.range_max:
+            raise ValueError("range_min must be below range_max")
+        return self
+
+    @property
+    def angle_min(self) -> float:
+        fov = math.radians(self.fov_deg)
+        return -0.5 * fov if self.fov_deg < 360 else -math.pi
+
+    @property
+    def angle_increment(self) -> float:
+        fov = math.radians(self.fov_deg)
+        if self.fov_deg >= 360:
+            return fov / self.beams
+        return fov / (self.beams - 1) if self.beams > 1 else 0.0
+
+
+class LoadModel(Strict):
+    """The load's rigid-body model as every agent assumes it (section II-C)."""
+
+    mass: PositiveFloat
+    inertia: PositiveFloat
+    protected_points: list[tuple[FiniteFloat, FiniteFloat]] = Field(min_length=1)
+
+
+class AgentConfig(Strict):
+    """Everything one agent's controller is built from: its own knowledge, nothing else."""
+
+    name: str
+    role: Literal["leader", "follower"]
+    team_size: Annotated[int, Field(ge=1)]
+    control_hz: PositiveFloat
+    attachments: tuple[tuple[FiniteFloat, FiniteFloat], tuple[FiniteFloat, FiniteFloat]]
+    lasers: list[LaserSpec] = Field(default_factory=list)
+    load: LoadModel
+    leader: LeaderGains = LeaderGains()
+    follower: FollowerGains = FollowerGains()
+
+    @field_validator("attachments")
+    @classmethod
+    def _distinct(cls, v):
+        (ax, ay), (bx, by) = v
+        if math.hypot(ax - bx, ay - by) < 1e-6:
+            raise ValueError("the two attachment points coincide (eq. 24 needs two points)")
+        return v
+
+    @model_validator(mode="after")
+    def _leader_has_trajectory(self):
+        if self.role == "leader" and self.leader.trajectory is None:
+            raise ValueError("a leader needs controller.leader.trajectory")
+        return self

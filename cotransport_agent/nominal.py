@@ -1,0 +1,52 @@
+"""Nominal (safety-unaware) control laws, section IV-A."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cotransport_agent.config import LeaderGains
+
+_TINY = 1e-9
+
+
+def leader_force(
+    pos: np.ndarray, vel: np.ndarray, p_d: np.ndarray, v_d: np.ndarray, gains: LeaderGains
+) -> np.ndarray:
+    """PD force on the load position, eq. (20) (its x, y rows; the heading is (21))."""
+    kp, kd = np.asarray(gains.kp), np.asarray(gains.kd)
+    return -kp * (pos - p_d) - kd * (vel - v_d)
+
+
+def heading_error(r_l: np.ndarray, p_d: np.ndarray, v_d: np.ndarray, sign_from: str) -> float:
+    """Signed angle beta that rotates the leader direction r_l onto the path tangent.
+
+    |beta| is eq. (23); its sign is that of -gamma, gamma = det[t, r_l/|r_l|] of eq. (22). The
+    text intends t = p_d_dot/|p_d_dot| (the tangent, ``sign_from="velocity"``); the literal
+    (22) uses p_d (``sign_from="position"``). With p_d_dot = 0 there is no tangent: 0.
+    """
+    speed = float(np.hypot(*v_d))
+    rn = float(np.hypot(*r_l))
+    if speed < _TINY or rn < _TINY:
+        return 0.0
+    tangent = v_d / speed
+    r = r_l / rn
+    ref = tangent if sign_from == "velocity" else p_d / max(float(np.hypot(*p_d)), _TINY)
+    gamma = ref[0] * r[1] - ref[1] * r[0]
+    magnitude = math.acos(float(np.clip(tangent @ r, -1.0, 1.0)))
+    return -float(np.sign(gamma)) * magnitude
+
+
+def leader_moment(beta: float, omega: float, gains: LeaderGains) -> float:
+    """M_d = -k_theta sign(gamma)|beta| - k_omega omega, eq. (21), with beta = -sign(gamma)|beta|."""
+    return gains.k_theta * beta - gains.k_omega * omega
+
+
+def follower_force(vel: np.ndarray, k_a: float, v_smoothing: float) -> np.ndarray:
+    """Assistive push along the load's motion, eq. (25): k_a v / |v|.
+
+    Regularised as k_a v / sqrt(|v|^2 + eps^2) (eps = ``v_smoothing``): identical to (25) for
+    |v| >> eps, and smooth through v = 0 where (25) is undefined (a load at rest gets no push).
+    """
+    return k_a * vel / math.sqrt(float(vel @ vel) + v_smoothing * v_smoothing)

@@ -1,0 +1,71 @@
+"""The information boundary of a controller: what goes in (:class:`Observation`) and what comes
+out (:class:`Command`).
+
+An :class:`Observation` holds one agent's own sensor data and its own previous command, and has
+no field for anything else: there is no way to hand a controller another agent's data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """Agent ``agent``'s view at sensor time ``stamp_ns``.
+
+    ``odom`` is the load state as this agent senses it (its own localisation and velocity
+    estimate, section II-C); ``scans`` are its own lasers' scans; ``previous`` is the wrench it
+    applied during the last control period (its own past input, eq. 38), ``None`` at the start.
+    """
+
+    agent: str
+    stamp_ns: int
+    odom: LoadState
+    scans: tuple[Scan, ...] = ()
+    previous: Wrench | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.odom, LoadState):
+            raise TypeError("Observation.odom must be a LoadState")
+        if not all(isinstance(s, Scan) for s in self.scans):
+            raise TypeError("Observation.scans must be Scan objects")
+        prefix = f"{self.agent}/"
+        for s in self.scans:
+            if not s.frame_id.startswith(prefix):
+                raise ValueError(
+                    f"scan from frame {s.frame_id!r} is not one of {self.agent!r}'s lasers"
+                )
+
+    @property
+    def t(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class BarrierReport:
+    """One active barrier at this step, for diagnostics and plots."""
+
+    key: str
+    """``v``, ``omega`` or ``d/<track>/<point>``."""
+    kind: str
+    value: float
+    trust: float
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A controller's output for one control period.
+
+    ``u = [F1x F2x F1y F2y]`` (eq. 39, world frame) at the agent's two attachment points, and
+    the wrench it makes at the COM (eqs. 6-8), stamped with the observation it answers.
+    """
+
+    u: np.ndarray
+    wrench: Wrench
+    diagnostics: dict[str, Any] = field(default_factory=dict)

@@ -1,0 +1,193 @@
+"""Converters between ROS messages and the plain types of :mod:`cotransport_msgs_py.types`.
+
+No node code here. All numbers go through the pure encoders (:mod:`.wire`, :mod:`.odom_wire`,
+:mod:`.scan_wire`, :mod:`.obstacle_wire`), so the in-process path that calls those encoders
+directly produces bit-identical values.
+"""
+
+from __future__ import annotations
+
+import array
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, WrenchStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import LaserScan
+from std_msgs.msg import Header
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cotransport_msgs_py.obstacle_wire import (
+    COLOR_MOVING,
+    COLOR_STATIC,
+    LINE_WIDTH,
+    ObstacleShape,
+    shape_to_strip,
+    strip_to_shape,
+)
+from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twist
+from cotransport_msgs_py.scan_wire import angle_max, to_float32
+from cotransport_msgs_py.topics import LOAD_FRAME, WORLD_FRAME
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
+from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns
+
+_INT32_MAX = 2**31 - 1
+
+
+def time_msg(t_ns: int) -> Time:
+    """``builtin_interfaces/Time`` of ``t_ns`` integer nanoseconds (0 <= t < 2**31 s)."""
+    sec, nanosec = ns_to_stamp(t_ns)
+    if sec > _INT32_MAX:
+        raise ValueError(f"time {t_ns} ns overflows builtin_interfaces/Time.sec (int32)")
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def time_ns(msg: Time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp_to_ns(msg.sec, msg.nanosec)
+
+
+def clock_msg(t_ns: int) -> Clock:
+    """``rosgraph_msgs/Clock`` of ``t_ns`` integer nanoseconds."""
+    return Clock(clock=time_msg(t_ns))
+
+
+def _header(stamp_ns: int, frame_id: str) -> Header:
+    return Header(stamp=time_msg(stamp_ns), frame_id=frame_id)
+
+
+def _diagonal(variance: Sequence[float] | None) -> np.ndarray:
+    cov = np.zeros(36)
+    if variance is not None:
+        if len(variance) != 6:
+            raise ValueError("variance needs 6 values (x, y, z, roll, pitch, yaw)")
+        cov[::7] = np.asarray(variance, dtype=np.float64)
+    return cov
+
+
+def load_state_to_odometry(
+    state: LoadState,
+    stamp_ns: int,
+    frame_id: str = WORLD_FRAME,
+    child_frame_id: str = LOAD_FRAME,
+    pose_variance: Sequence[float] | None = None,
+    twist_variance: Sequence[float] | None = None,
+) -> Odometry:
+    """``nav_msgs/Odometry`` of ``state``: pose in ``frame_id``, twist in ``child_frame_id``.
+
+    The twist is body-frame (REP-105), see :mod:`.odom_wire`. Covariances are zero unless a
+    diagonal ``pose_variance`` / ``twist_variance`` (x, y, z, roll, pitch, yaw) is given.
+    """
+    x, y, qx, qy, qz, qw = encode_pose(state)
+    bx, by, wz = encode_twist(state)
+    msg = Odometry(header=_header(stamp_ns, frame_id), child_frame_id=child_frame_id)
+    pose = msg.pose.pose
+    pose.position.x, pose.position.y, pose.position.z = x, y, 0.0
+    o = pose.orientation
+    o.x, o.y, o.z, o.w = qx, qy, qz, qw
+    twist = msg.twist.twist
+    twist.linear.x, twist.linear.y, twist.angular.z = bx, by, wz
+    msg.pose.covariance = _diagonal(pose_variance)
+    msg.twist.covariance = _diagonal(twist_variance)
+    return msg
+
+
+def odometry_to_load_state(msg: Odometry) -> tuple[LoadState, int]:
+    """``(state, stamp_ns)`` of an odometry message (world-frame velocities, yaw in [-pi, pi])."""
+    p = msg.pose.pose.position
+    o = msg.pose.pose.orientation
+    lin = msg.twist.twist.linear
+    state = decode_state(p.x, p.y, o.x, o.y, o.z, o.w, lin.x, lin.y, msg.twist.twist.angular.z)
+    return state, time_ns(msg.header.stamp)
+
+
+def scan_to_laser_scan(scan: Scan, scan_time: float = 0.0) -> LaserScan:
+    """``sensor_msgs/LaserScan`` of ``scan``; float32 fields are stored already rounded.
+
+    ``time_increment`` is 0 (all beams at ``stamp``), intensities are empty. ``scan_time`` [s]
+    is the period between scans, 0 if unknown.
+    """
+    amin = to_float32(scan.angle_min)
+    inc = to_float32(scan.angle_increment)
+    msg = LaserScan(
+        header=_header(scan.stamp_ns, scan.frame_id),
+        angle_min=amin,
+        angle_max=angle_max(amin, inc, scan.ranges.size),
+        angle_increment=inc,
+        time_increment=0.0,
+        scan_time=to_float32(scan_time),
+        range_min=to_float32(scan.range_min),
+        range_max=to_float32(scan.range_max),
+    )
+    # array.array from raw bytes: ~1 us for 1000 beams; assigning a numpy array or a list is
+    # 40-120x slower (element-wise conversion in the generated setter).
+    msg.ranges = array.array("f", np.ascontiguousarray(scan.ranges, dtype=np.float32).tobytes())
+    return msg
+
+
+def laser_scan_to_scan(msg: LaserScan, mount: tuple[float, float, float]) -> Scan:
+    """:class:`Scan` of a LaserScan message; ``mount`` (x, y, yaw) in the load frame is not in
+    the message and comes from the receiver's configuration."""
+    return Scan(
+        frame_id=msg.header.frame_id,
+        stamp_ns=time_ns(msg.header.stamp),
+        ranges=np.array(msg.ranges, dtype=np.float32, copy=True),
+        angle_min=to_float32(msg.angle_min),
+        angle_increment=to_float32(msg.angle_increment),
+        range_min=to_float32(msg.range_min),
+        range_max=to_float32(msg.range_max),
+        mount=tuple(float(v) for v in mount),
+    )
+
+
+def wrench_to_msg(w: Wrench, frame_id: str = WORLD_FRAME) -> WrenchStamped:
+    """``geometry_msgs/WrenchStamped`` of a planar wrench (force.x, force.y, torque.z)."""
+    msg = WrenchStamped(header=_header(w.stamp_ns, frame_id))
+    msg.wrench.force.x = float(w.fx)
+    msg.wrench.force.y = float(w.fy)
+    msg.wrench.torque.z = float(w.mz)
+    return msg
+
+
+def msg_to_wrench(msg: WrenchStamped) -> Wrench:
+    """Planar :class:`Wrench` of a WrenchStamped (the frame id is not checked)."""
+    f = msg.wrench.force
+    return Wrench(float(f.x), float(f.y), float(msg.wrench.torque.z), time_ns(msg.header.stamp))
+
+
+def obstacles_to_markers(
+    obstacles: Sequence[ObstacleShape], stamp_ns: int, frame_id: str = WORLD_FRAME
+) -> MarkerArray:
+    """One LINE_STRIP marker per obstacle (no DELETEALL, so ids stay stable in RViz)."""
+    ids = [o.id for o in obstacles]
+    if len(set(ids)) != len(ids):
+        raise ValueError("obstacle ids must be unique")
+    markers = []
+    for o in obstacles:
+        ns, pts = shape_to_strip(o)
+        m = Marker(
+            header=_header(stamp_ns, frame_id),
+            ns=ns,
+            id=o.id,
+            type=Marker.LINE_STRIP,
+            action=Marker.ADD,
+        )
+        m.pose.orientation.w = 1.0
+        m.scale.x = LINE_WIDTH
+        m.color.r, m.color.g, m.color.b, m.color.a = COLOR_MOVING if o.moving else COLOR_STATIC
+        m.points = [Point(x=float(px), y=float(py), z=0.0) for px, py in pts.tolist()]
+        markers.append(m)
+    return MarkerArray(markers=markers)
+
+
+def markers_to_obstacles(msg: MarkerArray) -> list[ObstacleShape]:
+    """Inverse of :func:`obstacles_to_markers`: geometry only, velocities decode as (0, 0)."""
+    out = []
+    for m in msg.markers:
+        if m.type != Marker.LINE_STRIP or m.action != Marker.ADD:
+            raise ValueError(f"marker {m.ns}/{m.id} is not an ADD LINE_STRIP")
+        pts = np.array([(p.x, p.y) for p in m.points], dtype=np.float64).reshape(-1, 2)
+        out.append(strip_to_shape(m.id, m.ns, pts))
+    return out

@@ -1,0 +1,52 @@
+"""Topic names and frame ids: the one place where the simulator and the agents agree on them."""
+
+from __future__ import annotations
+
+import re
+
+WORLD_FRAME = "world"
+LOAD_FRAME = "load"
+SIM_NODE = "cotransport_sim"
+CLOCK_TOPIC = "/clock"
+OBSTACLES_TOPIC = "/obstacles"
+LOAD_ODOM_TOPIC = "/load/odom"
+"""Ground truth for tools (recorder, viewer, metrics). No agent subscribes to it."""
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+
+
+def check_agent_name(agent: str) -> str:
+    """Return ``agent`` if it is a valid ROS name token (and not ``load``), else raise."""
+    if not _NAME.match(agent) or agent == "load":
+        raise ValueError(f"invalid agent name {agent!r}: letters, digits, '_', not 'load'")
+    return agent
+
+
+def odom_topic(agent: str) -> str:
+    """The load odometry as ``agent`` senses it (nav_msgs/Odometry)."""
+    return f"/{check_agent_name(agent)}/odom"
+
+
+def scan_topic(agent: str) -> str:
+    """``agent``'s laser scans (sensor_msgs/LaserScan), one topic for all its lasers."""
+    return f"/{check_agent_name(agent)}/scan"
+
+
+def wrench_topic(agent: str) -> str:
+    """``agent``'s applied wrench (geometry_msgs/WrenchStamped)."""
+    return f"/{check_agent_name(agent)}/wrench"
+
+
+def diagnostics_topic(agent: str) -> str:
+    """``agent``'s controller diagnostics, for tools only."""
+    return f"/{check_agent_name(agent)}/diagnostics"
+
+
+def laser_frame(agent: str, index: int) -> str:
+    """Frame id of ``agent``'s ``index``-th laser."""
+    return f"{check_agent_name(agent)}/laser_{index}"
+
+
+def agent_topics_in(agent: str) -> tuple[str, ...]:
+    """The only topics an agent node may subscribe to."""
+    return (odom_topic(agent), scan_topic(agent), CLOCK_TOPIC)

@@ -1,0 +1,96 @@
+"""Obstacles as sets of segments: static walls and polygons, and kinematic moving obstacles."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cotransport_sim.scenario import (
+    ConstantVelocity,
+    MovingObstacle,
+    PathMotion,
+    PolygonShape,
+    SegmentShape,
+    World,
+)
+
+
+def shape_segments(shape: SegmentShape | PolygonShape) -> np.ndarray:
+    """Edges ``(S, 2, 2)`` of an obstacle shape (a polygon's edges close the loop)."""
+    pts = np.asarray(shape.points, dtype=float)
+    if isinstance(shape, SegmentShape):
+        return pts[None, :, :]
+    return np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)
+
+
+@dataclass(frozen=True)
+class Trajectory2D:
+    """Position of a moving obstacle's origin as a function of time (translation only)."""
+
+    spec: MovingObstacle
+
+    @property
+    def _path(self) -> np.ndarray:
+        m = self.spec.motion
+        assert isinstance(m, PathMotion)
+        pts = np.asarray(m.points, dtype=float)
+        if self.spec.start is not None:
+            pts = np.vstack([np.asarray(self.spec.start, dtype=float), pts])
+        if m.mode == "loop":
+            pts = np.vstack([pts, pts[:1]])
+        return pts
+
+    def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Origin position and velocity at time ``t`` (s)."""
+        m = self.spec.motion
+        tau = max(0.0, t - self.spec.delay_s)
+        moving = t >= self.spec.delay_s
+        if isinstance(m, ConstantVelocity):
+            v = np.asarray(m.velocity, dtype=float)
+            return np.asarray(self.spec.start, dtype=float) + v * tau, v * moving
+        pts = self._path
+        legs = np.diff(pts, axis=0)
+        lens = np.linalg.norm(legs, axis=1)
+        total = float(lens.sum())
+        s = m.speed * tau
+        direction = 1.0
+        if m.mode == "loop":
+            s = s % total
+        else:
+            s = s % (2.0 * total)
+            if s > total:
+                s, direction = 2.0 * total - s, -1.0
+        cum = np.concatenate([[0.0], np.cumsum(lens)])
+        k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(lens) - 1))
+        unit = legs[k] / lens[k]
+        pos = pts[k] + unit * (s - cum[k])
+        return pos, unit * m.speed * direction * moving
+
+
+class ObstacleField:
+    """All obstacles of a world; segments of moving ones at any time."""
+
+    def __init__(self, world: World) -> None:
+        static = [shape_segments(s) for s in world.obstacles]
+        b = world.bounds
+        if b.walls:
+            corners = np.array(
+                [[b.x_min, b.y_min], [b.x_max, b.y_min], [b.x_max, b.y_max], [b.x_min, b.y_max]]
+            )
+            static.append(np.stack([corners, np.roll(corners, -1, axis=0)], axis=1))
+        self.static_shapes = list(world.obstacles)
+        self.static_segments = np.concatenate(static) if static else np.zeros((0, 2, 2))
+        self.moving = list(world.moving_obstacles)
+        self.moving_local = [shape_segments(m.shape) for m in self.moving]
+        self.moving_motion = [Trajectory2D(m) for m in self.moving]
+
+    def moving_offsets(self, t: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [mo.state(t) for mo in self.moving_motion]
+
+    def segments(self, t: float) -> np.ndarray:
+        """Every obstacle segment ``(S, 2, 2)`` in the world frame at time ``t``."""
+        parts = [self.static_segments]
+        for local, (pos, _) in zip(self.moving_local, self.moving_offsets(t), strict=True):
+            parts.append(local + pos)
+        return np.concatenate(parts)

@@ -1,0 +1,454 @@
+"""Scenario configuration: load a YAML file, validate every field, derive each agent's knowledge.
+
+A bad value raises :class:`ConfigError` naming its key path and the rule it broke; command-line
+tools turn that into ``config error: <key.path>: <rule>`` on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Annotated, Any, Literal, NoReturn
+
+import pymunk
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from cotransport_agent.config import (
+    AgentConfig,
+    FiniteFloat,
+    FollowerGains,
+    LaserSpec,
+    LeaderGains,
+    LoadModel,
+    NonNegFloat,
+    PositiveFloat,
+)
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
+_TAGS = {"circle", "waypoints", "segment", "polygon", "rectangle", "constant_velocity", "path"}
+
+Point = tuple[FiniteFloat, FiniteFloat]
+
+
+class ConfigError(ValueError):
+    """A configuration value broke a rule; ``str()`` is ``<key.path>: <rule>``."""
+
+    def __init__(self, path: str, rule: str) -> None:
+        super().__init__(f"{path}: {rule}" if path else rule)
+        self.path = path
+        self.rule = rule
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Timing(Strict):
+    control_hz: PositiveFloat = 100.0
+    physics_hz: PositiveFloat = 1000.0
+    duration_s: PositiveFloat = 30.0
+
+    @model_validator(mode="after")
+    def _substeps(self):
+        ratio = self.physics_hz / self.control_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("physics_hz must be a whole multiple of control_hz")
+        return self
+
+    @property
+    def substeps(self) -> int:
+        return round(self.physics_hz / self.control_hz)
+
+
+class OdomNoise(Strict):
+    """Gaussian noise on the load state each agent senses (its own draw)."""
+
+    position_std: NonNegFloat = 0.0
+    yaw_std: NonNegFloat = 0.0
+    velocity_std: NonNegFloat = 0.0
+    omega_std: NonNegFloat = 0.0
+
+
+class Noise(Strict):
+    odom: OdomNoise = OdomNoise()
+    laser_range_std: NonNegFloat = 0.0
+
+
+def _check_polyline(points: list[tuple[float, float]], closed: bool) -> None:
+    n = len(points)
+    for a in range(n if closed else n - 1):
+        (x0, y0), (x1, y1) = points[a], points[(a + 1) % n]
+        if math.hypot(x1 - x0, y1 - y0) < 1e-9:
+            raise ValueError("consecutive points coincide")
+
+
+def _check_convex_ccw(points: list[tuple[float, float]]) -> None:
+    n = len(points)
+    for a in range(n):
+        (x0, y0), (x1, y1), (x2, y2) = points[a], points[(a + 1) % n], points[(a + 2) % n]
+        if (x1 - x0) * (y2 - y1) - (y1 - y0) * (x2 - x1) <= 0:
+            raise ValueError("polygon must be convex with counter-clockwise vertices")
+
+
+class SegmentShape(Strict):
+    """A thin wall between two points."""
+
+    type: Literal["segment"]
+    points: Annotated[list[Point], Field(min_length=2, max_length=2)]
+
+    @field_validator("points")
+    @classmethod
+    def _len(cls, v):
+        _check_polyline(v, closed=False)
+        return v
+
+
+class PolygonShape(Strict):
+    """A closed polygon (any simple polygon; its edges are the obstacle)."""
+
+    type: Literal["polygon"]
+    points: Annotated[list[Point], Field(min_length=3)]
+
+    @field_validator("points")
+    @classmethod
+    def _edges(cls, v):
+        _check_polyline(v, closed=True)
+        return v
+
+
+ObstacleShapeSpec = Annotated[SegmentShape | PolygonShape, Field(discriminator="type")]
+
+
+class ConstantVelocity(Strict):
+    type: Literal["constant_velocity"]
+    velocity: Point
+
+
+class PathMotion(Strict):
+    """Move through ``points`` at ``speed``: ``loop`` back to the first or ``back_and_forth``."""
+
+    type: Literal["path"]
+    points: Annotated[list[Point], Field(min_length=1)]
+    speed: PositiveFloat
+    mode: Literal["loop", "back_and_forth"] = "back_and_forth"
+
+
+Motion = Annotated[ConstantVelocity | PathMotion, Field(discriminator="type")]
+
+
+class MovingObstacle(Strict):
+    """A kinematic obstacle: ``shape`` in its own frame, whose origin starts at ``start``
+    (or the first path point), waits ``delay_s``, then follows ``motion``."""
+
+    shape: ObstacleShapeSpec
+    start: Point | None = None
+    motion: Motion
+    delay_s: NonNegFloat = 0.0
+
+    @model_validator(mode="after")
+    def _start(self):
+        if self.start is None and isinstance(self.motion, ConstantVelocity):
+            raise ValueError("a constant_velocity obstacle needs start")
+        if isinstance(self.motion, PathMotion):
+            pts = ([self.start] if self.start is not None else []) + list(self.motion.points)
+            if len(pts) < 2:
+                raise ValueError("a path needs two points (start and one more, or two)")
+            _check_polyline(pts, closed=False)
+        return self
+
+
+class Bounds(Strict):
+    x_min: FiniteFloat = -10.0
+    x_max: FiniteFloat = 10.0
+    y_min: FiniteFloat = -10.0
+    y_max: FiniteFloat = 10.0
+    walls: bool = False
+    """Add the boundary as four static wall segments."""
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.x_min >= self.x_max or self.y_min >= self.y_max:
+            raise ValueError("need x_min < x_max and y_min < y_max")
+        return self
+
+
+class World(Strict):
+    bounds: Bounds = Bounds()
+    obstacles: list[ObstacleShapeSpec] = Field(default_factory=list)
+    moving_obstacles: list[MovingObstacle] = Field(default_factory=list)
+
+
+class RectangleLoad(Strict):
+    type: Literal["rectangle"]
+    width: PositiveFloat
+    """Extent along the load's x axis (m)."""
+    height: PositiveFloat
+    """Extent along the load's y axis (m)."""
+
+
+class PolygonLoad(Strict):
+    type: Literal["polygon"]
+    points: Annotated[list[Point], Field(min_length=3)]
+    """Vertices in the load frame (origin = COM), convex, counter-clockwise."""
+
+    @field_validator("points")
+    @classmethod
+    def _convex(cls, v):
+        _check_polyline(v, closed=True)
+        _check_convex_ccw(v)
+        return v
+
+
+class InitialState(Strict):
+    x: FiniteFloat = 0.0
+    y: FiniteFloat = 0.0
+    theta: FiniteFloat = 0.0
+    vx: FiniteFloat = 0.0
+    vy: FiniteFloat = 0.0
+    omega: FiniteFloat = 0.0
+
+
+class Load(Strict):
+    shape: Annotated[RectangleLoad | PolygonLoad, Field(discriminator="type")]
+    mass: PositiveFloat
+    inertia: PositiveFloat | None = None
+    """About the COM; ``None`` computes it from the shape (uniform density)."""
+    protected_points: list[Point] | None = None
+    """Points of the load kept away from obstacles (h_d, eq. 27); default: the vertices."""
+    initial: InitialState = InitialState()
+    linear_damping: NonNegFloat = 0.0
+    """Viscous damping rate (1/s): v_dot = F/m - c v. 0 = frictionless (the paper)."""
+    angular_damping: NonNegFloat = 0.0
+    friction: NonNegFloat = 0.0
+    """Coulomb friction coefficient of load-obstacle contacts."""
+    elasticity: Annotated[float, Field(ge=0, le=1)] = 0.0
+
+    def vertices(self) -> list[tuple[float, float]]:
+        if isinstance(self.shape, RectangleLoad):
+            w, h = 0.5 * self.shape.width, 0.5 * self.shape.height
+            return [(-w, -h), (w, -h), (w, h), (-w, h)]
+        return [tuple(p) for p in self.shape.points]
+
+    def moment(self) -> float:
+        if self.inertia is not None:
+            return self.inertia
+        return float(pymunk.moment_for_poly(self.mass, self.vertices()))
+
+    def protected(self) -> list[tuple[float, float]]:
+        pts = self.protected_points if self.protected_points is not None else self.vertices()
+        return [tuple(p) for p in pts]
+
+
+class AgentSpec(Strict):
+    name: str | None = None
+    """Default: ``leader`` and ``follower_1`` ... ``follower_N`` in file order."""
+    role: Literal["leader", "follower"]
+    attachments: tuple[Point, Point]
+    """r_{i,1}, r_{i,2} in the load frame (eqs. 6-8)."""
+    lasers: list[LaserSpec] = Field(default_factory=list)
+    controller: dict[str, Any] = Field(default_factory=dict)
+    """Overrides of ``controller.<role>`` for this agent only (deep-merged)."""
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v):
+        from cotransport_msgs_py.topics import check_agent_name
+
+        return None if v is None else check_agent_name(v)
+
+
+class ControllerSection(Strict):
+    leader: LeaderGains = LeaderGains()
+    follower: FollowerGains = FollowerGains()
+
+
+class SimOptions(Strict):
+    load_occludes_lasers: bool = False
+    """Whether the load's own outline blocks its agents' laser beams."""
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    lockstep_timeout_s: PositiveFloat = 5.0
+    """Lockstep: how long the simulator waits for a missing wrench before holding zero."""
+
+
+class RunOptions(Strict):
+    divergence_force_n: PositiveFloat = 1.0e5
+    """An applied force (one agent's |F|) beyond this ends the run as ``diverged``."""
+    divergence_speed_mps: PositiveFloat = 100.0
+    stop_on_collision: bool = False
+
+
+class Scenario(Strict):
+    """A validated scenario: world, load, team, timing, noise, controllers."""
+
+    name: str = "scenario"
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    timing: Timing = Timing()
+    world: World = World()
+    load: Load
+    agents: Annotated[list[AgentSpec], Field(min_length=1)]
+    noise: Noise = Noise()
+    controller: ControllerSection = ControllerSection()
+    sim: SimOptions = SimOptions()
+    run: RunOptions = RunOptions()
+
+    @model_validator(mode="after")
+    def _team(self):
+        leaders = [a for a in self.agents if a.role == "leader"]
+        if len(leaders) > 1:
+            raise ValueError("at most one agent may have role leader")
+        names = self.agent_names()
+        if len(set(names)) != len(names):
+            raise ValueError(f"agent names must be unique, got {names}")
+        return self
+
+    def agent_names(self) -> list[str]:
+        names, k = [], 0
+        for a in self.agents:
+            if a.name is not None:
+                names.append(a.name)
+            elif a.role == "leader":
+                names.append("leader")
+            else:
+                k += 1
+                names.append(f"follower_{k}")
+        return names
+
+    def load_model(self) -> LoadModel:
+        return LoadModel(
+            mass=self.load.mass, inertia=self.load.moment(), protected_points=self.load.protected()
+        )
+
+    def agent_configs(self) -> dict[str, AgentConfig]:
+        """Each agent's own knowledge (validated; errors name ``agents[i]...``)."""
+        return {
+            name: _agent_config(self, i, name) for i, name in enumerate(self.agent_names())
+        }
+
+
+def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def _agent_config(sc: Scenario, index: int, name: str) -> AgentConfig:
+    spec = sc.agents[index]
+    unknown = set(spec.controller) - {"leader", "follower"}
+    if unknown:
+        raise ConfigError(
+            f"agents[{index}].controller.{sorted(unknown)[0]}", "must be 'leader' or 'follower'"
+        )
+    raw = {
+        "name": name,
+        "role": spec.role,
+        "team_size": len(sc.agents),
+        "control_hz": sc.timing.control_hz,
+        "attachments": spec.attachments,
+        "lasers": [las.model_dump() for las in spec.lasers],
+        "load": sc.load_model().model_dump(),
+        "leader": _deep_merge(
+            sc.controller.leader.model_dump(exclude_none=True), spec.controller.get("leader", {})
+        ),
+        "follower": _deep_merge(
+            sc.controller.follower.model_dump(exclude_none=True),
+            spec.controller.get("follower", {}),
+        ),
+    }
+    try:
+        return AgentConfig.model_validate(raw)
+    except ValidationError as e:
+        path, rule = _first_error(e)
+        if path.startswith(("leader", "follower")):
+            path = "controller." + path
+        elif not path or path == "role":
+            path = "controller.leader.trajectory" if "trajectory" in rule else path
+        raise ConfigError(f"agents[{index}]" + (f".{path}" if path else ""), rule) from None
+
+
+def _format_loc(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in _TAGS or str(part).startswith("function-"):
+            continue
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def _first_error(e: ValidationError) -> tuple[str, str]:
+    err = e.errors()[0]
+    msg = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+    return _format_loc(tuple(err["loc"])), msg
+
+
+def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``a.b[2].c`` (or ``a.b.2.c``) in nested dicts/lists, creating dicts on the way."""
+    parts: list[str | int] = []
+    for token in dotted.replace("]", "").replace("[", ".").split("."):
+        if token:
+            parts.append(int(token) if token.isdigit() else token)
+    node: Any = data
+    for a, b in zip(parts, parts[1:], strict=False):
+        if isinstance(a, int):
+            node = node[a]
+        else:
+            node = node.setdefault(a, [] if isinstance(b, int) else {})
+    node[parts[-1]] = value
+
+
+def scenario_from_dict(data: Any, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Validate a scenario given as plain data; ``overrides`` maps dotted key paths to values."""
+    if not isinstance(data, dict):
+        raise ConfigError("", "the scenario must be a mapping at top level")
+    data = copy.deepcopy(data)
+    for key, value in (overrides or {}).items():
+        try:
+            set_path(data, key, value)
+        except (IndexError, KeyError, TypeError):
+            raise ConfigError(key, "no such key path to override") from None
+    try:
+        sc = Scenario.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(*_first_error(e)) from None
+    sc.agent_configs()
+    return sc
+
+
+def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a YAML scenario file."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(str(p), f"cannot read file ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(str(p), f"invalid YAML{where}") from None
+    return scenario_from_dict(data, overrides)
+
+
+def exit_config_error(err: ConfigError) -> NoReturn:
+    """Print ``config error: <key.path>: <rule>`` and exit with code 2 (no traceback)."""
+    print(f"config error: {err}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def load_scenario_or_exit(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
+    try:
+        return load_scenario(path, overrides)
+    except ConfigError as e:
+        exit_config_error(e)

@@ -1,0 +1,288 @@
+"""The transport world: a pymunk load pushed by held wrenches, obstacles, lasers, ground truth.
+
+Joint model of section II-B: agents are massless points rigidly attached to the load, so the
+team's wrenches simply add at the COM (eqs. 1-3, 6-8). Each control period every agent's wrench
+is held (zero-order hold) while physics substeps at ``physics_hz``. Within a substep the force is
+constant, so the load is integrated exactly (not by pymunk's explicit Euler): a constant wrench
+reproduces the analytic motion to rounding error. Contacts are pymunk's own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+
+from cotransport_msgs_py.topics import laser_frame
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
+from cotransport_msgs_py.wire import period_ns
+from cotransport_sim.geometry import polygon_segments_distance, to_world
+from cotransport_sim.lidar import Laser
+from cotransport_sim.obstacles import ObstacleField
+from cotransport_sim.scenario import Scenario
+
+LOAD_COLLISION = 1
+OBSTACLE_COLLISION = 2
+
+
+@dataclass(frozen=True, slots=True)
+class SensorReading:
+    """What one agent's own sensors give at ``stamp_ns``: the load state as it senses it and its
+    scans (float32 ranges)."""
+
+    stamp_ns: int
+    odom: LoadState
+    scans: tuple[Scan, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Truth:
+    """Ground truth at ``t_ns`` for metrics and tools (never for controllers)."""
+
+    t_ns: int
+    state: LoadState
+    speed: float
+    omega: float
+    min_clearance: float
+    """Distance between the load outline and the nearest obstacle (0 when touching)."""
+    collisions: int
+    """Load-obstacle contact events so far (a contact that begins counts once)."""
+    in_contact: bool
+
+
+def _drift(v: float, a: float, c: float, dt: float) -> tuple[float, float]:
+    """Exact displacement and end velocity under v_dot = a - c v over ``dt``."""
+    if c == 0.0:
+        return v * dt + 0.5 * a * dt * dt, v + a * dt
+    e = math.exp(-c * dt)
+    g = (1.0 - e) / c
+    return v * g + a * (dt - g) / c, v * e + a * g
+
+
+class World:
+    """Gymnasium-like stepping API: :meth:`reset`, :meth:`step`, :meth:`readings`, :meth:`truth`."""
+
+    def __init__(self, scenario: Scenario | None = None) -> None:
+        self.scenario: Scenario | None = None
+        if scenario is not None:
+            self.reset(scenario)
+
+    # -- setup -----------------------------------------------------------------------------
+    def reset(
+        self, scenario: Scenario | None = None, seed: int | None = None
+    ) -> dict[str, SensorReading]:
+        """Rebuild the world for ``scenario`` (default: the current one) and ``seed`` (default:
+        the scenario's). Returns every agent's sensor reading at t = 0."""
+        if scenario is not None:
+            self.scenario = scenario
+        sc = self.scenario
+        if sc is None:
+            raise ValueError("reset() needs a scenario the first time")
+        self.seed = sc.seed if seed is None else int(seed)
+        self.names = sc.agent_names()
+        self.control_period_ns = period_ns(sc.timing.control_hz)
+        self.substeps = sc.timing.substeps
+        self.dt = 1.0 / sc.timing.physics_hz
+        self.t_ns = 0
+        self.steps = 0
+        self._build_space(sc)
+        self._build_sensors(sc)
+        self._applied = {n: Wrench(0.0, 0.0, 0.0, 0) for n in self.names}
+        return self.readings()
+
+    def _build_space(self, sc: Scenario) -> None:
+        space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        space.iterations = 20
+        load = sc.load
+        self.mass = float(load.mass)
+        self.inertia = float(load.moment())
+        self.vertices = np.asarray(load.vertices(), dtype=float)
+        body = pymunk.Body(self.mass, self.inertia)
+        ini = load.initial
+        body.position = (ini.x, ini.y)
+        body.angle = ini.theta
+        body.velocity = (ini.vx, ini.vy)
+        body.angular_velocity = ini.omega
+        shape = pymunk.Poly(body, [tuple(v) for v in self.vertices])
+        shape.collision_type = LOAD_COLLISION
+        shape.friction = load.friction
+        shape.elasticity = load.elasticity
+        self._lin_c = float(load.linear_damping)
+        self._ang_c = float(load.angular_damping)
+        body.position_func = self._integrate_position
+        body.velocity_func = self._integrate_velocity
+        space.add(body, shape)
+        self.body, self.load_shape = body, shape
+
+        self.obstacles = ObstacleField(sc.world)
+        for a, b in self.obstacles.static_segments:
+            seg = pymunk.Segment(space.static_body, tuple(a), tuple(b), 0.0)
+            self._obstacle_shape(seg, load)
+            space.add(seg)
+        self.kinematic: list[pymunk.Body] = []
+        for local, (pos, vel) in zip(
+            self.obstacles.moving_local, self.obstacles.moving_offsets(0.0), strict=True
+        ):
+            kb = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            kb.position = tuple(pos)
+            kb.velocity = tuple(vel)
+            segs = [pymunk.Segment(kb, tuple(a), tuple(b), 0.0) for a, b in local]
+            for s in segs:
+                self._obstacle_shape(s, load)
+            space.add(kb, *segs)
+            self.kinematic.append(kb)
+
+        self.collisions = 0
+        self._contacts = 0
+
+        def begin(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+            self.collisions += 1
+            self._contacts += 1
+
+        def separate(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+            self._contacts = max(0, self._contacts - 1)
+
+        space.on_collision(LOAD_COLLISION, OBSTACLE_COLLISION, begin=begin, separate=separate)
+        self.space = space
+
+    @staticmethod
+    def _obstacle_shape(shape: pymunk.Shape, load: object) -> None:
+        shape.collision_type = OBSTACLE_COLLISION
+        shape.friction = 1.0
+        shape.elasticity = 1.0
+
+    def _build_sensors(self, sc: Scenario) -> None:
+        root = np.random.SeedSequence(self.seed)
+        agent_seqs = root.spawn(len(self.names))
+        self.lasers: dict[str, list[Laser]] = {}
+        self.odom_rng: dict[str, np.random.Generator] = {}
+        for name, spec, seq in zip(self.names, sc.agents, agent_seqs, strict=True):
+            children = seq.spawn(1 + len(spec.lasers))
+            self.odom_rng[name] = np.random.default_rng(children[0])
+            self.lasers[name] = [
+                Laser(
+                    las,
+                    laser_frame(name, k),
+                    sc.noise.laser_range_std if las.noise_std is None else las.noise_std,
+                    np.random.default_rng(children[1 + k]),
+                )
+                for k, las in enumerate(spec.lasers)
+            ]
+
+    # -- exact zero-order-hold integration (replaces pymunk's Euler update) -------------------
+    def _integrate_position(self, body: pymunk.Body, dt: float) -> None:
+        v0 = body.velocity
+        w0 = body.angular_velocity
+        f = body.force
+        pymunk.Body.update_position(body, dt)  # adds (v + v_bias) dt and the contact bias
+        dx, _ = _drift(v0.x, f.x / self.mass, self._lin_c, dt)
+        dy, _ = _drift(v0.y, f.y / self.mass, self._lin_c, dt)
+        dth, _ = _drift(w0, body.torque / self.inertia, self._ang_c, dt)
+        p = body.position
+        body.position = (p.x + dx - v0.x * dt, p.y + dy - v0.y * dt)
+        body.angle = body.angle + dth - w0 * dt
+
+    def _integrate_velocity(
+        self, body: pymunk.Body, gravity: pymunk.Vec2d, damping: float, dt: float
+    ) -> None:
+        v = body.velocity
+        f = body.force
+        _, vx = _drift(v.x, f.x / self.mass, self._lin_c, dt)
+        _, vy = _drift(v.y, f.y / self.mass, self._lin_c, dt)
+        _, w = _drift(body.angular_velocity, body.torque / self.inertia, self._ang_c, dt)
+        body.velocity = (vx, vy)
+        body.angular_velocity = w
+
+    # -- stepping ----------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self.t_ns * 1e-9
+
+    def step(self, wrenches: Mapping[str, Wrench]) -> dict[str, SensorReading]:
+        """Hold each agent's wrench for one control period and advance the physics.
+
+        Agents missing from ``wrenches`` apply zero. Returns the sensor readings at the new time.
+        """
+        unknown = set(wrenches) - set(self.names)
+        if unknown:
+            raise KeyError(f"unknown agents {sorted(unknown)}")
+        self._applied = {n: wrenches.get(n, Wrench(0.0, 0.0, 0.0, self.t_ns)) for n in self.names}
+        fx = sum(w.fx for w in self._applied.values())
+        fy = sum(w.fy for w in self._applied.values())
+        mz = sum(w.mz for w in self._applied.values())
+        t0 = self.t
+        for k in range(self.substeps):
+            ts = t0 + k * self.dt
+            for kb, (pos, _), (pos1, _) in zip(
+                self.kinematic,
+                self.obstacles.moving_offsets(ts),
+                self.obstacles.moving_offsets(ts + self.dt),
+                strict=True,
+            ):
+                kb.position = tuple(pos)
+                kb.velocity = tuple((pos1 - pos) / self.dt)
+            self.body.force = (fx, fy)
+            self.body.torque = mz
+            self.space.step(self.dt)
+        self.steps += 1
+        self.t_ns = self.steps * self.control_period_ns
+        return self.readings()
+
+    # -- observations and truth ----------------------------------------------------------------
+    def state(self) -> LoadState:
+        b = self.body
+        return LoadState(
+            b.position.x, b.position.y, b.angle, b.velocity.x, b.velocity.y, b.angular_velocity
+        )
+
+    def obstacle_segments(self) -> np.ndarray:
+        return self.obstacles.segments(self.t)
+
+    def sensed_state(self, agent: str) -> LoadState:
+        """The load state as ``agent`` senses it: truth plus its own Gaussian noise draw."""
+        s = self.state()
+        n = self.scenario.noise.odom
+        z = self.odom_rng[agent].standard_normal(6)
+        std = np.array(
+            [n.position_std, n.position_std, n.yaw_std]
+            + [n.velocity_std, n.velocity_std, n.omega_std]
+        )
+        return LoadState.from_array(s.as_array() + z * std)
+
+    def readings(self) -> dict[str, SensorReading]:
+        """Every agent's own sensor reading at the current time (each from its own streams)."""
+        s = self.state()
+        pose = (s.x, s.y, s.theta)
+        segs = self.obstacle_segments()
+        if self.scenario.sim.load_occludes_lasers:
+            outline = to_world(pose, self.vertices)
+            segs = np.concatenate([segs, np.stack([outline, np.roll(outline, -1, 0)], 1)])
+        out = {}
+        for name in self.names:
+            scans = tuple(las.scan(pose, segs, self.t_ns) for las in self.lasers[name])
+            out[name] = SensorReading(self.t_ns, self.sensed_state(name), scans)
+        return out
+
+    def applied(self) -> dict[str, Wrench]:
+        """The wrenches held during the last control period."""
+        return dict(self._applied)
+
+    def load_outline(self) -> np.ndarray:
+        s = self.state()
+        return to_world((s.x, s.y, s.theta), self.vertices)
+
+    def truth(self) -> Truth:
+        s = self.state()
+        return Truth(
+            t_ns=self.t_ns,
+            state=s,
+            speed=math.hypot(s.vx, s.vy),
+            omega=abs(s.omega),
+            min_clearance=polygon_segments_distance(self.load_outline(), self.obstacle_segments()),
+            collisions=self.collisions,
+            in_contact=self._contacts > 0,
+        )
