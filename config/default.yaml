@@ -12,8 +12,8 @@ timing:
 world:
   bounds: {x_min: -10, x_max: 10, y_min: -10, y_max: 10, walls: true}
   obstacles:
-    - {type: segment, points: [[2.2, 3.0], [3.6, 3.0]]}              # wall across the path at (3, 3)
-    - {type: polygon, points: [[-3.6, 2.7], [-3.0, 2.7], [-3.0, 3.3], [-3.6, 3.3]]}  # box on the path
+    - {type: segment, points: [[2.7, 3.0], [3.3, 3.0]]}              # short wall across the path at (3, 3)
+    - {type: polygon, points: [[-3.2, 2.8], [-2.8, 2.8], [-2.8, 3.2], [-3.2, 3.2]]}  # post on the path at (-3, 3)
   moving_obstacles:
     - shape: {type: polygon, points: [[-0.25, -0.25], [0.25, -0.25], [0.25, 0.25], [-0.25, 0.25]]}
       start: [-2.5, 6.6]
@@ -22,6 +22,7 @@ world:
 load:
   shape: {type: rectangle, width: 1.0, height: 0.8}
   mass: 20.0             # kg; inertia from the shape (uniform density)
+  protected_spacing_m: 0.25   # corners and points along the edges, at most 0.25 m apart
   initial: {x: 0.0, y: 0.0, theta: 0.0}
 
 agents:
@@ -46,8 +47,8 @@ noise:
 
 controller:
   leader:
-    kp: [40.0, 40.0]
-    kd: [30.0, 30.0]
+    kp: [15.0, 15.0]
+    kd: [20.0, 20.0]
     k_theta: 20.0
     k_omega: 15.0
     trajectory: {type: circle, center: [0.0, 3.0], radius: 3.0, period_s: 30.0,
@@ -57,8 +58,8 @@ controller:
     delta_p: 0.3
     delta_v: 1.0
     delta_omega: 0.6
-    c1: 2.0
-    c2: 4.0
+    c1: 4.0
+    c2: 8.0
     alpha_v: 2.0
     alpha_omega: 2.0
     trust: {enabled: true, tau_max: 0.2, sign: decreasing, apply_to: input}

@@ -85,3 +85,36 @@ def distance_barrier(
     lf2 = 2.0 * float(d_dot @ d_dot) + 2.0 * float(d @ (a_f + alpha_f * jr - w * w * r))
     lg = 2.0 * (d @ pd.b_force / pd.mass + float(d @ jr) / pd.inertia * pd.b_moment)
     return Barrier(key, "d", 2, float(d @ d - delta_p**2), lf, lg, lf2)
+
+
+def distance_barriers(
+    pd: PredictiveDynamics,
+    points_body: np.ndarray,
+    obstacles: np.ndarray,
+    delta_p: float,
+    keys: list[str],
+) -> list[Barrier]:
+    """:func:`distance_barrier` for many (protected point, obstacle point) pairs at once:
+    ``points_body`` (P, 2) in the load frame, ``obstacles`` (P, 2) in the world frame."""
+    if not keys:
+        return []
+    z = pd.z
+    c, s = np.cos(z[4]), np.sin(z[4])
+    r = points_body @ np.array([[c, s], [-s, c]])
+    jr = np.stack([-r[:, 1], r[:, 0]], axis=1)
+    w = z[5]
+    d = np.array([z[0], z[2]]) + r - obstacles
+    d_dot = np.array([z[1], z[3]]) + w * jr
+    a_f = pd.others[:2] / pd.mass
+    alpha_f = pd.others[2] / pd.inertia
+    h = np.einsum("ij,ij->i", d, d) - delta_p**2
+    lf = 2.0 * np.einsum("ij,ij->i", d, d_dot)
+    acc = a_f + alpha_f * jr - w * w * r
+    lf2 = 2.0 * np.einsum("ij,ij->i", d_dot, d_dot) + 2.0 * np.einsum("ij,ij->i", d, acc)
+    lg = 2.0 * (
+        d @ pd.b_force / pd.mass + np.einsum("ij,ij->i", d, jr)[:, None] / pd.inertia * pd.b_moment
+    )
+    return [
+        Barrier(k, "d", 2, float(h[i]), float(lf[i]), lg[i], float(lf2[i]))
+        for i, k in enumerate(keys)
+    ]

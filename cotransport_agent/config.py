@@ -7,6 +7,7 @@ agent's attachments, lasers or sensor data into it because there is no field for
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -44,7 +45,7 @@ class WaypointTrajectory(Strict):
     @classmethod
     def _increasing_times(cls, v: list[tuple[float, float, float]]):
         ts = [p[0] for p in v]
-        if any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError("waypoint times must be strictly increasing")
         return v
 
@@ -80,8 +81,13 @@ class TrustConfig(Strict):
     sign: Literal["decreasing", "paper_nondecreasing"] = "decreasing"
     """``decreasing``: trust falls when the system turns out less safe than predicted (the
     paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""
-    psi_min: PositiveFloat = 0.5
+    psi_min: PositiveFloat = 1.0
     psi_max: PositiveFloat = 10.0
+    predict_with: Literal["qp_solution", "applied"] = "qp_solution"
+    """Input in the predictive barrier value (46)/(47): the QP's safe input u_bar (so a team
+    that does less than trust assumed shows up as "less safe than predicted"), or the input
+    actually applied, u_bar / psi (then the prediction is self-consistent and trust only sees
+    teammates changing their inputs)."""
     apply_to: Literal["input", "correction"] = "input"
     """``input``: u = u_bar / psi (eq. 49); ``correction``: u = u_nom + (u_bar - u_nom) / psi."""
 
@@ -101,9 +107,10 @@ class QPConfig(Strict):
     max_iter: Annotated[int, Field(ge=10)] = 20000
     polish: bool = True
     slack_weights: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
-        default_factory=lambda: {"d": 1e8, "v": 1e4, "omega": 1e4}
+        default_factory=lambda: {"d": 1e6, "v": 1e3, "omega": 1e3}
     )
-    """Fallback QP: weight of each barrier kind's squared slack (collision is kept hardest)."""
+    """Fallback QP: weight of each barrier kind's squared slack (slacks in N along the
+    unit-normalised constraint row; collision is kept hardest)."""
 
 
 class PerceptionConfig(Strict):
@@ -126,8 +133,8 @@ class FollowerGains(Strict):
     delta_p: PositiveFloat = 0.5
     delta_v: PositiveFloat = 1.0
     delta_omega: PositiveFloat = 0.6
-    c1: PositiveFloat = 2.0
-    c2: PositiveFloat = 4.0
+    c1: PositiveFloat = 4.0
+    c2: PositiveFloat = 8.0
     pole_limit: PositiveFloat = 50.0
     """Bound on |lambda| from eq. (44); keeps gains finite when a ratio blows up."""
     pole_rule: Literal["recursive", "paper"] = "recursive"

@@ -39,7 +39,7 @@ def heading_error(r_l: np.ndarray, p_d: np.ndarray, v_d: np.ndarray, sign_from: 
 
 
 def leader_moment(beta: float, omega: float, gains: LeaderGains) -> float:
-    """M_d = -k_theta sign(gamma)|beta| - k_omega omega, eq. (21), with beta = -sign(gamma)|beta|."""
+    """M_d = -k_theta sign(gamma)|beta| - k_omega omega, eq. (21); beta = -sign(gamma)|beta|."""
     return gains.k_theta * beta - gains.k_omega * omega
 
 

@@ -60,9 +60,7 @@ def g_matrix(theta: float, a1: np.ndarray, a2: np.ndarray, mass: float, inertia:
 
 def f_vector(z: np.ndarray, others: np.ndarray, mass: float, inertia: float) -> np.ndarray:
     """f_hat_i of eq. (40)."""
-    return np.array(
-        [z[1], others[0] / mass, z[3], others[1] / mass, z[5], others[2] / inertia]
-    )
+    return np.array([z[1], others[0] / mass, z[3], others[1] / mass, z[5], others[2] / inertia])
 
 
 class ZerothOrderPredictor:

@@ -56,8 +56,18 @@ class Waypoints:
         k = int(np.searchsorted(self.t, t, side="right") - 1)
         h = self.t[k + 1] - self.t[k]
         s = (t - self.t[k]) / h
-        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
-        d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+        h00, h10, h01, h11 = (
+            2 * s**3 - 3 * s**2 + 1,
+            s**3 - 2 * s**2 + s,
+            -2 * s**3 + 3 * s**2,
+            s**3 - s**2,
+        )
+        d00, d10, d01, d11 = (
+            6 * s**2 - 6 * s,
+            3 * s**2 - 4 * s + 1,
+            -6 * s**2 + 6 * s,
+            3 * s**2 - 2 * s,
+        )
         p0, p1, m0, m1 = self.p[k], self.p[k + 1], self.m[k] * h, self.m[k + 1] * h
         pos = h00 * p0 + h10 * m0 + h01 * p1 + h11 * m1
         vel = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / h

@@ -29,7 +29,9 @@ class Laser:
         c, s = math.cos(th), math.sin(th)
         return (x + c * mx - s * my, y + s * mx + c * my, th + myaw)
 
-    def true_ranges(self, load_pose: tuple[float, float, float], segments: np.ndarray) -> np.ndarray:
+    def true_ranges(
+        self, load_pose: tuple[float, float, float], segments: np.ndarray
+    ) -> np.ndarray:
         """Noise-free distance of each beam to the nearest segment (``inf`` for no hit)."""
         lx, ly, lth = self.world_pose(load_pose)
         a = lth + self.angles

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from cotransport_sim.scenario import (
@@ -24,48 +22,46 @@ def shape_segments(shape: SegmentShape | PolygonShape) -> np.ndarray:
     return np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)
 
 
-@dataclass(frozen=True)
 class Trajectory2D:
     """Position of a moving obstacle's origin as a function of time (translation only)."""
 
-    spec: MovingObstacle
-
-    @property
-    def _path(self) -> np.ndarray:
-        m = self.spec.motion
-        assert isinstance(m, PathMotion)
+    def __init__(self, spec: MovingObstacle) -> None:
+        self.spec = spec
+        m = spec.motion
+        self.delay = spec.delay_s
+        if isinstance(m, ConstantVelocity):
+            self.start = np.asarray(spec.start, dtype=float)
+            self.velocity = np.asarray(m.velocity, dtype=float)
+            return
         pts = np.asarray(m.points, dtype=float)
-        if self.spec.start is not None:
-            pts = np.vstack([np.asarray(self.spec.start, dtype=float), pts])
+        if spec.start is not None:
+            pts = np.vstack([np.asarray(spec.start, dtype=float), pts])
         if m.mode == "loop":
             pts = np.vstack([pts, pts[:1]])
-        return pts
+        self.points = pts
+        self.legs = np.diff(pts, axis=0)
+        self.lens = np.linalg.norm(self.legs, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.lens)])
+        self.total = float(self.cum[-1])
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Origin position and velocity at time ``t`` (s)."""
         m = self.spec.motion
-        tau = max(0.0, t - self.spec.delay_s)
-        moving = t >= self.spec.delay_s
+        tau = max(0.0, t - self.delay)
+        moving = 1.0 if t >= self.delay else 0.0
         if isinstance(m, ConstantVelocity):
-            v = np.asarray(m.velocity, dtype=float)
-            return np.asarray(self.spec.start, dtype=float) + v * tau, v * moving
-        pts = self._path
-        legs = np.diff(pts, axis=0)
-        lens = np.linalg.norm(legs, axis=1)
-        total = float(lens.sum())
+            return self.start + self.velocity * tau, self.velocity * moving
         s = m.speed * tau
         direction = 1.0
         if m.mode == "loop":
-            s = s % total
+            s = s % self.total
         else:
-            s = s % (2.0 * total)
-            if s > total:
-                s, direction = 2.0 * total - s, -1.0
-        cum = np.concatenate([[0.0], np.cumsum(lens)])
-        k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(lens) - 1))
-        unit = legs[k] / lens[k]
-        pos = pts[k] + unit * (s - cum[k])
-        return pos, unit * m.speed * direction * moving
+            s = s % (2.0 * self.total)
+            if s > self.total:
+                s, direction = 2.0 * self.total - s, -1.0
+        k = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.lens) - 1))
+        unit = self.legs[k] / self.lens[k]
+        return self.points[k] + unit * (s - self.cum[k]), unit * (m.speed * direction * moving)
 
 
 class ObstacleField:

@@ -7,6 +7,7 @@ tools turn that into ``config error: <key.path>: <rule>`` on stderr and exit cod
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import sys
 from collections.abc import Mapping
@@ -220,6 +221,9 @@ class Load(Strict):
     """About the COM; ``None`` computes it from the shape (uniform density)."""
     protected_points: list[Point] | None = None
     """Points of the load kept away from obstacles (h_d, eq. 27); default: the vertices."""
+    protected_spacing_m: PositiveFloat | None = None
+    """With default protected points: also protect points along each edge, at most this far
+    apart (corners alone leave an obstacle's tip free to touch the middle of an edge)."""
     initial: InitialState = InitialState()
     linear_damping: NonNegFloat = 0.0
     """Viscous damping rate (1/s): v_dot = F/m - c v. 0 = frictionless (the paper)."""
@@ -240,8 +244,16 @@ class Load(Strict):
         return float(pymunk.moment_for_poly(self.mass, self.vertices()))
 
     def protected(self) -> list[tuple[float, float]]:
-        pts = self.protected_points if self.protected_points is not None else self.vertices()
-        return [tuple(p) for p in pts]
+        if self.protected_points is not None:
+            return [tuple(p) for p in self.protected_points]
+        verts = self.vertices()
+        if self.protected_spacing_m is None:
+            return verts
+        out = []
+        for a, b in zip(verts, verts[1:] + verts[:1], strict=True):
+            n = max(1, math.ceil(math.dist(a, b) / self.protected_spacing_m))
+            out += [(a[0] + (b[0] - a[0]) * j / n, a[1] + (b[1] - a[1]) * j / n) for j in range(n)]
+        return out
 
 
 class AgentSpec(Strict):
@@ -325,9 +337,7 @@ class Scenario(Strict):
 
     def agent_configs(self) -> dict[str, AgentConfig]:
         """Each agent's own knowledge (validated; errors name ``agents[i]...``)."""
-        return {
-            name: _agent_config(self, i, name) for i, name in enumerate(self.agent_names())
-        }
+        return {name: _agent_config(self, i, name) for i, name in enumerate(self.agent_names())}
 
 
 def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -399,7 +409,7 @@ def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
         if token:
             parts.append(int(token) if token.isdigit() else token)
     node: Any = data
-    for a, b in zip(parts, parts[1:], strict=False):
+    for a, b in itertools.pairwise(parts):
         if isinstance(a, int):
             node = node[a]
         else:

@@ -215,16 +215,16 @@ class World:
         fy = sum(w.fy for w in self._applied.values())
         mz = sum(w.mz for w in self._applied.values())
         t0 = self.t
+        nxt = self.obstacles.moving_offsets(t0) if self.kinematic else []
         for k in range(self.substeps):
-            ts = t0 + k * self.dt
-            for kb, (pos, _), (pos1, _) in zip(
-                self.kinematic,
-                self.obstacles.moving_offsets(ts),
-                self.obstacles.moving_offsets(ts + self.dt),
-                strict=True,
-            ):
-                kb.position = tuple(pos)
-                kb.velocity = tuple((pos1 - pos) / self.dt)
+            if self.kinematic:
+                cur, nxt = nxt, self.obstacles.moving_offsets(t0 + (k + 1) * self.dt)
+                for kb, (pos, _), (pos1, _) in zip(self.kinematic, cur, nxt, strict=True):
+                    kb.position = (float(pos[0]), float(pos[1]))
+                    kb.velocity = (
+                        float((pos1[0] - pos[0]) / self.dt),
+                        float((pos1[1] - pos[1]) / self.dt),
+                    )
             self.body.force = (fx, fy)
             self.body.torque = mz
             self.space.step(self.dt)
@@ -248,8 +248,7 @@ class World:
         n = self.scenario.noise.odom
         z = self.odom_rng[agent].standard_normal(6)
         std = np.array(
-            [n.position_std, n.position_std, n.yaw_std]
-            + [n.velocity_std, n.velocity_std, n.omega_std]
+            [n.position_std, n.position_std, n.yaw_std, n.velocity_std, n.velocity_std, n.omega_std]
         )
         return LoadState.from_array(s.as_array() + z * std)
 

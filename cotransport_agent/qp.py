@@ -1,0 +1,211 @@
+"""The minimally invasive safety QP (43), solved with OSQP as a persistent problem.
+
+    minimize ||u - u_nom||^2  subject to  A u >= b  (one row per active barrier)
+                                          [optional] |F_i,c| <= F_max   (beyond the paper)
+
+The OSQP problem is set up once with a fixed, padded sparsity pattern (unused rows are zero
+with bounds (-inf, inf)); each step only updates q, l and the values of A, and OSQP warm
+starts from the previous solution. Rows are normalised to unit length, so every tolerance and
+slack is in newtons. Every solution is checked against the constraints before it is used. If
+the exact QP is infeasible or not solved, the slack-relaxed QP
+    minimize ||u - u_nom||^2 + sum_r w_kind(r) s_r^2  s.t.  A u + s >= b, s >= 0, bounds
+is solved instead, exactly, by a dense active-set method (collision rows have the largest
+weight, so they are given up last) and the result says so. If that fails as well the agent
+applies no force (``failed``).
+
+A nominal input that already satisfies every constraint is the optimum; it is returned without
+calling the solver (which also avoids OSQP 1.x's unconditional "Polishing not needed" print).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from cotransport_agent.config import QPConfig
+
+N_U = 4
+_INF = np.inf
+CHECK_TOL = 1e-7
+"""Constraint violation accepted from the solver (N along a unit-normalised row)."""
+
+
+@dataclass(frozen=True, slots=True)
+class QPResult:
+    u: np.ndarray
+    status: str
+    """``nominal`` (u_nom feasible), ``optimal``, ``relaxed`` (slack QP) or ``failed``."""
+    safe: bool
+    """All barrier constraints hold at ``u`` (always true for nominal/optimal)."""
+    slack: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    solve_time_s: float = 0.0
+    iterations: int = 0
+
+
+def octagon_rows(limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows C, c with -c <= C u <= c keeping each attachment force inside the regular octagon
+    inscribed in the circle of radius ``limit`` (so |F_i,c| <= limit)."""
+    rows = []
+    for point in (0, 1):
+        for m in range(4):
+            a = m * math.pi / 4
+            r = np.zeros(N_U)
+            r[point], r[2 + point] = math.cos(a), math.sin(a)
+            rows.append(r)
+    c = np.full(len(rows), limit * math.cos(math.pi / 8))
+    return np.array(rows), c
+
+
+def _dense_csc(rows: int, cols: int) -> sp.csc_matrix:
+    """A CSC matrix whose every entry is stored (zeros included): a pattern that never changes."""
+    indptr = np.arange(0, rows * cols + 1, rows)
+    indices = np.tile(np.arange(rows), cols)
+    return sp.csc_matrix((np.ones(rows * cols), indices, indptr), shape=(rows, cols))
+
+
+class SafetyQP:
+    """Persistent OSQP solver for (43) with at most ``config.max_constraints`` barrier rows."""
+
+    def __init__(self, config: QPConfig, max_point_force: float | None = None) -> None:
+        self.config = config
+        self.m = config.max_constraints
+        if max_point_force is not None:
+            self.bound_a, self.bound_c = octagon_rows(max_point_force)
+        else:
+            self.bound_a, self.bound_c = np.zeros((0, N_U)), np.zeros(0)
+        self.nb = self.bound_a.shape[0]
+        settings = dict(
+            verbose=False,
+            eps_abs=config.eps_abs,
+            eps_rel=config.eps_rel,
+            max_iter=config.max_iter,
+            polishing=config.polish,
+            warm_starting=True,
+        )
+        # exact problem: rows = barriers (m) + bounds (nb)
+        self._a = np.zeros((self.m + self.nb, N_U))
+        self._a[self.m :] = self.bound_a
+        self._l = np.full(self.m + self.nb, -_INF)
+        self._u = np.full(self.m + self.nb, _INF)
+        self._l[self.m :], self._u[self.m :] = -self.bound_c, self.bound_c
+        pattern = _dense_csc(self.m + self.nb, N_U)
+        pattern.data = self._a.T.ravel().copy()
+        self.exact = osqp.OSQP()
+        self.exact.setup(
+            sp.identity(N_U, format="csc"), np.zeros(N_U), pattern, self._l, self._u, **settings
+        )
+
+    def _feasible(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, tol: float) -> bool:
+        ok = np.all(a @ u - b >= -tol)
+        if self.nb:
+            ok = ok and np.all(np.abs(self.bound_a @ u) <= self.bound_c * (1 + tol))
+        return bool(ok)
+
+    def solve(self, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, kinds: list[str]) -> QPResult:
+        """Minimise |u - u_nom|^2 s.t. ``a @ u >= b`` (rows of kinds ``d``/``v``/``omega``)."""
+        k = a.shape[0]
+        if k > self.m:
+            raise ValueError(f"{k} constraints exceed qp.max_constraints = {self.m}")
+        if self._feasible(a, b, u_nom, 0.0):
+            return QPResult(u_nom.copy(), "nominal", True)
+        # unit-norm rows: every slack and tolerance is then in newtons along the row's normal
+        norms = np.linalg.norm(a, axis=1)
+        scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-300), 1.0)
+        a, b = a * scale[:, None], b * scale
+        t0 = time.perf_counter()
+        self._a[:k] = a
+        self._a[k : self.m] = 0.0
+        self._l[:k] = b
+        self._l[k : self.m] = -_INF
+        self.exact.update(q=-u_nom, l=self._l, u=self._u, Ax=self._a.T.ravel())
+        res = self.exact.solve()
+        iters = res.info.iter
+        if res.info.status_val == 1 and res.x is not None:
+            u = np.asarray(res.x, dtype=float)
+            if np.all(np.isfinite(u)) and self._feasible(a, b, u, CHECK_TOL):
+                return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
+        return self._solve_relaxed(u_nom, a, b, kinds, t0, iters)
+
+    def _solve_relaxed(self, u_nom, a, b, kinds, t0, iters) -> QPResult:
+        """Slack-relaxed QP, solved exactly by a dense primal active-set method (a small,
+        badly scaled problem that ADMM converges on slowly): x = [u, s],
+        min 1/2 |u - u_nom|^2 + 1/2 sum w_r s_r^2, A u + s >= b, s >= 0, bounds."""
+        k = a.shape[0]
+        N_U + k
+        w = np.array([self.config.slack_weights[kind] for kind in kinds])
+        hdiag = np.concatenate([np.ones(N_U), w])
+        g = np.concatenate([-u_nom, np.zeros(k)])
+        rows = [np.hstack([a, np.eye(k)]), np.hstack([np.zeros((k, N_U)), np.eye(k)])]
+        rhs = [b, np.zeros(k)]
+        if self.nb:
+            rows += [np.hstack([self.bound_a, np.zeros((self.nb, k))])] * 2
+            rows[-1] = -rows[-1]
+            rhs += [-self.bound_c, -self.bound_c]
+        c_mat, d_vec = np.vstack(rows), np.concatenate(rhs)
+        x0 = np.concatenate([np.zeros(N_U), np.maximum(b, 0.0)])
+        x, ok, it = active_set_qp(hdiag, g, c_mat, d_vec, x0)
+        dt = time.perf_counter() - t0
+        u = x[:N_U]
+        no_rows = np.zeros((0, N_U))
+        if ok and np.all(np.isfinite(u)) and self._feasible(no_rows, np.zeros(0), u, CHECK_TOL):
+            residual = np.maximum(b - a @ u, 0.0)
+            safe = bool(np.all(residual <= CHECK_TOL))
+            return QPResult(u, "relaxed", safe, residual, dt, iters + it)
+        return QPResult(np.zeros(N_U), "failed", False, np.maximum(b, 0.0), dt, iters + it)
+
+
+def active_set_qp(
+    hdiag: np.ndarray,
+    g: np.ndarray,
+    c: np.ndarray,
+    d: np.ndarray,
+    x: np.ndarray,
+    max_iter: int = 500,
+    tol: float = 1e-10,
+) -> tuple[np.ndarray, bool, int]:
+    """Primal active-set method (Nocedal & Wright, Alg. 16.3) for
+    min 1/2 x^T diag(hdiag) x + g^T x  s.t.  c x >= d, from a feasible ``x``.
+
+    Returns (x, converged, iterations)."""
+    x = x.astype(float).copy()
+    n = x.size
+    work: list[int] = []
+    for it in range(1, max_iter + 1):
+        grad = hdiag * x + g
+        cw = c[work]
+        m = len(work)
+        kkt = np.zeros((n + m, n + m))
+        kkt[np.arange(n), np.arange(n)] = hdiag
+        kkt[:n, n:] = -cw.T
+        kkt[n:, :n] = cw
+        rhs = np.concatenate([-grad, np.zeros(m)])
+        try:
+            sol = np.linalg.solve(kkt, rhs)
+        except np.linalg.LinAlgError:
+            sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+        p, lam = sol[:n], sol[n:]
+        if np.max(np.abs(p)) <= tol * max(1.0, np.max(np.abs(x))):
+            if m == 0 or np.min(lam) >= -tol:
+                return x, True, it
+            work.pop(int(np.argmin(lam)))
+            continue
+        cp = c @ p
+        slack = c @ x - d
+        alpha, block = 1.0, -1
+        inactive = np.ones(c.shape[0], dtype=bool)
+        inactive[work] = False
+        cand = np.flatnonzero(inactive & (cp < -1e-14))
+        if cand.size:
+            steps = np.maximum(slack[cand], 0.0) / -cp[cand]
+            j = int(np.argmin(steps))
+            if steps[j] < alpha:
+                alpha, block = float(steps[j]), int(cand[j])
+        x += alpha * p
+        if block >= 0:
+            work.append(block)
+    return x, False, max_iter

@@ -1,0 +1,198 @@
+"""Per-step records of a run (ground truth, applied wrenches, controller diagnostics) and the
+metrics computed from them. Both the in-process runner and the ROS launcher fill a
+:class:`RunRecord`, so both write the same ``metrics.json``, ``trajectory.csv`` and report."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cotransport_msgs_py.types import Wrench
+from cotransport_sim.scenario import Scenario
+from cotransport_sim.world import Truth
+
+STATUSES = ("completed", "collision", "diverged", "aborted")
+
+
+@dataclass
+class AgentTrace:
+    role: str
+    forces: list[tuple[float, float, float]] = field(default_factory=list)
+    trust: list[float] = field(default_factory=list)
+    h_v: list[float] = field(default_factory=list)
+    h_omega: list[float] = field(default_factory=list)
+    h_d_min: list[float] = field(default_factory=list)
+    qp_failures: int = 0
+    qp_relaxed: int = 0
+    step_time_s: list[float] = field(default_factory=list)
+
+
+@dataclass
+class RunRecord:
+    """Everything a run produced, step by step (index k = control step)."""
+
+    scenario: Scenario
+    t: list[float] = field(default_factory=list)
+    states: list[tuple[float, ...]] = field(default_factory=list)
+    clearance: list[float] = field(default_factory=list)
+    collisions: int = 0
+    desired: list[tuple[float, float]] = field(default_factory=list)
+    obstacles: list[np.ndarray] = field(default_factory=list)
+    """Moving obstacles' origins per step (M, 2)."""
+    hits: list[np.ndarray] = field(default_factory=list)
+    agents: dict[str, AgentTrace] = field(default_factory=dict)
+    status: str = "completed"
+    status_time_s: float | None = None
+    status_reason: str = ""
+    wall_time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name, spec in zip(self.scenario.agent_names(), self.scenario.agents, strict=True):
+            self.agents.setdefault(name, AgentTrace(spec.role))
+
+    def add(
+        self,
+        truth: Truth,
+        applied: dict[str, Wrench],
+        diagnostics: dict[str, dict[str, Any]],
+        moving: np.ndarray | None = None,
+    ) -> None:
+        """Record one control step: the truth at its end and what was applied during it."""
+        self.t.append(truth.t_ns * 1e-9)
+        s = truth.state
+        self.states.append((s.x, s.y, s.theta, s.vx, s.vy, s.omega))
+        self.clearance.append(truth.min_clearance)
+        self.collisions = truth.collisions
+        if moving is not None:
+            self.obstacles.append(moving)
+        for name, tr in self.agents.items():
+            w = applied.get(name, Wrench(0.0, 0.0, 0.0))
+            tr.forces.append((w.fx, w.fy, w.mz))
+            d = diagnostics.get(name, {})
+            if "p_d" in d:
+                self.desired.append(tuple(d["p_d"]))
+            if "psi" in d:
+                tr.trust.append(float(d["psi"]))
+                tr.h_v.append(float(d["h_v"]))
+                tr.h_omega.append(float(d["h_omega"]))
+                tr.h_d_min.append(float(d["h_d_min"]))
+                tr.qp_failures += d.get("qp_status") == "failed"
+                tr.qp_relaxed += d.get("qp_status") == "relaxed"
+            if "step_time_s" in d:
+                tr.step_time_s.append(float(d["step_time_s"]))
+
+
+def _violation_time(values: np.ndarray, limit: float, dt: float) -> float:
+    return float(np.count_nonzero(values > limit) * dt)
+
+
+def compute_metrics(rec: RunRecord) -> dict[str, Any]:
+    """The metrics.json schema (key names are fixed; tools read them)."""
+    sc = rec.scenario
+    follower = sc.controller.follower
+    dt = 1.0 / sc.timing.control_hz
+    st = np.asarray(rec.states, dtype=float).reshape(-1, 6)
+    speed = np.hypot(st[:, 3], st[:, 4]) if st.size else np.zeros(0)
+    omega = np.abs(st[:, 5]) if st.size else np.zeros(0)
+    finite = np.isfinite(speed) & np.isfinite(omega)
+
+    def fmax(a: np.ndarray) -> float:
+        a = a[np.isfinite(a)]
+        return float(a.max()) if a.size else 0.0
+
+    peaks, agents = [], {}
+    for name, tr in rec.agents.items():
+        f = np.asarray(tr.forces, dtype=float).reshape(-1, 3)
+        peak = fmax(np.hypot(f[:, 0], f[:, 1])) if f.size else 0.0
+        peaks.append(peak)
+        trust = np.asarray(tr.trust, dtype=float)
+        agents[name] = {
+            "role": tr.role,
+            "peak_force_n": peak,
+            "mean_trust": float(np.mean(trust)) if trust.size else None,
+            "min_trust": float(np.min(trust)) if trust.size else None,
+            "qp_failures": tr.qp_failures,
+            "qp_relaxed": tr.qp_relaxed,
+            "mean_step_time_s": float(np.mean(tr.step_time_s)) if tr.step_time_s else None,
+        }
+    h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]
+    track = math.nan
+    if rec.desired and st.size:
+        n = min(len(rec.desired), st.shape[0])
+        err = st[:n, :2] - np.asarray(rec.desired[:n])
+        track = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+    clear = np.asarray(rec.clearance, dtype=float)
+    return {
+        "status": rec.status,
+        "status_time_s": rec.status_time_s,
+        "status_reason": rec.status_reason,
+        "scenario": sc.name,
+        "seed": sc.seed,
+        "sim_time_s": rec.t[-1] if rec.t else 0.0,
+        "wall_time_s": rec.wall_time_s,
+        "steps": len(rec.t),
+        "control_hz": sc.timing.control_hz,
+        "collisions": rec.collisions,
+        "min_clearance_m": float(np.nanmin(clear)) if clear.size else math.inf,
+        "min_h_d": min(h_d) if h_d else None,
+        "max_speed_mps": fmax(speed),
+        "max_omega_radps": fmax(omega),
+        "speed_violation_s": _violation_time(speed[finite], follower.delta_v, dt),
+        "omega_violation_s": _violation_time(omega[finite], follower.delta_omega, dt),
+        "delta_p": follower.delta_p,
+        "delta_v": follower.delta_v,
+        "delta_omega": follower.delta_omega,
+        "peak_force_n": max(peaks) if peaks else 0.0,
+        "tracking_rmse_m": track,
+        "qp_failures": sum(a["qp_failures"] for a in agents.values()),
+        "agents": agents,
+    }
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def write_metrics(metrics: dict[str, Any], path: Path) -> None:
+    path.write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+
+
+def write_trajectory(rec: RunRecord, path: Path) -> None:
+    """``t,x,y,theta,vx,vy,omega`` (load, ground truth), then ``Fx_<a>,Fy_<a>,Mz_<a>``."""
+    names = list(rec.agents)
+    header = ["t", "x", "y", "theta", "vx", "vy", "omega"]
+    for n in names:
+        header += [f"Fx_{n}", f"Fy_{n}", f"Mz_{n}"]
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for k, t in enumerate(rec.t):
+            row = [repr(t), *(repr(v) for v in rec.states[k])]
+            for n in names:
+                row += [repr(v) for v in rec.agents[n].forces[k]]
+            w.writerow(row)
+
+
+def write_outputs(rec: RunRecord, out: Path, report: bool = True) -> dict[str, Any]:
+    """Write metrics.json, trajectory.csv and (optionally) report.png into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = compute_metrics(rec)
+    write_metrics(metrics, out / "metrics.json")
+    write_trajectory(rec, out / "trajectory.csv")
+    if report:
+        from cotransport_sim.report import plot_report
+
+        plot_report(rec, out / "report.png")
+    return metrics

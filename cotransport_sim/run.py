@@ -1,0 +1,221 @@
+"""In-process closed loop: the simulator core and every agent's controller in one process.
+
+    python -m cotransport_sim.run --config config/default.yaml --out DIR [--duration S] [--seed N]
+
+Each controller receives only its own :class:`~cotransport_agent.observation.Observation`, built
+from its own sensor reading passed through the same wire encodings the ROS system uses, so the
+two shells hand controllers identical numbers. Exit code 0 when the run went through (whatever
+its safety status), 2 for a bad configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cotransport_agent.config import AgentConfig
+from cotransport_agent.controller import Controller, make_controller
+from cotransport_agent.observation import Command, Observation
+from cotransport_msgs_py.odom_wire import through_odometry
+from cotransport_msgs_py.scan_wire import through_laser_scan
+from cotransport_msgs_py.types import Wrench
+from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.scenario import (
+    DEFAULT_CONFIG,
+    ConfigError,
+    Scenario,
+    exit_config_error,
+    load_scenario,
+)
+from cotransport_sim.world import SensorReading, World
+
+ControllerFactory = Callable[[AgentConfig], Controller]
+
+
+def observation_for(agent: str, reading: SensorReading, previous: Wrench | None) -> Observation:
+    """What ``agent``'s controller is given: its own reading after the wire encodings."""
+    return Observation(
+        agent=agent,
+        stamp_ns=reading.stamp_ns,
+        odom=through_odometry(reading.odom),
+        scans=tuple(through_laser_scan(s) for s in reading.scans),
+        previous=previous,
+    )
+
+
+def plain_diagnostics(cmd: Command) -> dict[str, Any]:
+    """A command's diagnostics as plain data (what travels on /<agent>/diagnostics)."""
+    d = dict(cmd.diagnostics)
+    if "barriers" in d:
+        d["barriers"] = [
+            {"key": b.key, "kind": b.kind, "h": b.value, "trust": b.trust} for b in d["barriers"]
+        ]
+    return d
+
+
+class Progress:
+    """A one-line progress bar on a terminal; silent otherwise."""
+
+    def __init__(self, total_s: float, enabled: bool | None = None) -> None:
+        self.total = total_s
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._last = -1
+
+    def update(self, t: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * min(1.0, t / self.total))
+        if pct != self._last:
+            self._last = pct
+            bar = "#" * (pct // 4)
+            print(f"\r[{bar:<25}] {pct:3d}%  t={t:6.2f} s", end="", file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.enabled:
+            print(file=sys.stderr)
+
+
+def run_scenario(
+    scenario: Scenario,
+    *,
+    duration_s: float | None = None,
+    seed: int | None = None,
+    factory: ControllerFactory = make_controller,
+    progress: bool | None = False,
+) -> RunRecord:
+    """Run the closed loop for ``duration_s`` (default: the scenario's) and record it."""
+    if seed is not None:
+        scenario = scenario.model_copy(update={"seed": int(seed)})
+    world = World()
+    readings = world.reset(scenario)
+    controllers = {name: factory(cfg) for name, cfg in scenario.agent_configs().items()}
+    previous: dict[str, Wrench | None] = dict.fromkeys(controllers)
+    rec = RunRecord(scenario)
+    limits = scenario.run
+    duration = scenario.timing.duration_s if duration_s is None else duration_s
+    steps = round(duration * scenario.timing.control_hz)
+    bar = Progress(duration, progress)
+    t0 = time.perf_counter()
+    try:
+        for _ in range(steps):
+            cmds = {
+                n: c.step(observation_for(n, readings[n], previous[n]))
+                for n, c in controllers.items()
+            }
+            wrenches = {n: cmd.wrench for n, cmd in cmds.items()}
+            bad = _divergence(wrenches, limits.divergence_force_n)
+            readings = world.step(wrenches)
+            previous = dict(wrenches)
+            truth = world.truth()
+            rec.add(
+                truth,
+                world.applied(),
+                {n: plain_diagnostics(c) for n, c in cmds.items()},
+                _moving_origins(world),
+            )
+            rec.hits.append(_hits(readings))
+            if bad is None and not truth.state.is_finite():
+                bad = "the load state is not finite"
+            if bad is None and truth.speed > limits.divergence_speed_mps:
+                bad = f"load speed {truth.speed:.3g} m/s beyond run.divergence_speed_mps"
+            if bad is not None:
+                rec.status, rec.status_time_s, rec.status_reason = "diverged", rec.t[-1], bad
+                break
+            if limits.stop_on_collision and truth.collisions:
+                break
+            bar.update(rec.t[-1])
+    except KeyboardInterrupt:
+        rec.status, rec.status_time_s = "aborted", rec.t[-1] if rec.t else 0.0
+        rec.status_reason = "interrupted"
+    finally:
+        bar.close()
+    rec.wall_time_s = time.perf_counter() - t0
+    if rec.status == "completed" and rec.collisions:
+        rec.status = "collision"
+    return rec
+
+
+def _divergence(wrenches: Mapping[str, Wrench], limit: float) -> str | None:
+    for name, w in wrenches.items():
+        if not w.is_finite():
+            return f"{name} commanded a non-finite wrench"
+        if math.hypot(w.fx, w.fy) > limit:
+            return f"{name} commanded |F| = {math.hypot(w.fx, w.fy):.3g} N > run.divergence_force_n"
+    return None
+
+
+def _moving_origins(world: World) -> np.ndarray:
+    return np.array([p for p, _ in world.obstacles.moving_offsets(world.t)]).reshape(-1, 2)
+
+
+def _hits(readings: Mapping[str, SensorReading]) -> np.ndarray:
+    """World-frame laser hit points of this step (for the report only), from ground truth."""
+    from cotransport_agent.perception import scan_points
+
+    pts = []
+    for r in readings.values():
+        pose = (r.odom.x, r.odom.y, r.odom.theta)
+        pts += [scan_points(s, pose) for s in r.scans]
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def default_out_dir() -> Path:
+    return Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``key.path=value`` pairs; values are parsed as YAML (numbers, lists, booleans...)."""
+    import yaml
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(item, "an override is written key.path=value")
+        out[key] = yaml.safe_load(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m cotransport_sim.run", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="scenario YAML")
+    p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set controller.follower.c1=3",
+    )
+    p.add_argument("--no-report", action="store_true", help="skip report.png")
+    args = p.parse_args(argv)
+    try:
+        scenario = load_scenario(args.config, parse_overrides(args.set))
+        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+            raise ConfigError("--duration", "must be a positive number of seconds")
+    except ConfigError as e:
+        exit_config_error(e)
+    rec = run_scenario(scenario, duration_s=args.duration, seed=args.seed, progress=None)
+    out = Path(args.out) if args.out else default_out_dir()
+    m = write_outputs(rec, out, report=not args.no_report)
+    print(
+        f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s, "
+        f"collisions {m['collisions']}, min clearance {m['min_clearance_m']:.3f} m, "
+        f"peak force {m['peak_force_n']:.1f} N -> {out}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
