@@ -168,6 +168,9 @@ class LaserSpec(Strict):
 
     @property
     def angle_min(self) -> float:
+        """First beam's angle in the laser frame; the beams are centred on its x axis."""
+        if self.beams == 1:
+            return 0.0
         fov = math.radians(self.fov_deg)
         return -0.5 * fov if self.fov_deg < 360 else -math.pi
 

@@ -35,7 +35,8 @@ def heading_error(r_l: np.ndarray, p_d: np.ndarray, v_d: np.ndarray, sign_from: 
     ref = tangent if sign_from == "velocity" else p_d / max(float(np.hypot(*p_d)), _TINY)
     gamma = ref[0] * r[1] - ref[1] * r[0]
     magnitude = math.acos(float(np.clip(tangent @ r, -1.0, 1.0)))
-    return -float(np.sign(gamma)) * magnitude
+    # sign(0) := +1: exactly opposite (|beta| = pi) turns clockwise rather than not at all
+    return (-1.0 if gamma >= 0.0 else 1.0) * magnitude
 
 
 def leader_moment(beta: float, omega: float, gains: LeaderGains) -> float:

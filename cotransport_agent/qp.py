@@ -123,7 +123,7 @@ class SafetyQP:
         self._l[:k] = b
         self._l[k : self.m] = -_INF
         self.exact.update(q=-u_nom, l=self._l, u=self._u, Ax=self._a.T.ravel())
-        res = self.exact.solve()
+        res = self.exact.solve(raise_error=False)
         iters = res.info.iter
         if res.info.status_val == 1 and res.x is not None:
             u = np.asarray(res.x, dtype=float)

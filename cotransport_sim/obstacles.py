@@ -7,7 +7,6 @@ import numpy as np
 from cotransport_sim.scenario import (
     ConstantVelocity,
     MovingObstacle,
-    PathMotion,
     PolygonShape,
     SegmentShape,
     World,

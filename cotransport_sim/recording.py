@@ -47,6 +47,8 @@ class RunRecord:
     """Moving obstacles' origins per step (M, 2)."""
     hits: list[np.ndarray] = field(default_factory=list)
     agents: dict[str, AgentTrace] = field(default_factory=dict)
+    first_intervention_s: float | None = None
+    """First time a follower's safety QP changed its nominal input."""
     status: str = "completed"
     status_time_s: float | None = None
     status_reason: str = ""
@@ -71,25 +73,36 @@ class RunRecord:
         self.collisions = truth.collisions
         if moving is not None:
             self.obstacles.append(moving)
+        nan = math.nan
         for name, tr in self.agents.items():
             w = applied.get(name, Wrench(0.0, 0.0, 0.0))
             tr.forces.append((w.fx, w.fy, w.mz))
             d = diagnostics.get(name, {})
-            if "p_d" in d:
-                self.desired.append(tuple(d["p_d"]))
-            if "psi" in d:
-                tr.trust.append(float(d["psi"]))
-                tr.h_v.append(float(d["h_v"]))
-                tr.h_omega.append(float(d["h_omega"]))
-                tr.h_d_min.append(float(d["h_d_min"]))
+            if tr.role == "leader":
+                self.desired.append(tuple(d.get("p_d", (nan, nan))))
+            else:
+                tr.trust.append(float(d.get("psi", nan)))
+                tr.h_v.append(float(d.get("h_v", nan)))
+                tr.h_omega.append(float(d.get("h_omega", nan)))
+                tr.h_d_min.append(float(d.get("h_d_min", nan)))
                 tr.qp_failures += d.get("qp_status") == "failed"
                 tr.qp_relaxed += d.get("qp_status") == "relaxed"
+                if self.first_intervention_s is None and d.get("qp_status", "nominal") != "nominal":
+                    self.first_intervention_s = self.t[-1]
             if "step_time_s" in d:
                 tr.step_time_s.append(float(d["step_time_s"]))
 
 
 def _violation_time(values: np.ndarray, limit: float, dt: float) -> float:
     return float(np.count_nonzero(values > limit) * dt)
+
+
+def _longest_run(mask: np.ndarray) -> int:
+    longest = run = 0
+    for v in mask:
+        run = run + 1 if v else 0
+        longest = max(longest, run)
+    return longest
 
 
 def compute_metrics(rec: RunRecord) -> dict[str, Any]:
@@ -112,6 +125,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         peak = fmax(np.hypot(f[:, 0], f[:, 1])) if f.size else 0.0
         peaks.append(peak)
         trust = np.asarray(tr.trust, dtype=float)
+        trust = trust[np.isfinite(trust)]
         agents[name] = {
             "role": tr.role,
             "peak_force_n": peak,
@@ -122,11 +136,14 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             "mean_step_time_s": float(np.mean(tr.step_time_s)) if tr.step_time_s else None,
         }
     h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]
+    traces = [np.asarray(tr.h_d_min, dtype=float) for tr in rec.agents.values() if tr.h_d_min]
+    worst_h_d = np.min(np.vstack(traces), axis=0) if traces else np.zeros(0)
     track = math.nan
     if rec.desired and st.size:
         n = min(len(rec.desired), st.shape[0])
-        err = st[:n, :2] - np.asarray(rec.desired[:n])
-        track = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+        sq = np.sum((st[:n, :2] - np.asarray(rec.desired[:n], dtype=float)) ** 2, axis=1)
+        sq = sq[np.isfinite(sq)]
+        track = float(np.sqrt(np.mean(sq))) if sq.size else math.nan
     clear = np.asarray(rec.clearance, dtype=float)
     return {
         "status": rec.status,
@@ -135,12 +152,15 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "scenario": sc.name,
         "seed": sc.seed,
         "sim_time_s": rec.t[-1] if rec.t else 0.0,
+        "first_intervention_s": rec.first_intervention_s,
         "wall_time_s": rec.wall_time_s,
         "steps": len(rec.t),
         "control_hz": sc.timing.control_hz,
         "collisions": rec.collisions,
         "min_clearance_m": float(np.nanmin(clear)) if clear.size else math.inf,
         "min_h_d": min(h_d) if h_d else None,
+        "h_d_violation_s": float(np.count_nonzero(worst_h_d < 0.0) * dt),
+        "h_d_longest_violation_s": _longest_run(worst_h_d < 0.0) * dt,
         "max_speed_mps": fmax(speed),
         "max_omega_radps": fmax(omega),
         "speed_violation_s": _violation_time(speed[finite], follower.delta_v, dt),

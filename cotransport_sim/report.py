@@ -122,6 +122,10 @@ def _merge_label(
     labels.append((pos, [text]))
 
 
+def _force(f: float) -> str:
+    return f"{f:.1f} N" if abs(f) < 1e4 else f"{f:.3g} N"
+
+
 def _fmt(v: Any, unit: str, spec: str = ".3g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "n/a" if v is None or math.isnan(v) else ("inf" if v > 0 else "-inf")
@@ -147,29 +151,25 @@ def _note(ax: Axes, text: str, loc: str = "lower left") -> None:
 
 def _empty(ax: Axes, text: str) -> None:
     ax.text(
-        0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="0.4"
-    )
+        0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9,
+        color="0.4", bbox={"fc": "white", "ec": "none", "alpha": 0.9}, zorder=10,
+    )  # fmt: skip
 
 
-def _window(
-    arrays: Sequence[np.ndarray], floor: float, ceil: float | None = None
-) -> tuple[tuple[float, float], str]:
+def _window(arrays: Sequence[np.ndarray], floor: float) -> tuple[tuple[float, float], str]:
     """A y-range around 0 for barrier values: the data, but no lower than ``floor`` (unless
-    most of the data is lower) and no higher than ``ceil``; the note says what was cut."""
+    a good part of the data is lower); the note says what was cut."""
     v = np.concatenate([a[np.isfinite(a)] for a in arrays]) if arrays else np.zeros(0)
     if v.size == 0:
         return (-1.0, 1.0), ""
     lo_d, hi_d = float(v.min()), float(v.max())
-    lo = max(lo_d, min(floor, float(np.percentile(v, 2))))
-    hi = hi_d if ceil is None else min(hi_d, max(ceil, float(np.percentile(v, 98))))
-    lo, hi = min(lo, 0.0), max(hi, 0.0)
+    # a spike (e.g. the last steps of a diverging run) is cut at ``floor``; a violation that
+    # lasts (a quarter of the run or more) is shown
+    q1 = float(np.percentile(v, 25))
+    lo = max(lo_d, min(floor, 1.5 * q1))
+    lo, hi = min(lo, 0.0), max(hi_d, 0.0)
     pad = 0.06 * (hi - lo) if hi > lo else 0.5
-    notes = []
-    if lo_d < lo:
-        notes.append(f"min {lo_d:.3g}")
-    if hi_d > hi:
-        notes.append(f"max {hi_d:.3g}")
-    note = f"clipped for display ({', '.join(notes)})" if notes else ""
+    note = f"clipped for display (min {lo_d:.3g})" if lo_d < lo else ""
     return (lo - pad, hi + pad), note
 
 
@@ -188,6 +188,8 @@ class _Report:
         st[: raw.shape[0]] = raw
         self.states = st
         self.pose_ok = np.all(np.isfinite(st[:, :3]), axis=1)
+        # a short run would be invisible as lines alone
+        self.dots: dict[str, Any] = {"marker": ".", "ms": 4} if self.n < 60 else {}
         self.names = sc.agent_names()
         self.roles = {
             name: (rec.agents[name].role if name in rec.agents else spec.role)
@@ -213,6 +215,7 @@ class _Report:
         self.desired = np.asarray(rec.desired, dtype=float).reshape(-1, 2)[: self.n]
         self.clearance = _series(rec.clearance, self.n)
         self.delta_p = sc.controller.follower.delta_p
+        self.zoom_clearance = max(1.0, 3.0 * self.delta_p)
         self.zooms = self._zoom_steps()
 
     # -- layout ----------------------------------------------------------------------------
@@ -256,24 +259,28 @@ class _Report:
         status = rec.status
         if rec.status_time_s is not None and status != "completed":
             status += f" at t = {rec.status_time_s:.2f} s"
-        if rec.status_reason:
-            status += f" ({rec.status_reason})"
         color = "darkgreen" if rec.status == "completed" else NOTE_COLOR
-        self.fig.text(
+        head = self.fig.text(
             0.05, 0.965, f"{m['scenario']}  —  {status}", fontsize=14, weight="bold",
             color=color, ha="left", va="center",
         )  # fmt: skip
+        if rec.status_reason:
+            box = head.get_window_extent(self.fig.canvas.get_renderer())
+            x = self.fig.transFigure.inverted().transform((box.x1, box.y0))[0]
+            self.fig.text(x + 0.01, 0.965, f"({rec.status_reason})", fontsize=10.5,
+                          color=color, ha="left", va="center")  # fmt: skip
         safety = [
             f"collisions {m['collisions']}",
             f"min clearance {_fmt(m['min_clearance_m'], 'm')}",
             f"min h_d {_fmt(m['min_h_d'], 'm²')}",
-            f"peak force {_fmt(m['peak_force_n'], 'N', '.1f')}",
+            f"peak force {_force(m['peak_force_n'])}",
             f"QP failures {m['qp_failures']}",
             f"|v| > δv for {m['speed_violation_s']:.2f} s",
             f"|ω| > δω for {m['omega_violation_s']:.2f} s",
         ]
         run = [
             f"tracking RMSE {_fmt(m['tracking_rmse_m'], 'm')}",
+            f"first QP intervention {_fmt(m.get('first_intervention_s'), 's')}",
             f"max |v| {_fmt(m['max_speed_mps'], 'm/s')}",
             f"max |ω| {_fmt(m['max_omega_radps'], 'rad/s')}",
             f"{m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.1f} s",
@@ -321,10 +328,7 @@ class _Report:
             pts.append(self.desired[np.all(np.isfinite(self.desired), axis=1)])
         for k in self._snapshot_steps():
             pts += self._moving_at(k)
-        pts.append(np.asarray(self.rec.obstacles, dtype=float).reshape(-1, 2)
-                   if self.rec.obstacles and all(np.shape(o) == np.shape(self.rec.obstacles[0])
-                                                 for o in self.rec.obstacles)
-                   else np.zeros((0, 2)))  # fmt: skip
+        pts += [np.asarray(o, dtype=float).reshape(-1, 2) for o in self.rec.obstacles]
         p = np.concatenate([np.asarray(a, dtype=float).reshape(-1, 2) for a in pts])
         p = p[np.all(np.isfinite(p), axis=1)]
         b = self.sc.world.bounds
@@ -379,7 +383,7 @@ class _Report:
         ax.set_title("(a) load path", fontsize=10, loc="left")
         self._draw_static(ax)
         snaps = self._snapshot_steps()
-        alphas = np.linspace(0.3, 1.0, len(snaps)) if snaps else []
+        alphas = np.linspace(0.3, 1.0, len(snaps)) if len(snaps) > 1 else [1.0] * len(snaps)
         # moving obstacles: the origin's trace and the shape at the snapshots
         if self.moving_local and rec.obstacles:
             for j in range(len(self.moving_local)):
@@ -395,8 +399,9 @@ class _Report:
                         LineCollection(segs, colors="black", linewidths=2.0, alpha=a, zorder=3)
                     )
                     pts = segs.reshape(-1, 2)
+                    size = float(np.max(np.ptp(pts, axis=0)))
                     _merge_label(tags, np.array([pts[:, 0].mean(), pts[:, 1].max()]),
-                                 self._time_label(k), 0.3)  # fmt: skip
+                                 self._time_label(k), max(0.5, size))  # fmt: skip
             for pos, texts in tags:
                 ax.annotate(
                     "/".join(texts), pos, xytext=(0, 2), textcoords="offset points",
@@ -457,8 +462,10 @@ class _Report:
         h: list[Any] = [Line2D([], [], color="black", lw=2.2, label="static obstacle")]
         if self.moving_local:
             h.append(Line2D([], [], color="black", lw=2.0, alpha=0.45,
-                            label="moving obstacle (darker = later)"))  # fmt: skip
-            h.append(Line2D([], [], color="0.45", lw=0.9, ls=(0, (4, 3)), label="its path"))
+                            label="moving obstacle at t [s]"))  # fmt: skip
+            h.append(
+                Line2D([], [], color="0.45", lw=0.9, ls=(0, (4, 3)), label="moving obstacle path")
+            )
         if self.desired.size:
             h.append(Line2D([], [], color=DESIRED_COLOR, lw=1.3, label="desired trajectory"))
         h.append(Line2D([], [], color=PATH_COLOR, lw=1.6, label="load path (COM)"))
@@ -480,6 +487,7 @@ class _Report:
     def _zoom_steps(self) -> list[int]:
         """The closest approach, then the closest one at least 2 m (of load travel) away."""
         c = np.where(self.pose_ok, self.clearance, np.nan)
+        c = np.where(c <= self.zoom_clearance, c, np.nan)
         if not np.any(np.isfinite(c)):
             return []
         k1 = int(np.nanargmin(c))
@@ -500,7 +508,8 @@ class _Report:
     def _zoom(self, ax: Axes, label: str, k: int | None) -> None:
         if k is None:
             ax.set_title(f"({label}) close approach", fontsize=10, loc="left")
-            _empty(ax, "no (other) obstacle nearby" if self.zooms else "no obstacle in range")
+            near = f"within {self.zoom_clearance:g} m"
+            _empty(ax, f"no other approach {near}" if self.zooms else f"no obstacle {near}")
             ax.set_xticks([])
             ax.set_yticks([])
             return
@@ -557,9 +566,9 @@ class _Report:
         ylabel: str,
         series: dict[str, np.ndarray],
         floor: float,
-        ceil: float | None = None,
         lw: float = 0.9,
-    ) -> None:
+    ) -> tuple[float, float] | None:
+        """Draw ``series`` clipped to a window around 0; returns the y-range (None if empty)."""
         ax.set_title(title, fontsize=9.5, loc="left")
         ax.set_ylabel(ylabel, fontsize=8)
         ax.tick_params(labelsize=7.5)
@@ -568,41 +577,45 @@ class _Report:
         if not self.followers:
             _empty(ax, "no followers: no barrier data")
             ax.set_ylim(-1, 1)
-            return
+            return None
         if not any(np.any(np.isfinite(v)) for v in series.values()):
             _empty(ax, "no values recorded")
             ax.set_ylim(-1, 1)
-            return
-        (lo, hi), note = _window(list(series.values()), floor, ceil)
+            return None
+        (lo, hi), note = _window(list(series.values()), floor)
         for name, v in series.items():
             ax.plot(self.t, np.clip(v, lo, hi), color=self.colors[name], lw=lw, label=name,
-                    alpha=0.9)  # fmt: skip
+                    alpha=0.9, **self.dots)  # fmt: skip
         ax.set_ylim(lo, hi)
         if note:
             _note(ax, note, "lower right")
-        return
+        return lo, hi
 
     def _h_d(self, ax: Axes) -> None:
         series = self._follower_series("h_d_min")
-        self._barrier_panel(
+        # h_d >= -δp² (a protected point touching the obstacle)
+        floor = -(self.delta_p**2)
+        lt = 10.0 ** round(math.log10(max(self.delta_p**2, 1e-3)))
+        window = self._barrier_panel(
             ax,
             "(d) h_d = |d|² − δp²  (closest detected point; gaps: nothing detected)",
             "h_d [m²]",
             series,
-            floor=-max(self.delta_p**2, 0.1),
-            ceil=None,
+            floor=1.15 * floor if floor < 0 else -lt,
         )
-        finite = np.concatenate([v[np.isfinite(v)] for v in series.values()] or [np.zeros(0)])
-        if finite.size:
-            # h_d >= -δp² (touching); a symlog axis keeps the margin region readable next to
-            # the far detections (h_d up to range_max²)
-            floor = -(self.delta_p**2)
-            lt = 10.0 ** round(math.log10(max(self.delta_p**2, 1e-3)))
-            lo = min(1.15 * floor, float(finite.min()) - 0.1 * lt) if floor < 0 else -lt
-            hi = float(finite.max())
+        if window is not None:
+            lo, hi = window
+            bottom = 1.15 * floor if floor < 0 else -lt
+            finite = np.concatenate([v[np.isfinite(v)] for v in series.values()])
+            if finite.min() >= bottom:  # the usual case: the bottom edge is just below contact
+                lo = bottom
+            # a symlog axis keeps the margin region readable next to far detections (h_d up
+            # to range_max²)
             if hi > 10.0 * lt:
                 ax.set_yscale("symlog", linthresh=lt, linscale=1.0)
                 ax.set_ylim(lo, hi * 1.5)
+            else:
+                ax.set_ylim(lo, hi)
             if floor < 0:
                 ax.axhline(floor, color="0.5", ls="--", lw=0.7)
                 ax.text(
@@ -650,7 +663,8 @@ class _Report:
             _empty(ax, "no forces recorded")
             return
         for name, v in mags.items():
-            ax.plot(self.t, v, color=self.colors[name], lw=0.9, label=name, alpha=0.9)
+            ax.plot(self.t, v, color=self.colors[name], lw=0.9, label=name, alpha=0.9,
+                    **self.dots)  # fmt: skip
         peak = float(finite.max())
         who = max(mags, key=lambda n: np.nanmax(mags[n]) if np.any(np.isfinite(mags[n])) else -1)
         kp = int(np.nanargmax(mags[who]))
@@ -659,15 +673,16 @@ class _Report:
         if peak > 20.0 * max(p95, 1e-9) and peak > 10.0:
             ax.set_yscale("symlog", linthresh=max(1.0, p95), linscale=1.0)
             ax.set_ylim(0.0, peak * 2.0)
-            _note(ax, "symlog scale (extreme peak)", "lower left")
+            ax.set_ylabel("|F| [N] (symlog)", fontsize=8)
         else:
             ax.set_ylim(0.0, peak * 1.22 if peak > 0 else 1.0)
-        x_frac = (self.t[kp] - self.t[0]) / max(self.t[-1] - self.t[0], 1e-9)
+        x_frac = self.t[kp] / max(self.t[-1], 1e-9)
         ax.annotate(
-            f"peak {peak:.1f} N ({who}, t = {self.t[kp]:.2f} s)", (self.t[kp], peak),
+            f"peak {_force(peak)} ({who}, t = {self.t[kp]:.2f} s)", (self.t[kp], peak),
             xytext=(6 if x_frac < 0.6 else -6, 0), textcoords="offset points",
             ha="left" if x_frac < 0.6 else "right", va="center", fontsize=7.5,
             color=NOTE_COLOR, zorder=7,
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75},
         )  # fmt: skip
         if np.count_nonzero(~np.isfinite(every)) and np.any(np.isfinite(every)):
             gaps = int(np.count_nonzero(~np.isfinite(every)))
@@ -675,20 +690,25 @@ class _Report:
                 _note(ax, f"{gaps} non-finite value(s) not drawn", "lower right")
 
     def _trust(self, ax: Axes) -> None:
-        ax.set_title("(h) trust factor ψ per follower (applied input u = ū / ψ)", fontsize=9.5, loc="left")
+        ax.set_title(
+            "(h) trust factor ψ per follower (applied input u = ū / ψ)", fontsize=9.5, loc="left"
+        )
         ax.set_ylabel("ψ", fontsize=8)
         ax.tick_params(labelsize=7.5)
         ax.grid(True, lw=0.3, alpha=0.5)
         if not self.followers:
             _empty(ax, "no followers")
             return
+        if not self.sc.controller.follower.trust.enabled:
+            _note(ax, "trust disabled in the scenario (ψ ≡ 1)", "lower right")
         series = self._follower_series("trust")
         finite = np.concatenate([v[np.isfinite(v)] for v in series.values()])
         if finite.size == 0:
             _empty(ax, "no values recorded")
             return
         for name, v in series.items():
-            ax.plot(self.t, v, color=self.colors[name], lw=0.8, alpha=0.9, label=name)
+            ax.plot(self.t, v, color=self.colors[name], lw=0.8, alpha=0.9, label=name,
+                    **self.dots)  # fmt: skip
         lo, hi = float(finite.min()), float(finite.max())
         if hi - lo < 1e-9:
             ax.set_ylim(lo - 0.5, hi + 0.5)

@@ -96,6 +96,17 @@ def _check_convex_ccw(points: list[tuple[float, float]]) -> None:
             raise ValueError("polygon must be convex with counter-clockwise vertices")
 
 
+def _centroid(points: list[tuple[float, float]]) -> tuple[float, float]:
+    """Area centroid of a simple polygon."""
+    a = cx = cy = 0.0
+    for (x0, y0), (x1, y1) in zip(points, points[1:] + points[:1], strict=True):
+        c = x0 * y1 - x1 * y0
+        a += c
+        cx += (x0 + x1) * c
+        cy += (y0 + y1) * c
+    return cx / (3.0 * a), cy / (3.0 * a)
+
+
 class SegmentShape(Strict):
     """A thin wall between two points."""
 
@@ -202,6 +213,12 @@ class PolygonLoad(Strict):
     def _convex(cls, v):
         _check_polyline(v, closed=True)
         _check_convex_ccw(v)
+        cx, cy = _centroid(v)
+        size = max(math.hypot(x, y) for x, y in v)
+        if math.hypot(cx, cy) > 1e-6 * size:
+            raise ValueError(
+                f"the load frame's origin is the COM: shift the points by ({-cx:.6g}, {-cy:.6g})"
+            )
         return v
 
 
@@ -219,7 +236,7 @@ class Load(Strict):
     mass: PositiveFloat
     inertia: PositiveFloat | None = None
     """About the COM; ``None`` computes it from the shape (uniform density)."""
-    protected_points: list[Point] | None = None
+    protected_points: Annotated[list[Point], Field(min_length=1)] | None = None
     """Points of the load kept away from obstacles (h_d, eq. 27); default: the vertices."""
     protected_spacing_m: PositiveFloat | None = None
     """With default protected points: also protect points along each edge, at most this far
@@ -308,15 +325,33 @@ class Scenario(Strict):
     sim: SimOptions = SimOptions()
     run: RunOptions = RunOptions()
 
-    @model_validator(mode="after")
-    def _team(self):
-        leaders = [a for a in self.agents if a.role == "leader"]
+    def check_team(self) -> None:
+        """Team rules across agents (raised with the offending agent's key path)."""
+        leaders = [i for i, a in enumerate(self.agents) if a.role == "leader"]
         if len(leaders) > 1:
-            raise ValueError("at most one agent may have role leader")
-        names = self.agent_names()
-        if len(set(names)) != len(names):
-            raise ValueError(f"agent names must be unique, got {names}")
-        return self
+            raise ConfigError(
+                f"agents[{leaders[1]}].role", "at most one agent may have role leader"
+            )
+        seen: dict[str, int] = {}
+        for i, name in enumerate(self.agent_names()):
+            if name in seen:
+                raise ConfigError(
+                    f"agents[{i}].name",
+                    f"agent names must be unique: {name!r} is agents[{seen[name]}] already",
+                )
+            seen[name] = i
+        for i, a in enumerate(self.agents):
+            for key, value in a.controller.items():
+                if key not in ("leader", "follower"):
+                    raise ConfigError(
+                        f"agents[{i}].controller.{key}", "must be 'leader' or 'follower'"
+                    )
+                if not isinstance(value, Mapping):
+                    raise ConfigError(f"agents[{i}].controller.{key}", "must be a mapping")
+                if key != a.role:
+                    raise ConfigError(
+                        f"agents[{i}].controller.{key}", f"a {a.role} takes only {a.role} settings"
+                    )
 
     def agent_names(self) -> list[str]:
         names, k = [], 0
@@ -352,12 +387,7 @@ def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]
 
 def _agent_config(sc: Scenario, index: int, name: str) -> AgentConfig:
     spec = sc.agents[index]
-    unknown = set(spec.controller) - {"leader", "follower"}
-    if unknown:
-        raise ConfigError(
-            f"agents[{index}].controller.{sorted(unknown)[0]}", "must be 'leader' or 'follower'"
-        )
-    raw = {
+    raw: dict[str, Any] = {
         "name": name,
         "role": spec.role,
         "team_size": len(sc.agents),
@@ -365,14 +395,12 @@ def _agent_config(sc: Scenario, index: int, name: str) -> AgentConfig:
         "attachments": spec.attachments,
         "lasers": [las.model_dump() for las in spec.lasers],
         "load": sc.load_model().model_dump(),
-        "leader": _deep_merge(
-            sc.controller.leader.model_dump(exclude_none=True), spec.controller.get("leader", {})
-        ),
-        "follower": _deep_merge(
-            sc.controller.follower.model_dump(exclude_none=True),
-            spec.controller.get("follower", {}),
-        ),
     }
+    # an agent gets its own role's section only: a follower never learns the leader's plan
+    section = sc.controller.leader if spec.role == "leader" else sc.controller.follower
+    raw[spec.role] = _deep_merge(
+        section.model_dump(exclude_none=True), spec.controller.get(spec.role, {})
+    )
     try:
         return AgentConfig.model_validate(raw)
     except ValidationError as e:
@@ -389,7 +417,7 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in _TAGS or str(part).startswith("function-"):
+        elif part in _TAGS or str(part).startswith("function-") or part == "[key]":
             continue
         else:
             out += f".{part}" if out else str(part)
@@ -425,12 +453,13 @@ def scenario_from_dict(data: Any, overrides: Mapping[str, Any] | None = None) ->
     for key, value in (overrides or {}).items():
         try:
             set_path(data, key, value)
-        except (IndexError, KeyError, TypeError):
+        except (IndexError, KeyError, TypeError, AttributeError, ValueError):
             raise ConfigError(key, "no such key path to override") from None
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as e:
         raise ConfigError(*_first_error(e)) from None
+    sc.check_team()
     sc.agent_configs()
     return sc
 
@@ -448,7 +477,35 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(str(p), f"invalid YAML{where}") from None
-    return scenario_from_dict(data, overrides)
+    if isinstance(data, dict) and "extends" in data:
+        data = _extend(p, data, depth=0)
+    try:
+        return scenario_from_dict(data, overrides)
+    except ConfigError as e:
+        if e.path:
+            raise
+        raise ConfigError(str(p), e.rule) from None
+
+
+def _extend(path: Path, data: dict[str, Any], depth: int) -> dict[str, Any]:
+    """``extends: other.yaml`` (relative to this file): this file deep-merged onto that one."""
+    base_name = data.pop("extends")
+    if not isinstance(base_name, str):
+        raise ConfigError("extends", "must be a file name")
+    if depth > 8:
+        raise ConfigError("extends", "too deeply nested (a cycle?)")
+    base_path = (path.parent / base_name).resolve()
+    try:
+        base = yaml.safe_load(base_path.read_text())
+    except OSError as e:
+        raise ConfigError("extends", f"cannot read {base_name} ({e.strerror})") from None
+    except yaml.YAMLError:
+        raise ConfigError("extends", f"invalid YAML in {base_name}") from None
+    if not isinstance(base, dict):
+        raise ConfigError("extends", f"{base_name} is not a mapping")
+    if "extends" in base:
+        base = _extend(base_path, base, depth + 1)
+    return _deep_merge(base, data)
 
 
 def exit_config_error(err: ConfigError) -> NoReturn:

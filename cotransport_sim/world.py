@@ -4,7 +4,8 @@ Joint model of section II-B: agents are massless points rigidly attached to the 
 team's wrenches simply add at the COM (eqs. 1-3, 6-8). Each control period every agent's wrench
 is held (zero-order hold) while physics substeps at ``physics_hz``. Within a substep the force is
 constant, so the load is integrated exactly (not by pymunk's explicit Euler): a constant wrench
-reproduces the analytic motion to rounding error. Contacts are pymunk's own.
+reproduces the analytic motion to rounding error. While the load touches an obstacle, pymunk's
+own update and contact solver take over.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ class Truth:
     min_clearance: float
     """Distance between the load outline and the nearest obstacle (0 when touching)."""
     collisions: int
-    """Load-obstacle contact events so far (a contact that begins counts once)."""
+    """Load-obstacle collision events so far: each time the load goes from touching nothing
+    to touching an obstacle counts once (however many edges it touches)."""
     in_contact: bool
 
 
@@ -140,7 +142,8 @@ class World:
         self._contacts = 0
 
         def begin(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
-            self.collisions += 1
+            if self._contacts == 0:
+                self.collisions += 1
             self._contacts += 1
 
         def separate(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
@@ -179,6 +182,10 @@ class World:
         w0 = body.angular_velocity
         f = body.force
         pymunk.Body.update_position(body, dt)  # adds (v + v_bias) dt and the contact bias
+        if self._contacts:
+            # in contact the solver's impulses, not the applied force alone, set the motion:
+            # keep pymunk's own (symplectic Euler) update so contacts stay put
+            return
         dx, _ = _drift(v0.x, f.x / self.mass, self._lin_c, dt)
         dy, _ = _drift(v0.y, f.y / self.mass, self._lin_c, dt)
         dth, _ = _drift(w0, body.torque / self.inertia, self._ang_c, dt)

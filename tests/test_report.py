@@ -1,0 +1,106 @@
+"""report.png: drawn from a real (short) closed loop, and robust to degenerate records."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from matplotlib.image import imread
+
+from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.report import DPI, FIGSIZE, plot_report
+from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario, scenario_from_dict
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def check_png(path: Path, min_bytes: int = 0) -> np.ndarray:
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC
+    assert len(data) > min_bytes
+    return imread(path)
+
+
+@pytest.fixture(scope="module")
+def short_run() -> RunRecord:
+    return run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=1.0)
+
+
+@pytest.mark.slow
+def test_report_of_a_real_run(short_run: RunRecord, tmp_path: Path) -> None:
+    assert len(short_run.t) == 100
+    out = tmp_path / "report.png"
+    plot_report(short_run, out)
+    img = check_png(out, min_bytes=20_000)
+    h, w = img.shape[:2]
+    assert (w, h) == (round(FIGSIZE[0] * DPI), round(FIGSIZE[1] * DPI))
+    assert img.shape[2] in (3, 4)
+    assert np.std(img[..., :3]) > 0.05  # something was drawn, not a blank page
+
+
+@pytest.mark.slow
+def test_write_outputs_writes_the_report(short_run: RunRecord, tmp_path: Path) -> None:
+    write_outputs(short_run, tmp_path)
+    check_png(tmp_path / "report.png", min_bytes=20_000)
+
+
+def test_zero_steps_says_no_data(tmp_path: Path) -> None:
+    rec = RunRecord(load_scenario(DEFAULT_CONFIG))
+    out = tmp_path / "empty.png"
+    plot_report(rec, out)
+    img = check_png(out)
+    assert img.shape[0] > 100 and img.shape[1] > 100
+
+
+@pytest.mark.slow
+def test_diverged_looking_record(short_run: RunRecord, tmp_path: Path) -> None:
+    rec = copy.deepcopy(short_run)
+    del rec.t[12:], rec.states[12:], rec.clearance[12:], rec.desired[12:]
+    del rec.obstacles[12:], rec.hits[12:]
+    for tr in rec.agents.values():
+        for name in ("forces", "trust", "h_v", "h_omega", "h_d_min"):
+            del getattr(tr, name)[12:]
+    for k in range(6, 12):
+        rec.states[k] = (math.nan,) * 6
+    rec.states[5] = (1e9, -1e9, 3.0, 1e12, 1e12, 1e9)
+    f1 = rec.agents["follower_1"]
+    f1.h_v[-3:] = [-1e12, math.nan, -math.inf]
+    f1.h_omega[-1] = math.nan
+    f1.h_d_min[:] = [math.inf] * len(f1.h_d_min)
+    f1.trust[-1] = math.nan
+    f1.forces[-2:] = [(1e9, 1e9, 0.0), (math.inf, math.nan, math.nan)]
+    rec.agents["follower_2"].h_d_min[-1] = -1e6
+    del rec.agents["follower_3"].h_v[4:]  # a diagnostics list shorter than the run
+    rec.clearance[-1] = math.nan
+    rec.status, rec.status_time_s = "diverged", rec.t[-1]
+    rec.status_reason = "the load state is not finite"
+    out = tmp_path / "diverged.png"
+    plot_report(rec, out)
+    check_png(out, min_bytes=20_000)
+
+
+def test_leader_only_without_moving_obstacles(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data["agents"] = data["agents"][:1]
+    data["world"]["moving_obstacles"] = []
+    rec = run_scenario(scenario_from_dict(data), duration_s=0.2)
+    assert not any(tr.role == "follower" for tr in rec.agents.values())
+    out = tmp_path / "leader_only.png"
+    plot_report(rec, out)
+    check_png(out, min_bytes=20_000)
+
+
+def test_followers_only_single_step(tmp_path: Path) -> None:
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data["agents"] = data["agents"][1:]
+    data["world"]["obstacles"] = []
+    rec = run_scenario(scenario_from_dict(data), duration_s=0.01)
+    assert len(rec.t) == 1 and not rec.desired
+    out = tmp_path / "one_step.png"
+    plot_report(rec, out)
+    check_png(out, min_bytes=20_000)
