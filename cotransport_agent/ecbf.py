@@ -13,10 +13,15 @@ Nguyen-Sreenath condition p_i >= -y_{i-1}_dot / y_{i-1} with p_i = -lambda_i):
 - lambda_2 = min((h_ddot - lambda_1 h_dot) / (h_dot - lambda_1 h), -c2)   (``recursive``)
 - lambda_2 = min(h_ddot / h_dot, -c2)                                    (``paper``, (44))
 
-h_ddot is taken at the nominal input (Remark 2). The ``recursive`` rule is what makes y_1(z_0)
->= 0 and so h >= 0 forward invariant; the literal (44) is kept as an option. A ratio whose
-denominator is not positive carries no constraint on the pole (the condition holds for any
-lambda <= -c), and every pole is clamped to [-pole_limit, -c].
+h_ddot is taken at the nominal input (Remark 2). lambda_1 = min(h_dot/h, -c1) makes
+y_1(z_0) >= 0, hence h >= 0 along the closed loop, under either rule. What the literal (44)
+breaks is (18) for i = 2: with it the nominal input can violate the ECBF constraint at the very
+step the barrier is instantiated (e.g. h = 1, h_dot = -1, h_ddot = -10, c = (2, 4)); the
+``recursive`` rule meets it. When a denominator is not positive (h <= 0 at instantiation, or
+y_1(z_0) = 0 when the load rushes at a new obstacle) the ratio is not used and lambda = -c,
+so feasibility at instantiation is not guaranteed there. Every pole is clamped to
+[-pole_limit, -c] so that the gains stay finite; if h_dot/h < -pole_limit this gives up the
+guarantee (y_1(z_0) < 0) in exchange for bounded inputs.
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Dynamic trust in the team, section IV-E, eqs. (45)-(49).
 
 Per barrier h: psi(h)[k+1] = (1 + tau(h_hat[k] - h[k])) psi(h)[k]  (48), with h_hat the
-predictive barrier value (46)/(47) made one step earlier with the agent's own applied input.
+predictive barrier value (46)/(47) made one step earlier with the QP's safe input u_bar (or the
+applied input u_bar/psi, ``predict_with: applied``; see docs/method.md).
 The aggregate psi[k] is the mean over the barriers robot i is actively enforcing (45), and
 the agent applies u = u_bar / psi (49).
 

@@ -1,0 +1,304 @@
+"""From an agent's own scans to the obstacle points its barriers use (section IV-D)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from cotransport_agent.config import LaserSpec, PerceptionConfig
+from cotransport_agent.perception import ObstacleTracker, Perception, cluster, scan_points
+from cotransport_msgs_py.types import LoadState, Scan
+from cotransport_sim.lidar import Laser
+
+FRAME = "follower_1/laser_0"
+PROTECTED = [(-0.5, -0.4), (0.5, -0.4), (0.5, 0.4), (-0.5, 0.4), (0.0, 0.4)]
+
+
+def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
+    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+
+def make_scan(ranges, angle_min, inc, rmin, rmax, mount, stamp_ns=0) -> Scan:
+    return Scan(
+        frame_id=FRAME,
+        stamp_ns=stamp_ns,
+        ranges=np.asarray(ranges, dtype=np.float32),
+        angle_min=angle_min,
+        angle_increment=inc,
+        range_min=rmin,
+        range_max=rmax,
+        mount=tuple(mount),
+    )
+
+
+def square(cx: float, cy: float, half: float = 0.2) -> np.ndarray:
+    p = np.array(
+        [
+            [cx - half, cy - half],
+            [cx + half, cy - half],
+            [cx + half, cy + half],
+            [cx - half, cy + half],
+        ]
+    )
+    return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
+
+
+def disc(cx: float, cy: float, radius: float = 0.2, sides: int = 24) -> np.ndarray:
+    """A round obstacle (regular polygon): no long face a beam can graze. (A square's face hit
+    at grazing incidence can leave a gap wider than the cluster tolerance between neighbouring
+    beams, so that one square legitimately yields two clusters.)"""
+    a = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    p = np.stack([cx + radius * np.cos(a), cy + radius * np.sin(a)], axis=1)
+    return np.stack([p, np.roll(p, -1, axis=0)], axis=1)
+
+
+def laser(mount=(0.0, 0.0, 0.0), beams=720, range_max=8.0) -> Laser:
+    spec = LaserSpec(mount=mount, fov_deg=360, beams=beams, range_min=0.05, range_max=range_max)
+    return Laser(spec, FRAME, 0.0, np.random.default_rng(0))
+
+
+def world_protected(state: LoadState) -> np.ndarray:
+    c, s = math.cos(state.theta), math.sin(state.theta)
+    return np.array(
+        [(state.x + c * px - s * py, state.y + s * px + c * py) for px, py in PROTECTED]
+    )
+
+
+# -- scan -> world points --------------------------------------------------------------------
+@settings(max_examples=50, deadline=None)
+@given(
+    pose=st.tuples(fl(-5, 5), fl(-5, 5), fl(-math.pi, math.pi)),
+    mount=st.tuples(fl(-1, 1), fl(-1, 1), fl(-math.pi, math.pi)),
+    angle_min=fl(-math.pi, 0.0),
+    inc=fl(1e-3, 0.1),
+    kinds=st.lists(
+        st.sampled_from(["ok", "ok", "ok", "+inf", "-inf", "nan", "far", "near"]),
+        min_size=1,
+        max_size=40,
+    ),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_scan_points_in_world(pose, mount, angle_min, inc, kinds, seed):
+    rmin, rmax = 0.1, 6.0
+    rng = np.random.default_rng(seed)
+    ranges = []
+    expected = []
+    x, y, th = pose
+    lx = x + math.cos(th) * mount[0] - math.sin(th) * mount[1]
+    ly = y + math.sin(th) * mount[0] + math.cos(th) * mount[1]
+    for k, kind in enumerate(kinds):
+        r = {"+inf": math.inf, "-inf": -math.inf, "nan": math.nan}.get(kind)
+        if kind == "ok":
+            r = float(rng.uniform(rmin + 0.01, rmax - 0.01))
+        elif kind == "far":
+            r = rmax + 0.5
+        elif kind == "near":
+            r = rmin * 0.5
+        ranges.append(r)
+        if kind in ("ok", "-inf"):
+            rr = rmin if kind == "-inf" else r
+            a = th + mount[2] + angle_min + k * inc
+            expected.append((lx + rr * math.cos(a), ly + rr * math.sin(a)))
+    scan = make_scan(ranges, angle_min, inc, rmin, rmax, mount)
+    pts = scan_points(scan, pose)
+    assert pts.shape == (len(expected), 2)
+    if expected:
+        np.testing.assert_allclose(pts, np.array(expected), rtol=0, atol=1e-5)
+
+
+def test_scan_points_hand_worked():
+    """Load at (1, 2) facing +y, laser 0.5 m ahead in the load frame facing back (yaw pi):
+    a beam at angle 0 with range 2 points along -y from (1, 2.5); the -inf beam at angle pi
+    (pointing +y in the world) is placed at range_min."""
+    scan = make_scan([2.0, np.inf, -np.inf], 0.0, math.pi / 2, 0.1, 5.0, (0.5, 0.0, math.pi))
+    pts = scan_points(scan, (1.0, 2.0, math.pi / 2))
+    np.testing.assert_allclose(pts, [[1.0, 0.5], [1.0, 2.5 + 0.1]], atol=1e-6)
+
+
+def test_scan_of_a_wall_lies_on_the_wall():
+    las = laser(mount=(0.3, -0.2, 0.7))
+    wall = np.array([[[3.0, -10.0], [3.0, 10.0]]])
+    pose = (0.5, 1.0, 0.4)
+    scan = las.scan(pose, wall, 0)
+    pts = scan_points(scan, pose)
+    assert pts.shape[0] > 50
+    np.testing.assert_allclose(pts[:, 0], 3.0, atol=1e-5)
+
+
+def test_all_beams_empty_gives_no_points():
+    scan = make_scan([np.inf] * 10, -1.0, 0.2, 0.1, 5.0, (0.0, 0.0, 0.0))
+    assert scan_points(scan, (0.0, 0.0, 0.0)).shape == (0, 2)
+
+
+# -- clustering --------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(
+    centers=st.lists(st.tuples(fl(-20, 20), fl(-20, 20)), min_size=1, max_size=5),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_clusters_separate_distant_groups(centers, seed):
+    """Groups of points on short chains (spacing < tolerance) around centres >= 3 m apart."""
+    cs = np.array(centers)
+    d = np.hypot(*(cs[:, None] - cs[None]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    assume(len(cs) == 1 or d.min() >= 3.0)
+    rng = np.random.default_rng(seed)
+    groups = []
+    for c in cs:
+        angle = rng.uniform(0, 2 * math.pi)
+        n = int(rng.integers(1, 12))
+        t = np.arange(n) * 0.1  # chained at 0.1 m < tolerance 0.3 m
+        groups.append(c + np.outer(t, [math.cos(angle), math.sin(angle)]))
+    pts = np.concatenate(groups)
+    perm = rng.permutation(len(pts))
+    out = cluster(pts[perm], 0.3)
+    assert len(out) == len(cs)
+    got = sorted(sorted(map(tuple, c.round(9))) for c in out)
+    want = sorted(sorted(map(tuple, g.round(9))) for g in groups)
+    assert got == want
+
+
+def test_cluster_is_single_linkage():
+    pts = np.array([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0], [0.75, 0.0], [1.2, 0.0]])
+    out = cluster(pts, 0.3)
+    assert sorted(len(c) for c in out) == [1, 4]  # chained points join; the 0.45 m gap splits
+    assert cluster(np.zeros((0, 2)), 0.3) == []
+
+
+def test_two_separated_obstacles_give_two_tracks():
+    las = laser()
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    segs = np.concatenate([square(2.5, 0.0), square(-1.0, 3.0)])
+    per = Perception(PerceptionConfig(), PROTECTED)
+    out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
+    assert len({o.track for o in out}) == 2
+    assert len(out) == 2 * len(PROTECTED)
+
+
+# -- tracking ----------------------------------------------------------------------------------
+def test_tracks_keep_ids_across_small_motions_and_renew_after_leaving_view():
+    las = laser(range_max=4.0)
+    a, b = square(2.5, 0.0), square(-1.0, 2.5)
+    per = Perception(PerceptionConfig(track_gate_m=0.5), PROTECTED)
+
+    def ids_at(x: float, segs: np.ndarray) -> dict[str, int]:
+        state = LoadState(x, 0.0, 0.0, 0.0, 0.0, 0.0)
+        out = per.update(state, (las.scan((x, 0.0, 0.0), segs, 0),))
+        ids: dict[str, int] = {}
+        for o in out:
+            name = "a" if o.position[0] > 1.5 else "b"
+            assert ids.setdefault(name, o.track) == o.track
+        return ids
+
+    both = np.concatenate([a, b])
+    first = ids_at(0.0, both)
+    assert set(first) == {"a", "b"} and first["a"] != first["b"]
+    for k in range(1, 6):  # the load moves 5 cm per step: same obstacles, same ids
+        assert ids_at(0.05 * k, both) == first
+    gone = ids_at(0.3, b)  # obstacle a leaves view ...
+    assert gone == {"b": first["b"]}
+    back = ids_at(0.3, both)  # ... and comes back: a new id, b keeps its own
+    assert back["b"] == first["b"]
+    assert back["a"] not in (first["a"], first["b"])
+    # out of range (beyond range_max) is out of view too
+    far = ids_at(-3.0, both)  # a is now 5.5 m away
+    assert "a" not in far
+
+
+def test_tracker_moves_a_track_with_its_obstacle():
+    tr = ObstacleTracker(PerceptionConfig(track_gate_m=0.5))
+    c1 = [np.array([[0.0, 0.0], [0.1, 0.0]]), np.array([[5.0, 5.0]])]
+    t1 = tr.update(c1)
+    assert [t.id for t in t1] == [0, 1]
+    c2 = [np.array([[5.2, 5.1]]), np.array([[0.3, 0.0], [0.4, 0.0]])]  # order swapped
+    t2 = tr.update(c2)
+    assert [t.id for t in t2] == [1, 0]
+    t3 = tr.update([np.array([[9.0, 9.0]])])  # beyond the gate of every track: a new one
+    assert [t.id for t in t3] == [2]
+
+
+# -- nearest points per track and protected point ----------------------------------------------
+def scan_world_points(las: Laser, pose, segs) -> np.ndarray:
+    """Brute force: every finite beam's world point, from the noise-free ranges."""
+    r = las.true_ranges(pose, segs)
+    lx, ly, lth = las.world_pose(pose)
+    a = lth + las.angles
+    ok = np.isfinite(r)
+    return np.stack([lx + r[ok] * np.cos(a[ok]), ly + r[ok] * np.sin(a[ok])], axis=1)
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    pose=st.tuples(fl(-1, 1), fl(-1, 1), fl(-math.pi, math.pi)),
+    base=fl(-math.pi, math.pi),
+    obstacles=st.lists(st.tuples(fl(-0.3, 0.3), fl(1.8, 6.0)), min_size=1, max_size=4),
+)
+def test_nearest_points_match_brute_force(pose, base, obstacles):
+    """Up to 4 round obstacles around the load at bearings >= pi/2 - 0.6 apart: separated,
+    none overlapping the load, none hiding another."""
+    k = len(obstacles)
+    cs = np.array(
+        [
+            (
+                pose[0] + r * math.cos(base + i * 2 * math.pi / k + j),
+                pose[1] + r * math.sin(base + i * 2 * math.pi / k + j),
+            )
+            for i, (j, r) in enumerate(obstacles)
+        ]
+    )
+    las = laser(mount=(0.1, 0.0, 0.3))
+    segs = np.concatenate([disc(*c) for c in cs])
+    state = LoadState(pose[0], pose[1], pose[2], 0.0, 0.0, 0.0)
+    per = Perception(PerceptionConfig(max_obstacles=12), PROTECTED)
+    out = per.update(state, (las.scan(pose, segs, 0),))
+    pts = scan_world_points(las, pose, segs)
+    owner = np.argmin(np.hypot(*(pts[:, None] - cs[None]).transpose(2, 0, 1)), axis=1)
+    prot = world_protected(state)
+    visible = sorted(set(owner.tolist()))
+    assert len({o.track for o in out}) == len(visible)
+    assert len(out) == len(visible) * len(PROTECTED)
+    for o in out:
+        which = int(np.argmin(np.hypot(*(cs - o.position).T)))
+        mine = pts[owner == which]
+        dist = np.hypot(*(mine - prot[o.point]).T)
+        assert o.distance == pytest.approx(dist.min(), abs=1e-5)
+        np.testing.assert_allclose(o.position, mine[np.argmin(dist)], atol=1e-5)
+        assert o.distance == pytest.approx(float(np.hypot(*(o.position - prot[o.point]))))
+    # nearest tracks first
+    track_min = []
+    for o in out:
+        if not track_min or track_min[-1][0] != o.track:
+            track_min.append([o.track, o.distance])
+        track_min[-1][1] = min(track_min[-1][1], o.distance)
+    mins = [m for _, m in track_min]
+    assert mins == sorted(mins)
+
+
+def test_max_obstacles_keeps_the_nearest_tracks():
+    las = laser()
+    centers = [(4.0, 0.0), (0.0, 2.0), (-3.0, 0.0), (0.0, -5.0)]  # nearest: 2nd, 3rd
+    segs = np.concatenate([square(*c) for c in centers])
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    per = Perception(PerceptionConfig(max_obstacles=2), PROTECTED)
+    out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
+    kept = {int(np.argmin([math.dist(o.position, c) for c in centers])) for o in out}
+    assert kept == {1, 2}
+    assert len(out) == 2 * len(PROTECTED)
+
+
+def test_activation_range_ignores_distant_points():
+    las = laser()
+    segs = np.concatenate([square(2.0, 0.0), square(-4.5, 0.0)])
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    per = Perception(PerceptionConfig(activation_range_m=2.0), PROTECTED)
+    out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
+    assert out and all(o.position[0] > 1.0 for o in out)
+
+
+def test_no_scans_no_obstacles():
+    per = Perception(PerceptionConfig(), PROTECTED)
+    assert per.update(LoadState(0, 0, 0, 0, 0, 0), ()) == []

@@ -1,0 +1,243 @@
+"""Dynamic trust, section IV-E, eqs. (45)-(49)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cotransport_agent.barrier import Barrier
+from cotransport_agent.config import TrustConfig
+from cotransport_agent.trust import TrustBank, apply_trust
+
+DT = 0.01
+U = np.zeros(4)
+
+
+def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
+    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
+
+
+def barrier(key: str, h: float, kind: str | None = None, degree: int | None = None) -> Barrier:
+    """A barrier with no drift: its prediction (46)/(47) one step ahead is h itself."""
+    kind = kind or ("d" if key.startswith("d") else key)
+    degree = degree or (2 if kind == "d" else 1)
+    return Barrier(key, kind, degree, h, 0.0, np.zeros(4), 0.0)
+
+
+def step(bank: TrustBank, bars: list[Barrier], engaged: list[bool]):
+    psi, used = bank.aggregate(bars, engaged)
+    bank.predict(bars, U, DT)
+    return psi, used
+
+
+# -- tau ---------------------------------------------------------------------------------------
+@settings(max_examples=60, deadline=None)
+@given(
+    e1=fl(-10.0, 10.0),
+    e2=fl(-10.0, 10.0),
+    tau_max=fl(0.01, 0.99),
+    scale=fl(1e-3, 1.0),
+    kind=st.sampled_from(["d", "v", "omega"]),
+)
+def test_tau_bounded_signed_monotone(e1, e2, tau_max, scale, kind):
+    scales = {"d": 0.5, "v": 0.5, "omega": 0.5} | {kind: scale}
+    dec = TrustBank(TrustConfig(tau_max=tau_max, error_scale=scales), 4)
+    inc = TrustBank(TrustConfig(tau_max=tau_max, error_scale=scales, sign="paper_nondecreasing"), 4)
+    for e in (e1, e2):
+        t = dec.tau(e, kind)
+        assert abs(t) <= tau_max
+        assert 1.0 + t > 0.0  # every update factor keeps psi positive
+        if e > 0:
+            assert t < 0 or (t == 0 and e / scale < 1e-300)
+        elif e < 0:
+            assert t > 0 or (t == 0 and -e / scale < 1e-300)
+        assert inc.tau(e, kind) == pytest.approx(-t, abs=1e-15)
+    lo, hi = sorted((e1, e2))
+    assert dec.tau(lo, kind) >= dec.tau(hi, kind)  # non-increasing
+    assert inc.tau(lo, kind) <= inc.tau(hi, kind)  # non-decreasing
+    assert dec.tau(0.0, kind) == 0.0 and inc.tau(0.0, kind) == 0.0
+
+
+def test_tau_saturates_at_tau_max():
+    bank = TrustBank(TrustConfig(tau_max=0.3), 3)
+    assert bank.tau(1e3, "d") == pytest.approx(-0.3)
+    assert bank.tau(-1e3, "v") == pytest.approx(0.3)
+    # the error scale sets the slope: tau(scale) = -tau_max tanh(1)
+    assert bank.tau(0.01, "omega") == pytest.approx(-0.3 * math.tanh(1.0))
+
+
+# -- initial value -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("n", "expected"), [(1, 1.0), (2, 1.0), (3, 2.0), (4, 3.0), (8, 7.0)])
+def test_initial_trust_is_n_minus_1(n, expected):
+    bank = TrustBank(TrustConfig(), n)
+    psi, used = bank.aggregate([barrier("v", 1.0)], [False])
+    assert psi == expected
+    assert used == {"v": expected}
+
+
+def test_initial_trust_explicit_and_clamped():
+    assert TrustBank(TrustConfig(initial=2.5), 10).aggregate([barrier("v", 1.0)], [True])[0] == 2.5
+    # n - 1 = 19 beyond psi_max = 10
+    assert TrustBank(TrustConfig(), 20).aggregate([barrier("v", 1.0)], [True])[0] == 10.0
+    assert TrustBank(TrustConfig(initial=0.2), 4).aggregate([barrier("v", 1.0)], [True])[0] == 1.0
+
+
+# -- update rule (48) ---------------------------------------------------------------------------
+@pytest.mark.parametrize("sign", ["decreasing", "paper_nondecreasing"])
+def test_less_safe_than_predicted_lowers_trust(sign):
+    bank = TrustBank(TrustConfig(sign=sign, tau_max=0.2, initial=3.0), 4)
+    step(bank, [barrier("d/0/0", 1.0)], [True])  # predicts h = 1.0 for the next step
+    psi, used = step(bank, [barrier("d/0/0", 0.9)], [True])  # worse: error = +0.1
+    assert used["d/0/0"] == 3.0  # psi(h)[k] is used this step; (48) gives psi(h)[k+1]
+    psi, used = step(bank, [barrier("d/0/0", 0.9)], [True])
+    factor = 1.0 - 0.2 * math.tanh(0.1 / 0.01)
+    if sign == "decreasing":
+        assert used["d/0/0"] == pytest.approx(3.0 * factor)
+        assert used["d/0/0"] < 3.0
+    else:
+        assert used["d/0/0"] > 3.0
+    assert psi == used["d/0/0"]
+
+
+@pytest.mark.parametrize("kind", ["d", "v", "omega"])
+def test_safer_than_predicted_raises_trust(kind):
+    key = "d/4/2" if kind == "d" else kind
+    bank = TrustBank(TrustConfig(initial=2.0), 4)
+    step(bank, [barrier(key, 0.5, kind)], [True])
+    step(bank, [barrier(key, 0.52, kind)], [True])  # better than predicted: error = -0.02
+    _, used = step(bank, [barrier(key, 0.52, kind)], [True])
+    assert used[key] == pytest.approx(2.0 * (1.0 + 0.2 * math.tanh(2.0)))
+
+
+def test_prediction_uses_the_applied_input_and_barrier_model():
+    """h_hat by (47) with the barrier's own derivatives: a barrier that evolves exactly as it
+    predicted keeps its trust."""
+    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    u = np.array([1.0, 0.0, 0.0, 0.0])
+    b0 = Barrier("d/0/0", "d", 2, 1.0, -2.0, np.array([4.0, 0.0, 0.0, 0.0]), 1.0)
+    bank.aggregate([b0], [True])
+    bank.predict([b0], u, DT)
+    h1 = 1.0 + DT * -2.0 + 0.5 * DT * DT * (1.0 + 4.0)
+    bank.aggregate([barrier("d/0/0", h1)], [True])
+    bank.predict([barrier("d/0/0", h1)], u, DT)
+    assert bank.aggregate([barrier("d/0/0", h1)], [True])[1]["d/0/0"] == pytest.approx(3.0)
+
+
+def test_unengaged_barriers_keep_their_trust():
+    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bars = [barrier("v", 1.0), barrier("d/0/0", 1.0)]
+    step(bank, bars, [False, True])
+    worse = [barrier("v", 0.5), barrier("d/0/0", 0.5)]
+    step(bank, worse, [False, True])
+    psi, used = step(bank, worse, [False, True])
+    assert used["v"] == 3.0
+    assert used["d/0/0"] < 3.0
+    # (45): the aggregate is the mean over the engaged barriers only
+    assert psi == pytest.approx(used["d/0/0"])
+
+
+def test_aggregate_is_the_mean_of_engaged_barriers():
+    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    keys = ["d/0/0", "d/1/0", "v"]
+    step(bank, [barrier(k, 1.0) for k in keys], [True, True, False])
+    step(bank, [barrier("d/0/0", 0.0), barrier("d/1/0", 2.0), barrier("v", 1.0)], [True] * 3)
+    psi, used = bank.aggregate([barrier(k, 1.0) for k in keys], [True, True, False])
+    assert used["d/0/0"] < 3.0 < used["d/1/0"]
+    assert psi == pytest.approx(0.5 * (used["d/0/0"] + used["d/1/0"]))
+    # nothing engaged: the mean over every present barrier
+    psi, used = bank.aggregate([barrier(k, 1.0) for k in keys], [False] * 3)
+    assert psi == pytest.approx(np.mean(list(used.values())))
+
+
+def test_disappearing_barrier_restarts_from_initial():
+    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    step(bank, [barrier("v", 1.0), barrier("d/7/0", 1.0)], [False, True])
+    for _ in range(3):
+        step(bank, [barrier("v", 1.0), barrier("d/7/0", 0.5)], [False, True])
+    _, used = step(bank, [barrier("v", 1.0), barrier("d/7/0", 0.5)], [False, True])
+    assert used["d/7/0"] < 3.0
+    step(bank, [barrier("v", 1.0)], [False])  # the obstacle left view
+    _, used = step(bank, [barrier("v", 1.0), barrier("d/7/0", 0.5)], [False, True])
+    assert used["d/7/0"] == 3.0  # instantiated again: initial trust, no stale prediction
+    _, used = step(bank, [barrier("v", 1.0), barrier("d/7/0", 0.5)], [False, True])
+    assert used["d/7/0"] == 3.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    data=st.lists(
+        st.tuples(
+            st.lists(
+                st.tuples(
+                    st.sampled_from(["v", "omega", "d/0/0", "d/1/3"]), fl(-5, 5), st.booleans()
+                ),
+                max_size=4,
+            ),
+            fl(-1.0, 1.0),
+        ),
+        min_size=1,
+        max_size=30,
+    ),
+    psi_min=fl(0.5, 2.0),
+    width=fl(0.0, 8.0),
+    sign=st.sampled_from(["decreasing", "paper_nondecreasing"]),
+)
+def test_psi_stays_within_bounds(data, psi_min, width, sign):
+    cfg = TrustConfig(psi_min=psi_min, psi_max=psi_min + width, tau_max=0.9, sign=sign)
+    bank = TrustBank(cfg, 5)
+    for items, u0 in data:
+        seen: dict[str, tuple[float, bool]] = {}
+        for key, h, on in items:
+            seen[key] = (h, on)
+        bars = [barrier(k, h) for k, (h, _) in seen.items()]
+        engaged = [on for _, on in seen.values()]
+        psi, used = bank.aggregate(bars, engaged)
+        assert cfg.psi_min <= psi <= cfg.psi_max
+        assert set(used) == set(seen)
+        for v in used.values():
+            assert cfg.psi_min <= v <= cfg.psi_max
+        bank.predict(bars, np.full(4, u0), DT)
+
+
+def test_disabled_trust_is_one():
+    bank = TrustBank(TrustConfig(enabled=False), 4)
+    bars = [barrier("v", 1.0), barrier("d/0/0", 1.0)]
+    for h in (1.0, 0.1, 0.0):
+        psi, used = step(bank, [barrier("v", h), barrier("d/0/0", h)], [True, True])
+        assert psi == 1.0
+        assert used == {"v": 1.0, "d/0/0": 1.0}
+    assert bank.aggregate(bars, [False, False])[0] == 1.0
+
+
+def test_reset_forgets_everything():
+    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    step(bank, [barrier("v", 1.0)], [True])
+    step(bank, [barrier("v", 0.0)], [True])
+    bank.reset()
+    _, used = step(bank, [barrier("v", 0.0)], [True])
+    assert used["v"] == 3.0
+    _, used = step(bank, [barrier("v", 0.0)], [True])
+    assert used["v"] == 3.0
+
+
+# -- apply_trust (49) -------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(
+    u_bar=st.tuples(*[fl(-50, 50)] * 4),
+    u_nom=st.tuples(*[fl(-50, 50)] * 4),
+    psi=fl(0.5, 10.0),
+)
+def test_apply_trust_modes(u_bar, u_nom, psi):
+    u_bar, u_nom = np.array(u_bar), np.array(u_nom)
+    np.testing.assert_allclose(apply_trust(u_bar, u_nom, psi, "input"), u_bar / psi, rtol=1e-14)
+    corr = apply_trust(u_bar, u_nom, psi, "correction")
+    np.testing.assert_allclose(corr, u_nom + (u_bar - u_nom) / psi, rtol=1e-12, atol=1e-12)
+    # correction mode leaves a feasible nominal (u_bar == u_nom) untouched
+    np.testing.assert_allclose(apply_trust(u_nom, u_nom, psi, "correction"), u_nom, atol=1e-12)
+    # psi = 1 is the untrusting agent: it applies the QP's answer as is
+    np.testing.assert_allclose(apply_trust(u_bar, u_nom, 1.0, "input"), u_bar)
+    np.testing.assert_allclose(apply_trust(u_bar, u_nom, 1.0, "correction"), u_bar, atol=1e-12)
