@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cotransport_agent.prediction import PredictiveDynamics, rotate
+from cotransport_agent.prediction import PredictiveDynamics
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,18 +73,9 @@ def distance_barrier(
     key: str = "d",
 ) -> Barrier:
     """h_d of eq. (27) for protected point ``point_body`` (load frame) and ``obstacle`` (world)."""
-    z = pd.z
-    r = rotate(z[4], point_body)
-    jr = np.array([-r[1], r[0]])
-    w = z[5]
-    d = np.array([z[0], z[2]]) + r - obstacle
-    d_dot = np.array([z[1], z[3]]) + w * jr
-    a_f = pd.others[:2] / pd.mass
-    alpha_f = pd.others[2] / pd.inertia
-    lf = 2.0 * float(d @ d_dot)
-    lf2 = 2.0 * float(d_dot @ d_dot) + 2.0 * float(d @ (a_f + alpha_f * jr - w * w * r))
-    lg = 2.0 * (d @ pd.b_force / pd.mass + float(d @ jr) / pd.inertia * pd.b_moment)
-    return Barrier(key, "d", 2, float(d @ d - delta_p**2), lf, lg, lf2)
+    pts = np.asarray(point_body, dtype=float).reshape(1, 2)
+    obs = np.asarray(obstacle, dtype=float).reshape(1, 2)
+    return distance_barriers(pd, pts, obs, delta_p, [key])[0]
 
 
 def distance_barriers(
@@ -94,8 +85,9 @@ def distance_barriers(
     delta_p: float,
     keys: list[str],
 ) -> list[Barrier]:
-    """:func:`distance_barrier` for many (protected point, obstacle point) pairs at once:
-    ``points_body`` (P, 2) in the load frame, ``obstacles`` (P, 2) in the world frame."""
+    """h_d of eq. (27) with its Lie derivatives for many (protected point, obstacle point)
+    pairs at once: ``points_body`` (P, 2) in the load frame, ``obstacles`` (P, 2) in the world
+    frame (the formulas are in this module's docstring)."""
     if not keys:
         return []
     z = pd.z
