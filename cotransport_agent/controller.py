@@ -98,6 +98,8 @@ class FollowerController:
         self.predictor = ZerothOrderPredictor(self.a1, self.a2, load.mass, load.inertia)
         self.perception = Perception(self.g.perception, self.protected)
         self.qp = SafetyQP(self.g.qp, self.g.max_point_force_n)
+        limit = self.g.max_point_force_n
+        self._octagon = octagon_rows(limit) if limit is not None else None
         self.trust = TrustBank(self.g.trust, config.team_size)
         self.reset()
 
@@ -152,9 +154,9 @@ class FollowerController:
 
     def _limit(self, u: np.ndarray) -> np.ndarray:
         """Scale each attachment force into the octagon of the QP bounds (after 1/psi)."""
-        if self.g.max_point_force_n is None:
+        if self._octagon is None:
             return u
-        c_mat, c = octagon_rows(self.g.max_point_force_n)
+        c_mat, c = self._octagon
         out = u.copy()
         for p in (0, 1):
             rows = c_mat[4 * p : 4 * p + 4]

@@ -23,6 +23,7 @@ import numpy as np
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller
 from cotransport_agent.observation import Command, Observation
+from cotransport_agent.perception import scan_points
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
@@ -156,9 +157,8 @@ def _moving_origins(world: World) -> np.ndarray:
 
 
 def _hits(readings: Mapping[str, SensorReading]) -> np.ndarray:
-    """World-frame laser hit points of this step (for the report only), from ground truth."""
-    from cotransport_agent.perception import scan_points
-
+    """World-frame laser hit points of this step (for the report only), placed with the load
+    pose each agent senses."""
     pts = []
     for r in readings.values():
         pose = (r.odom.x, r.odom.y, r.odom.theta)

@@ -123,7 +123,7 @@ class World:
         self.obstacles = ObstacleField(sc.world)
         for a, b in self.obstacles.static_segments:
             seg = pymunk.Segment(space.static_body, tuple(a), tuple(b), 0.0)
-            self._obstacle_shape(seg, load)
+            self._obstacle_shape(seg)
             space.add(seg)
         self.kinematic: list[pymunk.Body] = []
         for local, (pos, vel) in zip(
@@ -134,7 +134,7 @@ class World:
             kb.velocity = tuple(vel)
             segs = [pymunk.Segment(kb, tuple(a), tuple(b), 0.0) for a, b in local]
             for s in segs:
-                self._obstacle_shape(s, load)
+                self._obstacle_shape(s)
             space.add(kb, *segs)
             self.kinematic.append(kb)
 
@@ -153,7 +153,7 @@ class World:
         self.space = space
 
     @staticmethod
-    def _obstacle_shape(shape: pymunk.Shape, load: object) -> None:
+    def _obstacle_shape(shape: pymunk.Shape) -> None:
         shape.collision_type = OBSTACLE_COLLISION
         shape.friction = 1.0
         shape.elasticity = 1.0
