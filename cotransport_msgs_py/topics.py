@@ -45,8 +45,3 @@ def diagnostics_topic(agent: str) -> str:
 def laser_frame(agent: str, index: int) -> str:
     """Frame id of ``agent``'s ``index``-th laser."""
     return f"{check_agent_name(agent)}/laser_{index}"
-
-
-def agent_topics_in(agent: str) -> tuple[str, ...]:
-    """The only topics an agent node may subscribe to."""
-    return (odom_topic(agent), scan_topic(agent), CLOCK_TOPIC)

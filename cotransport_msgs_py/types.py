@@ -92,6 +92,3 @@ class Wrench:
 
     def is_finite(self) -> bool:
         return bool(np.all(np.isfinite(self.as_array())))
-
-
-ZERO_WRENCH = Wrench(0.0, 0.0, 0.0, 0)

@@ -17,8 +17,6 @@ from cotransport_msgs_py.types import Wrench
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import Truth
 
-STATUSES = ("completed", "collision", "diverged", "aborted")
-
 
 @dataclass
 class AgentTrace:

@@ -140,6 +140,8 @@ class World:
 
         self.collisions = 0
         self._contacts = 0
+        self._segments_at: int | None = None
+        self._segments = np.zeros((0, 2, 2))
 
         def begin(arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
             if self._contacts == 0:
@@ -247,7 +249,11 @@ class World:
         )
 
     def obstacle_segments(self) -> np.ndarray:
-        return self.obstacles.segments(self.t)
+        """Every obstacle segment at the current time (computed once per control step)."""
+        if self._segments_at != self.t_ns:
+            self._segments = self.obstacles.segments(self.t)
+            self._segments_at = self.t_ns
+        return self._segments
 
     def sensed_state(self, agent: str) -> LoadState:
         """The load state as ``agent`` senses it: truth plus its own Gaussian noise draw."""
