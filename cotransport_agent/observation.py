@@ -69,3 +69,13 @@ class Command:
     u: np.ndarray
     wrench: Wrench
     diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def plain_diagnostics(self) -> dict[str, Any]:
+        """The diagnostics as plain data (what travels on ``/<agent>/diagnostics``)."""
+        d = dict(self.diagnostics)
+        if "barriers" in d:
+            d["barriers"] = [
+                {"key": b.key, "kind": b.kind, "h": b.value, "trust": b.trust}
+                for b in d["barriers"]
+            ]
+        return d

@@ -28,6 +28,8 @@ class AgentTrace:
     h_d_min: list[float] = field(default_factory=list)
     qp_failures: int = 0
     qp_relaxed: int = 0
+    missed_commands: int = 0
+    """Lockstep steps that timed out waiting for this agent's wrench (it applied zero)."""
     step_time_s: list[float] = field(default_factory=list)
 
 
@@ -36,6 +38,8 @@ class RunRecord:
     """Everything a run produced, step by step (index k = control step)."""
 
     scenario: Scenario
+    mode: str = "in_process"
+    """``in_process``, ``lockstep`` or ``realtime`` (the ROS timing modes)."""
     t: list[float] = field(default_factory=list)
     states: list[tuple[float, ...]] = field(default_factory=list)
     clearance: list[float] = field(default_factory=list)
@@ -131,6 +135,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             "min_trust": float(np.min(trust)) if trust.size else None,
             "qp_failures": tr.qp_failures,
             "qp_relaxed": tr.qp_relaxed,
+            "missed_commands": tr.missed_commands,
             "mean_step_time_s": float(np.mean(tr.step_time_s)) if tr.step_time_s else None,
         }
     h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]
@@ -149,6 +154,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "status_reason": rec.status_reason,
         "scenario": sc.name,
         "seed": sc.seed,
+        "mode": rec.mode,
         "sim_time_s": rec.t[-1] if rec.t else 0.0,
         "first_intervention_s": rec.first_intervention_s,
         "wall_time_s": rec.wall_time_s,

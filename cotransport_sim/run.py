@@ -14,19 +14,17 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller
-from cotransport_agent.observation import Command, Observation
-from cotransport_agent.perception import scan_points
+from cotransport_agent.observation import Observation
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
+from cotransport_sim.episode import Episode
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
@@ -35,7 +33,7 @@ from cotransport_sim.scenario import (
     exit_config_error,
     load_scenario,
 )
-from cotransport_sim.world import SensorReading, World
+from cotransport_sim.world import SensorReading
 
 ControllerFactory = Callable[[AgentConfig], Controller]
 
@@ -49,16 +47,6 @@ def observation_for(agent: str, reading: SensorReading, previous: Wrench | None)
         scans=tuple(through_laser_scan(s) for s in reading.scans),
         previous=previous,
     )
-
-
-def plain_diagnostics(cmd: Command) -> dict[str, Any]:
-    """A command's diagnostics as plain data (what travels on /<agent>/diagnostics)."""
-    d = dict(cmd.diagnostics)
-    if "barriers" in d:
-        d["barriers"] = [
-            {"key": b.key, "kind": b.kind, "h": b.value, "trust": b.trust} for b in d["barriers"]
-        ]
-    return d
 
 
 class Progress:
@@ -92,78 +80,31 @@ def run_scenario(
     progress: bool | None = False,
 ) -> RunRecord:
     """Run the closed loop for ``duration_s`` (default: the scenario's) and record it."""
-    if seed is not None:
-        scenario = scenario.model_copy(update={"seed": int(seed)})
-    world = World()
-    readings = world.reset(scenario)
-    controllers = {name: factory(cfg) for name, cfg in scenario.agent_configs().items()}
+    episode = Episode(scenario, seed)
+    controllers = {name: factory(cfg) for name, cfg in episode.scenario.agent_configs().items()}
     previous: dict[str, Wrench | None] = dict.fromkeys(controllers)
-    rec = RunRecord(scenario)
-    limits = scenario.run
     duration = scenario.timing.duration_s if duration_s is None else duration_s
     steps = round(duration * scenario.timing.control_hz)
     bar = Progress(duration, progress)
     t0 = time.perf_counter()
     try:
         for _ in range(steps):
-            cmds = {
-                n: c.step(observation_for(n, readings[n], previous[n]))
-                for n, c in controllers.items()
-            }
-            wrenches = {n: cmd.wrench for n, cmd in cmds.items()}
-            bad = _divergence(wrenches, limits.divergence_force_n)
-            readings = world.step(wrenches)
-            previous = dict(wrenches)
-            truth = world.truth()
-            rec.add(
-                truth,
-                world.applied(),
-                {n: plain_diagnostics(c) for n, c in cmds.items()},
-                _moving_origins(world),
-            )
-            rec.hits.append(_hits(readings))
-            if bad is None and not truth.state.is_finite():
-                bad = "the load state is not finite"
-            if bad is None and truth.speed > limits.divergence_speed_mps:
-                bad = f"load speed {truth.speed:.3g} m/s beyond run.divergence_speed_mps"
-            if bad is not None:
-                rec.status, rec.status_time_s, rec.status_reason = "diverged", rec.t[-1], bad
+            readings = episode.readings
+            wrenches = {}
+            for n, c in controllers.items():
+                cmd = c.step(observation_for(n, readings[n], previous[n]))
+                episode.note_diagnostics(n, readings[n].stamp_ns, cmd.plain_diagnostics())
+                wrenches[n] = cmd.wrench
+            episode.step(wrenches)
+            previous = wrenches
+            if episode.done:
                 break
-            if limits.stop_on_collision and truth.collisions:
-                break
-            bar.update(rec.t[-1])
+            bar.update(episode.t_ns * 1e-9)
     except KeyboardInterrupt:
-        rec.status, rec.status_time_s = "aborted", rec.t[-1] if rec.t else 0.0
-        rec.status_reason = "interrupted"
+        episode.abort("interrupted")
     finally:
         bar.close()
-    rec.wall_time_s = time.perf_counter() - t0
-    if rec.status == "completed" and rec.collisions:
-        rec.status = "collision"
-    return rec
-
-
-def _divergence(wrenches: Mapping[str, Wrench], limit: float) -> str | None:
-    for name, w in wrenches.items():
-        if not w.is_finite():
-            return f"{name} commanded a non-finite wrench"
-        if math.hypot(w.fx, w.fy) > limit:
-            return f"{name} commanded |F| = {math.hypot(w.fx, w.fy):.3g} N > run.divergence_force_n"
-    return None
-
-
-def _moving_origins(world: World) -> np.ndarray:
-    return np.array([p for p, _ in world.obstacles.moving_offsets(world.t)]).reshape(-1, 2)
-
-
-def _hits(readings: Mapping[str, SensorReading]) -> np.ndarray:
-    """World-frame laser hit points of this step (for the report only), placed with the load
-    pose each agent senses."""
-    pts = []
-    for r in readings.values():
-        pose = (r.odom.x, r.odom.y, r.odom.theta)
-        pts += [scan_points(s, pose) for s in r.scans]
-    return np.concatenate(pts) if pts else np.zeros((0, 2))
+    return episode.record(time.perf_counter() - t0)
 
 
 def default_out_dir() -> Path:

@@ -1,0 +1,141 @@
+"""One closed-loop run from the simulator's side: the world, the run limits, the record.
+
+Both shells drive an :class:`Episode`: the in-process runner (:mod:`cotransport_sim.run`) and the
+ROS simulator node (:mod:`cotransport_sim.sim_node`). It steps the world with the agents'
+wrenches, checks divergence, keeps ground truth per step and files each agent's diagnostics
+under the sensor time they answer (over ROS they arrive on their own topic, in any order), so
+both shells build the same :class:`~cotransport_sim.recording.RunRecord` and the same outputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from cotransport_agent.perception import scan_points
+from cotransport_msgs_py.types import Wrench
+from cotransport_sim.recording import RunRecord
+from cotransport_sim.scenario import Scenario
+from cotransport_sim.world import SensorReading, Truth, World
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """Ground truth of one control step, answering the sensors of ``stamp_ns``."""
+
+    stamp_ns: int
+    truth: Truth
+    applied: dict[str, Wrench]
+    moving: np.ndarray
+    hits: np.ndarray
+
+
+class Episode:
+    """``reset`` once, then ``step(wrenches)`` until :attr:`done`; :meth:`record` at the end."""
+
+    def __init__(self, scenario: Scenario, seed: int | None = None, mode: str = "in_process"):
+        if seed is not None:
+            scenario = scenario.model_copy(update={"seed": int(seed)})
+        self.scenario = scenario
+        self.mode = mode
+        self.world = World()
+        self.reset()
+
+    def reset(self) -> dict[str, SensorReading]:
+        """Rebuild the world at t = 0 and forget everything recorded."""
+        self.readings = self.world.reset(self.scenario)
+        self.steps: list[StepRecord] = []
+        self.diagnostics: dict[int, dict[str, dict[str, Any]]] = {}
+        self.missed = dict.fromkeys(self.world.names, 0)
+        self.status, self.status_time_s, self.status_reason = "completed", None, ""
+        self.done = False
+        return self.readings
+
+    @property
+    def t_ns(self) -> int:
+        return self.world.t_ns
+
+    def note_diagnostics(self, agent: str, stamp_ns: int, diagnostics: dict[str, Any]) -> None:
+        """File ``agent``'s diagnostics of the command that answered sensor time ``stamp_ns``."""
+        if agent in self.missed:
+            self.diagnostics.setdefault(int(stamp_ns), {})[agent] = diagnostics
+
+    def note_missed(self, agent: str) -> None:
+        """``agent``'s command for the current step did not arrive (lockstep timeout)."""
+        self.missed[agent] += 1
+
+    def step(self, wrenches: Mapping[str, Wrench]) -> dict[str, SensorReading]:
+        """Hold ``wrenches`` for one control period (missing agents apply zero) and record."""
+        if self.done:
+            raise RuntimeError("the episode is over: reset() it")
+        limits = self.scenario.run
+        stamp = self.world.t_ns
+        bad = _divergence(wrenches, limits.divergence_force_n)
+        self.readings = self.world.step(wrenches)
+        truth = self.world.truth()
+        moving = _moving_origins(self.world)
+        self.steps.append(
+            StepRecord(stamp, truth, self.world.applied(), moving, _hits(self.readings))
+        )
+        if bad is None and not truth.state.is_finite():
+            bad = "the load state is not finite"
+        if bad is None and truth.speed > limits.divergence_speed_mps:
+            bad = f"load speed {truth.speed:.3g} m/s beyond run.divergence_speed_mps"
+        if bad is not None:
+            self.status, self.status_time_s, self.status_reason = "diverged", truth.t_ns * 1e-9, bad
+            self.done = True
+        elif limits.stop_on_collision and truth.collisions:
+            self.done = True
+        return self.readings
+
+    def abort(self, reason: str) -> None:
+        """End the episode early (interrupted, a crashed agent...)."""
+        if self.status == "completed":
+            t = self.steps[-1].truth.t_ns * 1e-9 if self.steps else 0.0
+            self.status, self.status_time_s, self.status_reason = "aborted", t, reason
+        self.done = True
+
+    def record(self, wall_time_s: float = 0.0) -> RunRecord:
+        """The :class:`RunRecord` of everything stepped so far."""
+        rec = RunRecord(self.scenario, mode=self.mode)
+        for s in self.steps:
+            rec.add(s.truth, s.applied, self.diagnostics.get(s.stamp_ns, {}), s.moving)
+            rec.hits.append(s.hits)
+        for name, n in self.missed.items():
+            rec.agents[name].missed_commands = n
+        rec.status, rec.status_time_s, rec.status_reason = (
+            self.status,
+            self.status_time_s,
+            self.status_reason,
+        )
+        if rec.status == "completed" and rec.collisions:
+            rec.status = "collision"
+        rec.wall_time_s = wall_time_s
+        return rec
+
+
+def _divergence(wrenches: Mapping[str, Wrench], limit: float) -> str | None:
+    for name, w in wrenches.items():
+        if not w.is_finite():
+            return f"{name} commanded a non-finite wrench"
+        if math.hypot(w.fx, w.fy) > limit:
+            return f"{name} commanded |F| = {math.hypot(w.fx, w.fy):.3g} N > run.divergence_force_n"
+    return None
+
+
+def _moving_origins(world: World) -> np.ndarray:
+    return np.array([p for p, _ in world.obstacles.moving_offsets(world.t)]).reshape(-1, 2)
+
+
+def _hits(readings: Mapping[str, SensorReading]) -> np.ndarray:
+    """World-frame laser hit points of this step (for the report only), placed with the load
+    pose each agent senses."""
+    pts = []
+    for r in readings.values():
+        pose = (r.odom.x, r.odom.y, r.odom.theta)
+        pts += [scan_points(s, pose) for s in r.scans]
+    return np.concatenate(pts) if pts else np.zeros((0, 2))
