@@ -8,10 +8,12 @@ directly produces bit-identical values.
 from __future__ import annotations
 
 import array
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
@@ -19,6 +21,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from cotransport_msgs_py.diagnostics_wire import decode_values, encode_values, level_of
 from cotransport_msgs_py.obstacle_wire import (
     COLOR_MOVING,
     COLOR_STATIC,
@@ -191,3 +194,27 @@ def markers_to_obstacles(msg: MarkerArray) -> list[ObstacleShape]:
         pts = np.array([(p.x, p.y) for p in m.points], dtype=np.float64).reshape(-1, 2)
         out.append(strip_to_shape(m.id, m.ns, pts))
     return out
+
+
+def diagnostics_to_msg(
+    agent: str, stamp_ns: int, diagnostics: Mapping[str, Any]
+) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` named after ``agent``, stamped with the sensor time the command
+    answered; every key is a KeyValue holding JSON (see :mod:`.diagnostics_wire`)."""
+    level, message = level_of(diagnostics)
+    status = DiagnosticStatus(
+        level=bytes([level]),
+        name=agent,
+        hardware_id=agent,
+        message=message,
+        values=[KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)],
+    )
+    return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
+
+
+def msg_to_diagnostics(msg: DiagnosticArray) -> tuple[str, int, dict[str, Any]]:
+    """``(agent, stamp_ns, diagnostics)`` of :func:`diagnostics_to_msg`'s message."""
+    if len(msg.status) != 1:
+        raise ValueError("expected exactly one DiagnosticStatus")
+    st = msg.status[0]
+    return st.name, time_ns(msg.header.stamp), decode_values((kv.key, kv.value) for kv in st.values)

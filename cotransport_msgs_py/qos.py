@@ -58,6 +58,14 @@ COMMAND_QOS = QoSProfile(
 """Wrench commands, both modes: reliable, keep-last 10, volatile. A command is small and each
 one matters (lockstep blocks on it; in realtime a dropped command holds a stale wrench)."""
 
+DIAGNOSTICS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""``/<agent>/diagnostics``: reliable, keep-last 100 (a recorder wants every step)."""
+
 MODES = ("lockstep", "realtime")
 
 

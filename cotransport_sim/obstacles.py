@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cotransport_msgs_py.obstacle_wire import POLYGON, SEGMENT, ObstacleShape
 from cotransport_sim.scenario import (
     ConstantVelocity,
     MovingObstacle,
@@ -75,6 +76,7 @@ class ObstacleField:
             )
             static.append(np.stack([corners, np.roll(corners, -1, axis=0)], axis=1))
         self.static_shapes = list(world.obstacles)
+        self.walls = corners if b.walls else None
         self.static_segments = np.concatenate(static) if static else np.zeros((0, 2, 2))
         self.moving = list(world.moving_obstacles)
         self.moving_local = [shape_segments(m.shape) for m in self.moving]
@@ -89,3 +91,18 @@ class ObstacleField:
         for local, (pos, _) in zip(self.moving_local, self.moving_offsets(t), strict=True):
             parts.append(local + pos)
         return np.concatenate(parts)
+
+    def shapes(self, t: float) -> list[ObstacleShape]:
+        """Every obstacle at time ``t`` as the ``/obstacles`` markers carry it: static shapes
+        (ids from 0, the boundary walls as one polygon), then moving ones with their velocity."""
+        out = []
+        for shape in self.static_shapes:
+            kind = SEGMENT if isinstance(shape, SegmentShape) else POLYGON
+            out.append(ObstacleShape(len(out), kind, np.asarray(shape.points, dtype=float)))
+        if self.walls is not None:
+            out.append(ObstacleShape(len(out), POLYGON, self.walls))
+        for spec, (pos, vel) in zip(self.moving, self.moving_offsets(t), strict=True):
+            kind = SEGMENT if isinstance(spec.shape, SegmentShape) else POLYGON
+            pts = np.asarray(spec.shape.points, dtype=float) + pos
+            out.append(ObstacleShape(len(out), kind, pts, True, (float(vel[0]), float(vel[1]))))
+        return out

@@ -1,0 +1,282 @@
+"""ROS 2 node of one agent (leader or follower): its own sensors in, its own wrench out.
+
+    python -m cotransport_agent.node --ros-args -r __ns:=/follower_1 --params-file follower_1.yaml
+
+The node lives in the namespace ``/<agent>`` and that namespace is the agent's name. It declares
+its configuration as typed, read-only parameters (:mod:`cotransport_agent.params`: role, own
+attachment points and lasers, the load model, team size, its own role's gains and, for a leader,
+the trajectory), subscribes only to ``odom`` and ``scan`` in its namespace (and ``/clock``
+through ``use_sim_time``) and publishes ``wrench`` and, for tools, ``diagnostics``. It runs the
+same :class:`~cotransport_agent.controller.Controller` as the in-process runner.
+
+Timing (parameter ``mode``): ``lockstep`` steps the controller as soon as the odometry and every
+laser's scan of one sensor time have arrived and answers with a wrench stamped with that time (a
+repeated sensor time, when the simulator re-sends a step, gets the same answer again);
+``realtime`` steps on a timer at ``control_hz`` of the ROS clock (simulation time) with the
+newest complete sensor set, if it is newer than the last one used. A sensor time that goes
+backwards (the simulator was reset) resets the controller.
+
+A drop-in controller: parameter ``controller_factory`` = ``package.module:function``, a callable
+taking the :class:`~cotransport_agent.config.AgentConfig` and returning a Controller.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import LaserScan
+
+from cotransport_agent.config import AgentConfig
+from cotransport_agent.controller import Controller, make_controller
+from cotransport_agent.observation import Observation
+from cotransport_agent.params import (
+    BOOL,
+    DOUBLE,
+    DOUBLE_ARRAY,
+    INTEGER,
+    STRING,
+    ParameterError,
+    ParamSpec,
+    from_parameters,
+    parameter_specs,
+)
+from cotransport_msgs_py.convert import (
+    diagnostics_to_msg,
+    laser_scan_to_scan,
+    odometry_to_load_state,
+    wrench_to_msg,
+)
+from cotransport_msgs_py.qos import DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
+from cotransport_msgs_py.topics import (
+    AGENT_NODE,
+    check_agent_name,
+    diagnostics_topic,
+    laser_frame,
+    odom_topic,
+    scan_topic,
+    wrench_topic,
+)
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
+
+_TYPES = {
+    BOOL: Parameter.Type.BOOL,
+    INTEGER: Parameter.Type.INTEGER,
+    DOUBLE: Parameter.Type.DOUBLE,
+    STRING: Parameter.Type.STRING,
+    DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
+}
+_KEEP_STAMPS = 8
+
+
+def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
+    """``package.module:function`` -> the function; empty -> the built-in controllers."""
+    if not spec:
+        return make_controller
+    module, sep, attr = spec.partition(":")
+    if not sep or not module or not attr:
+        raise ParameterError("controller_factory", "write it as package.module:function")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as e:
+        raise ParameterError("controller_factory", f"cannot load {spec!r} ({e})") from None
+
+
+class AgentNode(Node):
+    """One agent. Raises :class:`ParameterError` for a bad parameter or namespace."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(AGENT_NODE, **kwargs)
+        try:
+            self.agent = check_agent_name(self.get_namespace().strip("/"))
+        except ValueError:
+            raise ParameterError(
+                "namespace",
+                f"run the node in the namespace /<agent name>, not {self.get_namespace()!r}",
+            ) from None
+        self.mode = self._declare(
+            ParamSpec("mode", STRING, "lockstep", "Timing: " + " or ".join(MODES) + ".")
+        )
+        if self.mode not in MODES:
+            raise ParameterError("mode", f"must be one of {', '.join(MODES)}")
+        factory = load_factory(
+            self._declare(
+                ParamSpec(
+                    "controller_factory",
+                    STRING,
+                    "",
+                    "package.module:function building a Controller from the AgentConfig; "
+                    "empty for the built-in leader/follower.",
+                )
+            )
+        )
+        values: dict[str, Any] = {}
+        for spec in parameter_specs(values.get):
+            values[spec.name] = self._declare(spec)
+        self.config = from_parameters(self.agent, values)
+        self.controller = factory(self.config)
+        self.frames = [laser_frame(self.agent, k) for k in range(len(self.config.lasers))]
+        self.mounts = {
+            f: tuple(las.mount) for f, las in zip(self.frames, self.config.lasers, strict=True)
+        }
+
+        self._odom: dict[int, LoadState] = {}
+        self._scans: dict[int, dict[str, Scan]] = {}
+        self._last_stamp: int | None = None
+        self._last_msg: WrenchStamped | None = None
+        self.previous: Wrench | None = None
+        self.steps = 0
+
+        qos = sensor_qos(self.mode)
+        self.create_subscription(Odometry, "odom", self._on_odom, qos)
+        if self.frames:
+            self.create_subscription(LaserScan, "scan", self._on_scan, qos)
+        self.wrench_pub = self.create_publisher(WrenchStamped, "wrench", command_qos(self.mode))
+        self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self._check_names()
+        if self.mode == "realtime":
+            self.create_timer(1.0 / self.config.control_hz, self._on_timer)
+        self.get_logger().info(
+            f"{self.config.role} {self.agent}: {len(self.frames)} laser(s), mode {self.mode}"
+        )
+
+    # -- parameters ----------------------------------------------------------------------------
+    def _declare(self, spec: ParamSpec) -> Any:
+        desc = ParameterDescriptor(description=spec.description, read_only=True)
+        default = _TYPES[spec.kind] if spec.default is None else spec.default
+        try:
+            param = self.declare_parameter(spec.name, default, desc)
+        except InvalidParameterTypeException:
+            raise ParameterError(spec.name, f"must be of type {spec.kind}") from None
+        try:
+            value = param.value
+        except ParameterUninitializedException:
+            return None
+        if value is None:
+            return None
+        return list(value) if spec.kind == DOUBLE_ARRAY else value
+
+    def _check_names(self) -> None:
+        """The relative names resolve to the contract's topics (a remap would break it)."""
+        expected = {
+            "odom": odom_topic(self.agent),
+            "scan": scan_topic(self.agent),
+            "wrench": wrench_topic(self.agent),
+            "diagnostics": diagnostics_topic(self.agent),
+        }
+        for rel, topic in expected.items():
+            got = self.resolve_topic_name(rel)
+            if got != topic:
+                raise ParameterError("namespace", f"{rel} resolves to {got}, expected {topic}")
+
+    # -- sensors -------------------------------------------------------------------------------
+    def _on_odom(self, msg: Odometry) -> None:
+        state, stamp = odometry_to_load_state(msg)
+        self._odom[stamp] = state
+        self._arrived(stamp)
+
+    def _on_scan(self, msg: LaserScan) -> None:
+        frame = msg.header.frame_id
+        mount = self.mounts.get(frame)
+        if mount is None:
+            self.get_logger().warning(
+                f"dropping a scan from frame {frame!r}: not one of {self.frames}",
+                throttle_duration_sec=5.0,
+            )
+            return
+        scan = laser_scan_to_scan(msg, mount)
+        self._scans.setdefault(scan.stamp_ns, {})[frame] = scan
+        self._arrived(scan.stamp_ns)
+
+    def _complete(self, stamp: int) -> bool:
+        return stamp in self._odom and len(self._scans.get(stamp, {})) == len(self.frames)
+
+    def _arrived(self, stamp: int) -> None:
+        if len(self._odom) > _KEEP_STAMPS or len(self._scans) > _KEEP_STAMPS:
+            newest = max([*self._odom, *self._scans])
+            for buf in (self._odom, self._scans):
+                for s in [s for s in buf if s < newest - _KEEP_STAMPS * self._period_ns()]:
+                    del buf[s]
+        if self.mode == "lockstep" and self._complete(stamp):
+            self._step(stamp)
+
+    def _period_ns(self) -> int:
+        return round(1e9 / self.config.control_hz)
+
+    def _on_timer(self) -> None:
+        complete = [s for s in self._odom if self._complete(s)]
+        if not complete:
+            return
+        stamp = max(complete)
+        if self._last_stamp is None or stamp > self._last_stamp:
+            self._step(stamp)
+
+    # -- control -------------------------------------------------------------------------------
+    def _step(self, stamp: int) -> None:
+        if self._last_stamp is not None and stamp == self._last_stamp:
+            if self._last_msg is not None:
+                self.wrench_pub.publish(self._last_msg)
+            return
+        if self._last_stamp is not None and stamp < self._last_stamp:
+            self.get_logger().info("sensor time went backwards: resetting the controller")
+            self.controller.reset()
+            self.previous = None
+        scans = self._scans.pop(stamp, {})
+        obs = Observation(
+            agent=self.agent,
+            stamp_ns=stamp,
+            odom=self._odom.pop(stamp),
+            scans=tuple(scans[f] for f in self.frames),
+            previous=self.previous,
+        )
+        for buf in (self._odom, self._scans):
+            for s in [s for s in buf if s < stamp]:
+                del buf[s]
+        cmd = self.controller.step(obs)
+        wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
+        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, cmd.plain_diagnostics()))
+        self._last_msg = wrench_to_msg(wrench)
+        self.wrench_pub.publish(self._last_msg)
+        self.previous = wrench
+        self._last_stamp = stamp
+        self.steps += 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; exit 0 on a normal stop (Ctrl-C, SIGTERM), 2 for a bad parameter."""
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = AgentNode()
+    except ParameterError as e:
+        print(f"parameter error: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

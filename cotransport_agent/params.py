@@ -1,0 +1,332 @@
+"""The ROS parameter layout of an :class:`~cotransport_agent.config.AgentConfig` (pure, no ROS).
+
+An agent node declares one typed, read-only parameter per leaf of its config, named by the key
+path, so ``ros2 param list /follower_1/controller`` shows exactly what that agent knows::
+
+    role: follower               team_size: 4            control_hz: 100.0
+    attachments: [x1, y1, x2, y2]                         (points are flattened row by row)
+    load.mass  load.inertia  load.protected_points: [x, y, x, y, ...]
+    lasers.count: 1              lasers.0.mount: [x, y, yaw]   lasers.0.beams: 109 ...
+    follower.k_a  follower.trust.error_scale.d  follower.qp.max_constraints ...
+    leader.trajectory.type: circle   leader.trajectory.radius ...   (leader only)
+
+Rules: nested models join with ``.``; a list of models is ``<key>.count`` plus ``<key>.<i>.*``;
+a tagged union (the trajectory) is ``<key>.type`` plus the chosen member's fields; a mapping
+with fixed keys is one parameter per key; numbers in (nested) tuples and lists are one flat
+``double[]``. An optional value that is ``None`` is simply absent (declared without a value).
+The agent's name is not a parameter: it is the node's namespace.
+"""
+
+from __future__ import annotations
+
+import types
+import typing
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ValidationError
+
+from cotransport_agent.config import AgentConfig
+
+BOOL, INTEGER, DOUBLE, STRING, DOUBLE_ARRAY = "bool", "integer", "double", "string", "double[]"
+_NO_DEFAULT = object()
+_SKIP_TOP = frozenset({"name"})
+
+
+class ParameterError(ValueError):
+    """A parameter value broke a rule; ``str()`` is ``<parameter>: <rule>``."""
+
+    def __init__(self, name: str, rule: str) -> None:
+        super().__init__(f"{name}: {rule}" if name else rule)
+        self.name = name
+        self.rule = rule
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """One declared parameter: name, ROS type, default (``None``: declared without a value),
+    description, and for ``double[]`` the length of each flattened row (``None``: a flat
+    vector)."""
+
+    name: str
+    kind: str
+    default: Any
+    description: str
+    row: int | None = None
+    structural: bool = False
+    """A ``.count`` or ``.type`` parameter: later names depend on its value."""
+
+
+def _unwrap(ann: Any) -> tuple[Any, bool]:
+    """(annotation without Annotated/Optional, whether None is allowed)."""
+    optional = False
+    while True:
+        origin = typing.get_origin(ann)
+        if origin is typing.Annotated:
+            ann = typing.get_args(ann)[0]
+        elif origin in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            optional = optional or len(args) < len(typing.get_args(ann))
+            if len(args) == 1:
+                ann = args[0]
+            else:
+                return typing.Union[tuple(args)], optional  # noqa: UP007
+        else:
+            return ann, optional
+
+
+def _is_model(ann: Any) -> bool:
+    return isinstance(ann, type) and issubclass(ann, BaseModel)
+
+
+def _union_members(ann: Any) -> list[type[BaseModel]] | None:
+    if typing.get_origin(ann) in (typing.Union, types.UnionType):
+        members = [_unwrap(a)[0] for a in typing.get_args(ann)]
+        if all(_is_model(m) for m in members):
+            return members
+    return None
+
+
+def _tag(model: type[BaseModel]) -> str:
+    return typing.get_args(_unwrap(model.model_fields["type"].annotation)[0])[0]
+
+
+def _numeric_array(ann: Any) -> tuple[bool, int | None]:
+    """Whether ``ann`` is a (nested) tuple/list of numbers, and its row length if nested."""
+    origin = typing.get_origin(ann)
+    if origin not in (tuple, list):
+        return False, None
+    args = [a for a in typing.get_args(ann) if a is not Ellipsis]
+    inner = _unwrap(args[0])[0] if args else None
+    if inner in (float, int):
+        return True, None
+    if typing.get_origin(inner) in (tuple, list):
+        ok, sub = _numeric_array(inner)
+        if ok and sub is None:
+            return True, len([a for a in typing.get_args(inner) if a is not Ellipsis])
+    return False, None
+
+
+def _scalar_kind(ann: Any) -> str | None:
+    if ann is bool:
+        return BOOL
+    if ann is int:
+        return INTEGER
+    if ann is float:
+        return DOUBLE
+    if ann is str:
+        return STRING
+    if typing.get_origin(ann) is Literal:
+        values = typing.get_args(ann)
+        return STRING if all(isinstance(v, str) for v in values) else None
+    return None
+
+
+def _description(field: Any, ann: Any) -> str:
+    text = (field.description or "").strip()
+    if typing.get_origin(ann) is Literal:
+        text = (text + " " if text else "") + "One of: " + ", ".join(typing.get_args(ann)) + "."
+    return text
+
+
+def _field_default(field: Any, instance: BaseModel | None, fname: str) -> Any:
+    if instance is not None:
+        return getattr(instance, fname)
+    if field.is_required():
+        return _NO_DEFAULT
+    return field.get_default(call_default_factory=True)
+
+
+def parameter_specs(lookup: Callable[[str], Any]) -> Iterator[ParamSpec]:
+    """Every parameter of an agent, in declaration order.
+
+    ``lookup(name)`` returns the value a structural parameter (``.count``, ``.type``) got once
+    declared; the generator calls it right after yielding that parameter, so a node can
+    ``declare`` each spec as it comes.
+    """
+    yield from _agent_specs(None, lookup)
+
+
+def _agent_specs(config: AgentConfig | None, lookup: Callable[[str], Any]) -> Iterator[ParamSpec]:
+    """AgentConfig's fields; the section of the other role is left out (an agent's gains are
+    its own role's only)."""
+    skip = set(_SKIP_TOP)
+    for fname, field in AgentConfig.model_fields.items():
+        if fname in skip:
+            continue
+        default = _field_default(field, config, fname)
+        yield from _field_specs(fname, field, field.annotation, default, lookup)
+        if fname == "role":
+            role = lookup("role")
+            skip |= (
+                {"follower"} if role == "leader" else {"leader"} if role == "follower" else set()
+            )
+
+
+def _model_specs(
+    model: type[BaseModel],
+    prefix: str,
+    instance: BaseModel | None,
+    lookup: Callable[[str], Any],
+    skip: frozenset[str] = frozenset(),
+) -> Iterator[ParamSpec]:
+    for fname, field in model.model_fields.items():
+        if fname in skip:
+            continue
+        default = _field_default(field, instance, fname)
+        yield from _field_specs(prefix + fname, field, field.annotation, default, lookup)
+
+
+def _field_specs(
+    name: str, field: Any, annotation: Any, default: Any, lookup: Callable[[str], Any]
+) -> Iterator[ParamSpec]:
+    ann, _ = _unwrap(annotation)
+    desc = _description(field, ann)
+    if default is None or default is _NO_DEFAULT:
+        plain = None
+    else:
+        plain = default
+    members = _union_members(ann)
+    if members is not None:
+        tag = _tag(type(plain)) if isinstance(plain, BaseModel) else ""
+        tags = [_tag(m) for m in members]
+        yield ParamSpec(
+            f"{name}.type",
+            STRING,
+            tag,
+            f"{desc} One of: {', '.join(tags)}; empty for none.".strip(),
+            structural=True,
+        )
+        chosen = lookup(f"{name}.type") or ""
+        if chosen:
+            if chosen not in tags:
+                raise ParameterError(f"{name}.type", f"must be one of {', '.join(tags)}")
+            member = members[tags.index(chosen)]
+            inst = plain if isinstance(plain, member) else None
+            yield from _model_specs(member, f"{name}.", inst, lookup, skip=frozenset({"type"}))
+        return
+    if _is_model(ann):
+        yield from _model_specs(ann, f"{name}.", plain, lookup)
+        return
+    origin = typing.get_origin(ann)
+    if origin is list and _is_model(_unwrap(typing.get_args(ann)[0])[0]):
+        item = _unwrap(typing.get_args(ann)[0])[0]
+        yield ParamSpec(
+            f"{name}.count", INTEGER, len(plain or []), f"Number of {name}.", structural=True
+        )
+        count = int(lookup(f"{name}.count") or 0)
+        if count < 0:
+            raise ParameterError(f"{name}.count", "must be >= 0")
+        items = list(plain or [])
+        for i in range(count):
+            inst = items[i] if i < len(items) else None
+            yield from _model_specs(item, f"{name}.{i}.", inst, lookup)
+        return
+    if origin is dict:
+        key_ann, value_ann = typing.get_args(ann)
+        kind = _scalar_kind(_unwrap(value_ann)[0])
+        keys = typing.get_args(_unwrap(key_ann)[0])
+        if kind is None or not keys:
+            raise TypeError(f"{name}: unsupported mapping type {ann}")
+        for key in keys:
+            dv = plain.get(key) if isinstance(plain, Mapping) else None
+            yield ParamSpec(f"{name}.{key}", kind, dv, desc)
+        return
+    is_array, row = _numeric_array(ann)
+    if is_array:
+        yield ParamSpec(name, DOUBLE_ARRAY, None if plain is None else _flat(plain), desc, row)
+        return
+    kind = _scalar_kind(ann)
+    if kind is None:
+        raise TypeError(f"{name}: unsupported parameter type {ann}")
+    yield ParamSpec(name, kind, plain, desc)
+
+
+def _flat(value: Any) -> list[float]:
+    out: list[float] = []
+    for v in value:
+        if isinstance(v, list | tuple):
+            out += [float(x) for x in v]
+        else:
+            out.append(float(v))
+    return out
+
+
+def to_parameters(config: AgentConfig) -> dict[str, Any]:
+    """``config`` as ROS parameter values (what an agent's params file holds)."""
+    out: dict[str, Any] = {}
+
+    def lookup(name: str) -> Any:
+        return out.get(name)
+
+    for spec in _agent_specs(config, lookup):
+        if spec.default is not None:
+            out[spec.name] = spec.default
+    return out
+
+
+def from_parameters(name: str, values: Mapping[str, Any]) -> AgentConfig:
+    """The :class:`AgentConfig` of agent ``name`` from its parameter values (absent or ``None``:
+    the schema default or ``None``). Raises :class:`ParameterError` naming the parameter."""
+    data: dict[str, Any] = {"name": name}
+    specs = list(parameter_specs(lambda n: values.get(n)))
+    known = {s.name for s in specs}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ParameterError(unknown[0], "not a parameter of this agent")
+    for spec in specs:
+        v = values.get(spec.name)
+        if v is None or (spec.structural and spec.name.endswith(".type") and v == ""):
+            continue
+        if spec.kind == DOUBLE_ARRAY and spec.row is not None:
+            v = list(v)
+            if len(v) % spec.row:
+                raise ParameterError(spec.name, f"needs a multiple of {spec.row} numbers")
+            v = [v[i : i + spec.row] for i in range(0, len(v), spec.row)]
+        _assign(data, spec.name, v, spec)
+    try:
+        return AgentConfig.model_validate(data)
+    except ValidationError as e:
+        err = e.errors()[0]
+        path = _param_path(err["loc"], data)
+        msg = err["msg"].removeprefix("Value error, ")
+        raise ParameterError(path, msg) from None
+
+
+def _assign(data: dict[str, Any], dotted: str, value: Any, spec: ParamSpec) -> None:
+    parts = dotted.split(".")
+    if spec.structural and parts[-1] == "count":
+        node = data
+        for p in parts[:-2]:
+            node = node.setdefault(p, {})
+        node.setdefault(parts[-2], [{} for _ in range(int(value))])
+        return
+    node: Any = data
+    for p in parts[:-1]:
+        if isinstance(node, list):
+            node = node[int(p)]
+        else:
+            node = node.setdefault(p, {})
+    if isinstance(node, list):
+        node[int(parts[-1])] = value
+    else:
+        node[parts[-1]] = value
+
+
+def _param_path(loc: tuple[Any, ...], data: Any) -> str:
+    """The parameter name of a validation error's location (union tags dropped)."""
+    parts, node = [], data
+    for p in loc:
+        if isinstance(node, dict) and p not in node and node.get("type") == p:
+            continue
+        if isinstance(node, dict) and p in node:
+            node = node[p]
+        elif isinstance(node, list) and isinstance(p, int) and p < len(node):
+            node = node[p]
+        else:
+            node = None
+        if isinstance(p, str) and p.startswith("function-"):
+            continue
+        parts.append(str(p))
+    return ".".join(parts)

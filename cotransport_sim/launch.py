@@ -1,0 +1,307 @@
+"""Launch the ROS 2 system: the simulator node and one OS process per agent, supervised.
+
+    python -m cotransport_sim.launch [--config PATH] [--out DIR] [--duration S]
+                                     [--mode lockstep|realtime] [--seed N] [--domain-id N]
+
+Writes one ROS params file per node into ``<out>/params/`` (an agent's file holds only what that
+agent may know: its role, attachment points, lasers, the load model, the team size, its own
+role's gains and, for the leader, the trajectory), starts ``cotransport_sim.sim_node`` and
+``cotransport_agent.node`` as separate processes (``--ros-args -r __ns:=/<agent> --params-file
+...``), forwards their output prefixed with the node's name (and logs it to ``<out>/logs/``) and
+supervises them: the run ends when the simulator finishes; a child that dies first ends it with
+a message and exit code 1. Ctrl-C or SIGTERM is forwarded to every child, each of which is
+stopped within 5 s (SIGINT, then SIGTERM, then SIGKILL). Then ``metrics.json``,
+``trajectory.csv`` and ``report.png`` are written from the ground truth the simulator recorded,
+exactly as ``python -m cotransport_sim.run`` writes them.
+
+DDS discovery is limited to this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless
+the variable is already set; ``--domain-id`` sets ``ROS_DOMAIN_ID`` to isolate parallel runs.
+Exit code: 0 when the run went through (whatever its safety status), 1 when a node failed,
+2 for a bad configuration, 128 + the signal number when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from cotransport_agent.params import to_parameters
+from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
+from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.run import default_out_dir, parse_overrides
+from cotransport_sim.scenario import (
+    DEFAULT_CONFIG,
+    ConfigError,
+    Scenario,
+    exit_config_error,
+    load_scenario,
+)
+
+STOP_GRACE_S = 5.0
+"""Every child is gone this long after the stop request."""
+SIGNAL_STEPS = ((0.0, signal.SIGINT), (2.5, signal.SIGTERM), (4.5, signal.SIGKILL))
+"""Seconds after the stop request at which each signal is sent to a child still running."""
+RECORD_FILE = "record.pkl"
+
+
+def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}, sort_keys=False, width=100))
+
+
+def write_params(scenario: Scenario, out: Path, mode: str, duration_s: float) -> dict[str, Path]:
+    """The resolved scenario and one params file per node; returns ``{node label: file}``."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario_file = out / "scenario.yaml"
+    scenario_file.write_text(
+        yaml.safe_dump(scenario.model_dump(mode="json", exclude_none=True), sort_keys=False)
+    )
+    files = {}
+    sim = out / "params" / f"{SIM_NODE}.yaml"
+    _dump_params(
+        sim,
+        f"/{SIM_NODE}",
+        {
+            "scenario_file": str(scenario_file.resolve()),
+            "seed": int(scenario.seed),
+            "duration_s": float(duration_s),
+            "mode": mode,
+            "record_file": str((out / RECORD_FILE).resolve()),
+            "out_dir": "",
+        },
+    )
+    files[SIM_NODE] = sim
+    for name, cfg in scenario.agent_configs().items():
+        path = out / "params" / f"{name}.yaml"
+        params = {"use_sim_time": True, "mode": mode, **to_parameters(cfg)}
+        _dump_params(path, f"/{name}/{AGENT_NODE}", params)
+        files[name] = path
+    return files
+
+
+@dataclass
+class Child:
+    """One supervised node process."""
+
+    label: str
+    cmd: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+    threads: list[threading.Thread] = field(default_factory=list)
+
+    def start(self, env: dict[str, str], echo: IO[str] | None) -> None:
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        self.proc = subprocess.Popen(
+            self.cmd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            text=True,
+            bufsize=1,
+        )
+        t = threading.Thread(target=self._pump, args=(echo,), daemon=True)
+        t.start()
+        self.threads.append(t)
+
+    def _pump(self, echo: IO[str] | None) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        with self.log.open("w") as fh:
+            for line in self.proc.stdout:
+                fh.write(line)
+                fh.flush()
+                if echo is not None:
+                    print(f"[{self.label}] {line}", end="", file=echo, flush=True)
+
+    def poll(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            try:
+                self.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def join_output(self) -> None:
+        for t in self.threads:
+            t.join(timeout=1.0)
+
+
+def stop_all(children: list[Child]) -> None:
+    """Signal every running child (SIGINT, then SIGTERM, then SIGKILL) until all are gone."""
+    start = time.monotonic()
+    sent = {c.label: -1 for c in children}
+    while True:
+        running = [c for c in children if c.poll() is None]
+        if not running:
+            break
+        elapsed = time.monotonic() - start
+        for c in running:
+            for k, (at, sig) in enumerate(SIGNAL_STEPS):
+                if elapsed >= at and sent[c.label] < k:
+                    c.signal(sig)
+                    sent[c.label] = k
+        time.sleep(0.02)
+    for c in children:
+        c.join_output()
+
+
+def ros_env(domain_id: int | None) -> dict[str, str]:
+    """The children's environment: localhost discovery unless set, the domain id if given."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class _StopRequest:
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        self.signum = signum
+
+
+def launch(
+    scenario: Scenario,
+    out: Path,
+    *,
+    mode: str,
+    duration_s: float,
+    domain_id: int | None = None,
+    report: bool = True,
+    echo: IO[str] | None = sys.stderr,
+) -> tuple[int, dict[str, Any] | None]:
+    """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded)."""
+    files = write_params(scenario, out, mode, duration_s)
+    env = ros_env(domain_id)
+    py = sys.executable
+    children = []
+    for label, path in files.items():
+        if label == SIM_NODE:
+            cmd = [py, "-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(path)]
+        else:
+            cmd = [py, "-m", "cotransport_agent.node", "--ros-args",
+                   "-r", f"__ns:=/{label}", "--params-file", str(path)]  # fmt: skip
+        children.append(Child(label, cmd, out / "logs" / f"{label}.log"))
+    sim = next(c for c in children if c.label == SIM_NODE)
+    agents = [c for c in children if c is not sim]
+
+    stop = _StopRequest()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    code = 0
+    try:
+        for c in [*agents, sim]:
+            c.start(env, echo)
+        while True:
+            if stop.signum is not None:
+                print(
+                    f"launch: {signal.Signals(stop.signum).name}: stopping every node",
+                    file=sys.stderr,
+                )
+                stop_all([sim, *agents])
+                code = 128 + stop.signum
+                break
+            rc = sim.poll()
+            if rc is not None:
+                stop_all(agents)
+                if rc != 0:
+                    print(f"launch: the simulator exited with code {rc}", file=sys.stderr)
+                    code = 1 if rc != 2 else 2
+                break
+            dead = [(c.label, c.poll()) for c in agents if c.poll() is not None]
+            if dead:
+                for label, rc in dead:
+                    print(
+                        f"launch: error: agent {label} exited with code {rc} before the run "
+                        f"ended (its log: {out / 'logs' / (label + '.log')})",
+                        file=sys.stderr,
+                    )
+                stop_all([sim, *agents])
+                code = 1
+                break
+            time.sleep(0.05)
+    finally:
+        stop_all(children)
+        for s, h in previous.items():
+            signal.signal(s, h)
+    rec_path = out / RECORD_FILE
+    if not rec_path.exists():
+        return code or 1, None
+    with rec_path.open("rb") as fh:
+        rec: RunRecord = pickle.load(fh)
+    rec_path.unlink()
+    return code, write_outputs(rec, out, report=report)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m cotransport_sim.launch", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="scenario YAML")
+    p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>)")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
+                   help="timing mode (default: the scenario's sim.mode)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for this run")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value"
+    )
+    p.add_argument("--no-report", action="store_true", help="skip report.png")
+    p.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
+    args = p.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.set)
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        if args.mode is not None:
+            overrides["sim.mode"] = args.mode
+        scenario = load_scenario(args.config, overrides)
+        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+            raise ConfigError("--duration", "must be a positive number of seconds")
+        if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+            raise ConfigError("--domain-id", "must be between 0 and 232")
+    except ConfigError as e:
+        exit_config_error(e)
+    duration = scenario.timing.duration_s if args.duration is None else args.duration
+    out = Path(args.out) if args.out else default_out_dir()
+    code, m = launch(
+        scenario,
+        out,
+        mode=scenario.sim.mode,
+        duration_s=duration,
+        domain_id=args.domain_id,
+        report=not args.no_report,
+        echo=None if args.quiet else sys.stderr,
+    )
+    if m is None:
+        print(f"launch: no record was written -> {out}", file=sys.stderr)
+        return code
+    print(
+        f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s "
+        f"({scenario.sim.mode}), collisions {m['collisions']}, "
+        f"min clearance {m['min_clearance_m']:.3f} m, peak force {m['peak_force_n']:.1f} N "
+        f"-> {out}"
+    )
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,427 @@
+"""ROS 2 simulator node: owns the world, publishes every agent's own sensors, applies wrenches.
+
+    python -m cotransport_sim.sim_node --ros-args --params-file cotransport_sim.yaml
+
+Publishes ``/clock`` (simulation time), per agent ``/<agent>/odom`` (the load as that agent
+senses it, frame ``world``, child ``load``) and ``/<agent>/scan`` (frame ``<agent>/laser_<k>``),
+the ground truth ``/load/odom`` and the obstacles ``/obstacles`` (RViz markers). Subscribes to
+``/<agent>/wrench`` and, to record them, ``/<agent>/diagnostics``. Services (``std_srvs/Trigger``):
+``~/pause``, ``~/resume``, ``~/step`` (one control step while paused) and ``~/reset``.
+
+Timing (``mode``): ``lockstep`` publishes the sensors of step k, waits until every agent's wrench
+stamped t_k has arrived, then steps (deterministic; after ``lockstep_timeout_s`` a missing agent
+is reported, counted in ``missed_commands`` and applies zero; halfway through the wait the step's
+sensors are sent once more). ``realtime`` steps on a wall-clock timer at ``control_hz`` and holds
+each agent's latest wrench. The step loop is :class:`~cotransport_sim.episode.Episode`, the same
+as the in-process runner's, so lockstep over ROS reproduces ``cotransport_sim.run`` exactly.
+
+At the end (duration reached, divergence, Ctrl-C/SIGTERM) the node writes the run's record to
+``record_file`` (a pickled :class:`~cotransport_sim.recording.RunRecord`, which the launcher
+turns into ``metrics.json``, ``trajectory.csv`` and ``report.png``) and, if ``out_dir`` is set,
+those outputs itself. Exit code 0 for a finished run, 1 when the agents never connected, 2 for a
+bad configuration.
+"""
+
+from __future__ import annotations
+
+import pickle
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import LaserScan
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from cotransport_msgs_py.convert import (
+    clock_msg,
+    load_state_to_odometry,
+    msg_to_diagnostics,
+    msg_to_wrench,
+    obstacles_to_markers,
+    scan_to_laser_scan,
+)
+from cotransport_msgs_py.qos import (
+    CLOCK_QOS,
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    MODES,
+    command_qos,
+    sensor_qos,
+)
+from cotransport_msgs_py.topics import (
+    CLOCK_TOPIC,
+    LOAD_ODOM_TOPIC,
+    OBSTACLES_TOPIC,
+    SIM_NODE,
+    diagnostics_topic,
+    odom_topic,
+    scan_topic,
+    wrench_topic,
+)
+from cotransport_msgs_py.types import Wrench
+from cotransport_sim.episode import Episode
+from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.scenario import ConfigError, load_scenario
+
+MARKER_HZ = 10.0
+"""Rate (simulation time) at which moving obstacles' markers are republished."""
+WATCHDOG_S = 0.02
+SETTLE_S = 0.3
+"""Wait after every agent is matched before the first step (discovery of the other side)."""
+DRAIN_S = 1.0
+"""At the end, how long to wait for the last diagnostics to arrive."""
+
+
+class SimNode(Node):
+    """The simulator. Raises :class:`ConfigError` for a bad scenario or parameter."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(SIM_NODE, **kwargs)
+        p = self._params()
+        scenario = load_scenario(p["scenario_file"])
+        self.mode = p["mode"] or scenario.sim.mode
+        if self.mode not in MODES:
+            raise ConfigError("mode", f"must be one of {', '.join(MODES)}")
+        seed = None if p["seed"] < 0 else p["seed"]
+        self.episode = Episode(scenario, seed, self.mode)
+        sc = self.episode.scenario
+        self.names = sc.agent_names()
+        self.has_lasers = {n: bool(a.lasers) for n, a in zip(self.names, sc.agents, strict=True)}
+        duration = p["duration_s"] if p["duration_s"] > 0 else sc.timing.duration_s
+        self.total_steps = round(duration * sc.timing.control_hz)
+        self.timeout_s = p["lockstep_timeout_s"] or sc.sim.lockstep_timeout_s
+        self.startup_timeout_s = p["startup_timeout_s"]
+        self.record_file = p["record_file"]
+        self.out_dir = p["out_dir"]
+        self.report = p["report"]
+        self.scan_time = 1.0 / sc.timing.control_hz
+        self.marker_every = max(1, round(sc.timing.control_hz / MARKER_HZ))
+        n = sc.noise.odom
+        self.pose_var = [n.position_std**2, n.position_std**2, 0.0, 0.0, 0.0, n.yaw_std**2]
+        self.twist_var = [n.velocity_std**2, n.velocity_std**2, 0.0, 0.0, 0.0, n.omega_std**2]
+
+        sq = sensor_qos(self.mode)
+        self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
+        self.truth_pub = self.create_publisher(Odometry, LOAD_ODOM_TOPIC, sq)
+        self.obstacles_pub = self.create_publisher(MarkerArray, OBSTACLES_TOPIC, LATCHED_QOS)
+        self.odom_pubs = {a: self.create_publisher(Odometry, odom_topic(a), sq) for a in self.names}
+        self.scan_pubs = {
+            a: self.create_publisher(LaserScan, scan_topic(a), sq)
+            for a in self.names
+            if self.has_lasers[a]
+        }
+        self.wrench_subs = {
+            a: self.create_subscription(
+                WrenchStamped,
+                wrench_topic(a),
+                lambda msg, a=a: self._on_wrench(a, msg),
+                command_qos(self.mode),
+            )
+            for a in self.names
+        }
+        for a in self.names:
+            self.create_subscription(
+                DiagnosticArray, diagnostics_topic(a), self._on_diagnostics, DIAGNOSTICS_QOS
+            )
+        for name, cb in (
+            ("pause", self._srv_pause),
+            ("resume", self._srv_resume),
+            ("step", self._srv_step),
+            ("reset", self._srv_reset),
+        ):
+            self.create_service(Trigger, f"~/{name}", cb)
+
+        self.steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.paused = p["start_paused"]
+        self.step_budget = 0
+        self.started = False
+        self.finished = False
+        self.exit_code = 0
+        self.matched_at: float | None = None
+        self.created_at = time.monotonic()
+        self.t_start = 0.0
+        self.drain_until: float | None = None
+        self._reset_wait()
+        self.latest: dict[str, Wrench] = {}
+        self.create_timer(WATCHDOG_S, self._watchdog, clock=self.steady)
+        if self.mode == "realtime":
+            self.create_timer(1.0 / sc.timing.control_hz, self._on_tick, clock=self.steady)
+        self.get_logger().info(
+            f"{sc.name}: {len(self.names)} agents, {self.mode}, {self.total_steps} steps; "
+            "waiting for the agents"
+        )
+
+    def _params(self) -> dict[str, Any]:
+        specs = {
+            "scenario_file": ("", "The scenario YAML (the simulator knows the whole world)."),
+            "seed": (-1, "Random seed; -1 takes the scenario's."),
+            "duration_s": (0.0, "Simulated seconds; 0 takes the scenario's timing.duration_s."),
+            "mode": ("", "lockstep or realtime; empty takes the scenario's sim.mode."),
+            "lockstep_timeout_s": (0.0, "Wait for a missing wrench; 0: sim.lockstep_timeout_s."),
+            "startup_timeout_s": (60.0, "Wait this long for every agent to connect."),
+            "start_paused": (False, "Start paused (then use ~/step or ~/resume)."),
+            "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere."),
+            "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here."),
+            "report": (True, "With out_dir: also render report.png."),
+        }
+        out = {}
+        for name, (default, text) in specs.items():
+            desc = ParameterDescriptor(description=text, read_only=True)
+            try:
+                out[name] = self.declare_parameter(name, default, desc).value
+            except rclpy.exceptions.InvalidParameterTypeException:
+                raise ConfigError(name, f"must be of type {type(default).__name__}") from None
+        if not out["scenario_file"]:
+            raise ConfigError("scenario_file", "the simulator needs a scenario file")
+        return out
+
+    # -- publishing one step -------------------------------------------------------------------
+    def _publish_step(self) -> None:
+        ep = self.episode
+        t = ep.t_ns
+        self.clock_pub.publish(clock_msg(t))
+        if ep.world.kinematic and self.steps % self.marker_every == 0:
+            self._publish_obstacles()
+        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
+        for a in self.names:
+            r = ep.readings[a]
+            self.odom_pubs[a].publish(
+                load_state_to_odometry(
+                    r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
+                )
+            )
+            if a in self.scan_pubs:
+                for s in r.scans:
+                    self.scan_pubs[a].publish(scan_to_laser_scan(s, self.scan_time))
+        self.sent_at = time.monotonic()
+
+    def _publish_obstacles(self) -> None:
+        ep = self.episode
+        self.obstacles_pub.publish(
+            obstacles_to_markers(ep.world.obstacles.shapes(ep.world.t), ep.t_ns)
+        )
+
+    @property
+    def steps(self) -> int:
+        return len(self.episode.steps)
+
+    # -- the step loop ---------------------------------------------------------------------------
+    def _reset_wait(self) -> None:
+        self.pending: dict[str, Wrench] = {}
+        self.resent = False
+        self.sent_at = time.monotonic()
+
+    def _matched(self) -> list[str]:
+        """Agents not yet connected (their sensor topics unsubscribed or wrench unpublished)."""
+        missing = []
+        for a in self.names:
+            ok = self.odom_pubs[a].get_subscription_count() > 0
+            ok = ok and (a not in self.scan_pubs or self.scan_pubs[a].get_subscription_count() > 0)
+            ok = ok and self.wrench_subs[a].get_publisher_count() > 0
+            if not ok:
+                missing.append(a)
+        return missing
+
+    def _start(self) -> None:
+        self.started = True
+        self.t_start = time.monotonic()
+        self.get_logger().info("all agents connected: starting")
+        self._publish_obstacles()
+        self._reset_wait()
+        self._publish_step()
+
+    def _watchdog(self) -> None:
+        now = time.monotonic()
+        if self.finished:
+            return
+        if self.drain_until is not None:
+            if now > self.drain_until or self._diagnostics_complete():
+                self._finish()
+            return
+        if not self.started:
+            missing = self._matched()
+            if missing:
+                self.matched_at = None
+                if now - self.created_at > self.startup_timeout_s:
+                    self.get_logger().error(f"agents never connected: {', '.join(missing)}")
+                    self.exit_code = 1
+                    self.episode.abort(f"agents never connected: {', '.join(missing)}")
+                    self._finish()
+            elif self.matched_at is None:
+                self.matched_at = now
+            elif now - self.matched_at > SETTLE_S:
+                self._start()
+            return
+        if self.mode != "lockstep" or len(self.pending) == len(self.names):
+            return
+        waited = now - self.sent_at
+        if waited > self.timeout_s:
+            missing = [a for a in self.names if a not in self.pending]
+            self.get_logger().warning(
+                f"lockstep: no wrench for t={self.episode.t_ns * 1e-9:.3f} s from "
+                f"{', '.join(missing)} within {self.timeout_s:g} s: they apply zero"
+            )
+            for a in missing:
+                self.episode.note_missed(a)
+            self._advance()
+        elif waited > 0.5 * self.timeout_s and not self.resent:
+            self.resent = True
+            t = self.sent_at
+            self._publish_step()
+            self.sent_at = t
+
+    def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
+        w = msg_to_wrench(msg)
+        if self.mode == "realtime":
+            self.latest[agent] = w
+            return
+        if not self.started or self.drain_until is not None or w.stamp_ns != self.episode.t_ns:
+            return
+        self.pending[agent] = w
+        if len(self.pending) == len(self.names):
+            self._maybe_advance()
+
+    def _maybe_advance(self) -> None:
+        if self.paused and self.step_budget <= 0:
+            return
+        if self.paused:
+            self.step_budget -= 1
+        self._advance()
+
+    def _on_tick(self) -> None:
+        if self.started and self.drain_until is None and not self.finished:
+            if self.paused and self.step_budget <= 0:
+                return
+            if self.paused:
+                self.step_budget -= 1
+            self._advance()
+
+    def _advance(self) -> None:
+        ep = self.episode
+        wrenches = dict(self.pending) if self.mode == "lockstep" else dict(self.latest)
+        ep.step(wrenches)
+        if ep.done or self.steps >= self.total_steps:
+            self.clock_pub.publish(clock_msg(ep.t_ns))
+            self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
+            self.drain_until = time.monotonic() + DRAIN_S
+            return
+        self._reset_wait()
+        self._publish_step()
+
+    # -- diagnostics ---------------------------------------------------------------------------
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        try:
+            agent, stamp, diag = msg_to_diagnostics(msg)
+        except ValueError:
+            return
+        self.episode.note_diagnostics(agent, stamp, diag)
+
+    def _diagnostics_complete(self) -> bool:
+        ep = self.episode
+        return all(len(ep.diagnostics.get(s.stamp_ns, {})) == len(self.names) for s in ep.steps)
+
+    # -- services --------------------------------------------------------------------------------
+    def _srv_pause(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.paused = True
+        res.success, res.message = True, f"paused at t={self.episode.t_ns * 1e-9:.3f} s"
+        return res
+
+    def _srv_resume(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        self.paused = False
+        self.step_budget = 0
+        res.success, res.message = True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
+        if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
+            self._maybe_advance()
+        return res
+
+    def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        if not self.paused:
+            res.success, res.message = False, "not paused: call ~/pause first"
+            return res
+        self.step_budget += 1
+        res.success, res.message = True, f"stepping from t={self.episode.t_ns * 1e-9:.3f} s"
+        if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
+            self._maybe_advance()
+        return res
+
+    def _srv_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        if self.drain_until is not None or self.finished:
+            res.success, res.message = False, "the run is over"
+            return res
+        self.episode.reset()
+        self.latest = {}
+        self.step_budget = 0
+        res.success, res.message = True, "reset to t=0"
+        if self.started:
+            self.t_start = time.monotonic()
+            self._reset_wait()
+            self._publish_obstacles()
+            self._publish_step()
+        return res
+
+    # -- the end -------------------------------------------------------------------------------
+    def record(self) -> RunRecord:
+        wall = time.monotonic() - self.t_start if self.started else 0.0
+        return self.episode.record(wall)
+
+    def _finish(self) -> None:
+        self.finished = True
+        self.save()
+
+    def save(self) -> None:
+        """Write the record (and outputs, if asked) once."""
+        if getattr(self, "_saved", False):
+            return
+        self._saved = True
+        rec = self.record()
+        if self.record_file:
+            path = Path(self.record_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            with tmp.open("wb") as fh:
+                pickle.dump(rec, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            tmp.replace(path)
+        if self.out_dir:
+            write_outputs(rec, Path(self.out_dir), report=self.report)
+        self.get_logger().info(
+            f"{rec.status}: {len(rec.t)} steps, {rec.t[-1] if rec.t else 0.0:.2f} s simulated"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if argv is None else argv)
+    try:
+        node = SimNode()
+    except ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while not node.finished:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node.drain_until is None:
+            node.episode.abort("interrupted")
+        node.save()
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return node.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
