@@ -80,7 +80,9 @@ WATCHDOG_S = 0.02
 SETTLE_S = 0.3
 """Wait after every agent is matched before the first step (discovery of the other side)."""
 DRAIN_S = 1.0
-"""At the end, how long to wait for the last diagnostics to arrive."""
+"""Lockstep: at the end, how long to wait at most for the last diagnostics to arrive."""
+MAX_LAG_S = 0.1
+"""Realtime: how far the simulation may fall behind the wall clock before it is re-anchored."""
 
 
 class SimNode(Node):
@@ -151,12 +153,14 @@ class SimNode(Node):
         self.matched_at: float | None = None
         self.created_at = time.monotonic()
         self.t_start = 0.0
+        self.t_end: float | None = None
+        self.wall_origin = 0.0
         self.drain_until: float | None = None
         self._reset_wait()
         self.latest: dict[str, Wrench] = {}
         self.create_timer(WATCHDOG_S, self._watchdog, clock=self.steady)
         if self.mode == "realtime":
-            self.create_timer(1.0 / sc.timing.control_hz, self._on_tick, clock=self.steady)
+            self.create_timer(0.5 / sc.timing.control_hz, self._on_tick, clock=self.steady)
         self.get_logger().info(
             f"{sc.name}: {len(self.names)} agents, {self.mode}, {self.total_steps} steps; "
             "waiting for the agents"
@@ -236,6 +240,7 @@ class SimNode(Node):
     def _start(self) -> None:
         self.started = True
         self.t_start = time.monotonic()
+        self._anchor()
         self.get_logger().info("all agents connected: starting")
         self._publish_obstacles()
         self._reset_wait()
@@ -300,21 +305,40 @@ class SimNode(Node):
         self._advance()
 
     def _on_tick(self) -> None:
-        if self.started and self.drain_until is None and not self.finished:
-            if self.paused and self.step_budget <= 0:
-                return
-            if self.paused:
+        """Realtime: step whenever the wall clock has passed the next step's time; a run that
+        falls more than :data:`MAX_LAG_S` behind is re-anchored (reported), not rushed."""
+        if not self.started or self.drain_until is not None or self.finished:
+            return
+        if self.paused:
+            if self.step_budget > 0:
                 self.step_budget -= 1
-            self._advance()
+                self._advance()
+            self._anchor()
+            return
+        lag = time.monotonic() - self.wall_origin - self.episode.t_ns * 1e-9
+        if lag < 0.0:
+            return
+        if lag > MAX_LAG_S:
+            self.get_logger().warning(
+                f"realtime: {lag:.3f} s behind the wall clock; continuing from now",
+                throttle_duration_sec=5.0,
+            )
+            self._anchor()
+        self._advance()
+
+    def _anchor(self) -> None:
+        """Realtime: the wall-clock time that corresponds to simulation time 0."""
+        self.wall_origin = time.monotonic() - self.episode.t_ns * 1e-9
 
     def _advance(self) -> None:
         ep = self.episode
         wrenches = dict(self.pending) if self.mode == "lockstep" else dict(self.latest)
         ep.step(wrenches)
         if ep.done or self.steps >= self.total_steps:
+            self.t_end = time.monotonic()
             self.clock_pub.publish(clock_msg(ep.t_ns))
             self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
-            self.drain_until = time.monotonic() + DRAIN_S
+            self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
             return
         self._reset_wait()
         self._publish_step()
@@ -339,6 +363,7 @@ class SimNode(Node):
 
     def _srv_resume(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         self.paused = False
+        self._anchor()
         self.step_budget = 0
         res.success, res.message = True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
         if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
@@ -365,6 +390,7 @@ class SimNode(Node):
         res.success, res.message = True, "reset to t=0"
         if self.started:
             self.t_start = time.monotonic()
+            self._anchor()
             self._reset_wait()
             self._publish_obstacles()
             self._publish_step()
@@ -372,7 +398,8 @@ class SimNode(Node):
 
     # -- the end -------------------------------------------------------------------------------
     def record(self) -> RunRecord:
-        wall = time.monotonic() - self.t_start if self.started else 0.0
+        end = self.t_end if self.t_end is not None else time.monotonic()
+        wall = end - self.t_start if self.started else 0.0
         return self.episode.record(wall)
 
     def _finish(self) -> None:
