@@ -48,3 +48,9 @@ def diagnostics_topic(agent: str) -> str:
 def laser_frame(agent: str, index: int) -> str:
     """Frame id of ``agent``'s ``index``-th laser."""
     return f"{check_agent_name(agent)}/laser_{index}"
+
+
+def agent_subscriptions(agent: str) -> frozenset[str]:
+    """The only topics ``agent``'s node may subscribe to: its own sensors and the clock (the
+    no-communication rule, checked against the live ROS graph by the tests)."""
+    return frozenset({odom_topic(agent), scan_topic(agent), CLOCK_TOPIC})

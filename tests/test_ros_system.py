@@ -1,0 +1,405 @@
+"""The ROS 2 system with real processes: the launcher, the simulator node, the agent nodes.
+
+Every test here runs in this session's own ROS domain with localhost discovery (conftest.py)
+and stops every process it started (the ``processes`` fixture).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cotransport_msgs_py.topics import (
+    AGENT_NODE,
+    CLOCK_TOPIC,
+    LOAD_ODOM_TOPIC,
+    SIM_NODE,
+    agent_subscriptions,
+    odom_topic,
+    wrench_topic,
+)
+from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+from tests.ros_harness import cmdline, spin_until
+
+rclpy = pytest.importorskip("rclpy")
+pytestmark = pytest.mark.ros
+
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from nav_msgs.msg import Odometry  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_srvs.srv import Trigger  # noqa: E402
+
+from cotransport_msgs_py.convert import (  # noqa: E402
+    odometry_to_load_state,
+    time_ns,
+    wrench_to_msg,
+)
+from cotransport_msgs_py.qos import CLOCK_QOS, LOCKSTEP_QOS, command_qos  # noqa: E402
+from cotransport_msgs_py.types import Wrench  # noqa: E402
+
+AGENTS = load_scenario(DEFAULT_CONFIG).agent_names()
+
+
+def launch_args(out: Path, *extra: str) -> list[str]:
+    return ["-m", "cotransport_sim.launch", "--out", str(out), "--no-report", "--quiet", *extra]
+
+
+class Probe:
+    """A test node with an executor; remembers the newest /clock time."""
+
+    def __init__(self, ctx, name: str = "test_probe") -> None:
+        self.node = Node(name, context=ctx)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.clock_ns = -1
+        self.node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.clock_ns = time_ns(msg.clock)
+
+    def until(self, cond, timeout_s: float) -> bool:
+        return spin_until(self.executor, cond, timeout_s)
+
+    def nodes(self) -> set[tuple[str, str]]:
+        return set(self.node.get_node_names_and_namespaces())
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def probe(rclpy_context):
+    p = Probe(rclpy_context)
+    yield p
+    p.close()
+
+
+def wait_exit(proc, timeout_s: float) -> int:
+    try:
+        proc.wait(timeout=timeout_s)
+    except Exception:
+        pytest.fail(f"process did not exit within {timeout_s} s")
+    return proc.returncode
+
+
+def read_trajectory(path: Path) -> np.ndarray:
+    with path.open() as fh:
+        rows = list(csv.reader(fh))
+    return np.array([[float(v) for v in r[:7]] for r in rows[1:]])
+
+
+# -- the ROS graph proves the no-communication rule --------------------------------------------
+def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
+    processes, probe, tmp_path
+):
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
+    expected = {(SIM_NODE, "/")} | {(AGENT_NODE, f"/{a}") for a in AGENTS}
+    assert probe.until(lambda: expected <= probe.nodes(), 30), probe.nodes()
+    assert probe.until(lambda: probe.clock_ns > 200_000_000, 30), "the run did not start"
+    node = probe.node
+
+    subscribed, published = {}, {}
+    for a in AGENTS:
+        subscribed[a] = {
+            t for t, _ in node.get_subscriber_names_and_types_by_node(AGENT_NODE, f"/{a}")
+        }
+        published[a] = {
+            t for t, _ in node.get_publisher_names_and_types_by_node(AGENT_NODE, f"/{a}")
+        }
+    for a in AGENTS:
+        # only its own sensors and the clock
+        assert subscribed[a] <= agent_subscriptions(a), (a, subscribed[a])
+        assert odom_topic(a) in subscribed[a] and CLOCK_TOPIC in subscribed[a]
+        for topic in subscribed[a]:
+            pubs = node.get_publishers_info_by_topic(topic)
+            assert pubs, topic
+            # published by the simulator only
+            assert {(p.node_name, p.node_namespace) for p in pubs} == {(SIM_NODE, "/")}, topic
+        # its sensor topics are read by nobody else
+        for topic in subscribed[a] - {CLOCK_TOPIC}:
+            readers = {
+                (s.node_name, s.node_namespace) for s in node.get_subscriptions_info_by_topic(topic)
+            }
+            assert readers == {(AGENT_NODE, f"/{a}")}, (topic, readers)
+        # nothing it publishes is subscribed to by another agent
+        for b in AGENTS:
+            if b != a:
+                assert not (published[a] & subscribed[b]), (a, b, published[a] & subscribed[b])
+        # its wrench goes to the simulator alone
+        readers = {
+            (s.node_name, s.node_namespace)
+            for s in node.get_subscriptions_info_by_topic(wrench_topic(a))
+        }
+        assert readers == {(SIM_NODE, "/")}
+    # agents' nodes each run in a process of their own
+    pids = {a: [p for p in processes.running() if f"__ns:=/{a}" in cmdline(p)] for a in AGENTS}
+    assert all(len(v) == 1 for v in pids.values()), pids
+    assert len({p for v in pids.values() for p in v}) == len(AGENTS)
+
+    t0 = time.monotonic()
+    launcher.send_signal(signal.SIGINT)
+    code = wait_exit(launcher, 8.0)
+    assert code == 128 + signal.SIGINT, launcher.stderr.read()
+    assert time.monotonic() - t0 < 6.0
+    assert processes.running() == []
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "aborted" and m["status_reason"] == "interrupted"
+    assert 0.2 < m["sim_time_s"] < 120
+    assert (tmp_path / "trajectory.csv").exists()
+
+
+# -- lockstep over ROS == in-process ------------------------------------------------------------
+def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
+    proc = processes.start(launch_args(tmp_path, "--duration", "5", "--mode", "lockstep"))
+    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    ros = read_trajectory(tmp_path / "trajectory.csv")
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
+    local = np.column_stack([rec.t, rec.states])
+    assert ros.shape == local.shape == (500, 7)
+    assert np.max(np.abs(ros - local)) <= 1e-6
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["mode"] == "lockstep" and m["status"] == "completed"
+    assert all(a["missed_commands"] == 0 for a in m["agents"].values())
+    # the diagnostics came back over DDS too: trust and the first intervention match
+    assert m["first_intervention_s"] == rec.first_intervention_s
+    for name, tr in rec.agents.items():
+        if tr.role == "follower":
+            assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
+
+
+# -- realtime -----------------------------------------------------------------------------------
+def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
+    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "realtime"))
+    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["mode"] == "realtime" and m["status"] == "completed"
+    assert m["collisions"] == 0 and m["steps"] == 300
+    assert m["min_clearance_m"] > 0.2
+    # paced by the wall clock: 3 s of simulation take no less than 3 s
+    assert m["wall_time_s"] > 2.95
+    # the agents really closed the loop: the leader moved the load towards its trajectory
+    traj = read_trajectory(tmp_path / "trajectory.csv")
+    assert np.hypot(traj[-1, 1], traj[-1, 2]) > 0.05
+
+
+# -- supervision --------------------------------------------------------------------------------
+def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path):
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
+    assert probe.until(lambda: probe.clock_ns > 200_000_000, 40), "the run did not start"
+    victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    assert len(victim) == 1
+    os.kill(victim[0], signal.SIGKILL)
+    code = wait_exit(launcher, 12.0)
+    err = launcher.stderr.read()
+    assert code == 1
+    assert "follower_2" in err and "exited with code -9" in err
+    assert processes.running() == []
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "aborted"
+
+
+def test_launcher_reports_a_bad_config_in_one_line(processes, tmp_path):
+    proc = processes.start(launch_args(tmp_path, "--set", "controller.follower.c1=-1"))
+    assert wait_exit(proc, 30) == 2
+    err = proc.stderr.read().strip().splitlines()
+    assert err == ["config error: controller.follower.c1: Input should be greater than 0"]
+    proc = processes.start(launch_args(tmp_path, "--config", str(tmp_path / "missing.yaml")))
+    assert wait_exit(proc, 30) == 2
+    assert proc.stderr.read().startswith("config error: ")
+
+
+# -- the simulator node on its own, with the test as the only agent ------------------------------
+SOLO = {
+    "name": "solo",
+    "seed": 1,
+    "timing": {"control_hz": 100, "physics_hz": 1000, "duration_s": 1.0},
+    "load": {"shape": {"type": "rectangle", "width": 1.0, "height": 0.5}, "mass": 8.0,
+             "initial": {"x": 1.0, "y": -2.0, "theta": 0.3}},
+    "agents": [{"name": "pusher", "role": "leader", "attachments": [[0.5, 0.1], [0.5, -0.1]]}],
+    "controller": {"leader": {"trajectory": {"type": "circle", "radius": 1.0, "period_s": 10.0}}},
+}  # fmt: skip
+FORCE = Wrench(4.0, -2.0, 0.5)
+
+
+class FakeAgent:
+    """Answers every odometry of ``/pusher/odom`` with the constant :data:`FORCE`."""
+
+    def __init__(self, probe: Probe) -> None:
+        n = probe.node
+        self.stamps: list[int] = []
+        self.truth: dict[int, tuple[float, ...]] = {}
+        self.pub = n.create_publisher(
+            WrenchStamped, wrench_topic("pusher"), command_qos("lockstep")
+        )
+        n.create_subscription(Odometry, odom_topic("pusher"), self._on_odom, LOCKSTEP_QOS)
+        n.create_subscription(Odometry, LOAD_ODOM_TOPIC, self._on_truth, LOCKSTEP_QOS)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        _, stamp = odometry_to_load_state(msg)
+        self.stamps.append(stamp)
+        self.pub.publish(wrench_to_msg(Wrench(FORCE.fx, FORCE.fy, FORCE.mz, stamp)))
+
+    def _on_truth(self, msg: Odometry) -> None:
+        state, stamp = odometry_to_load_state(msg)
+        self.truth[stamp] = tuple(state.as_array())
+
+
+def call(probe: Probe, name: str) -> Trigger.Response:
+    client = probe.node.create_client(Trigger, f"/{SIM_NODE}/{name}")
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(Trigger.Request())
+    assert probe.until(future.done, 10.0)
+    probe.node.destroy_client(client)
+    return future.result()
+
+
+def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, tmp_path):
+    scenario = tmp_path / "solo.yaml"
+    scenario.write_text(yaml.safe_dump(SOLO))
+    params = tmp_path / "sim.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {f"/{SIM_NODE}": {"ros__parameters": {
+                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"),
+                "report": False, "start_paused": True,
+            }}}
+        )
+    )  # fmt: skip
+    agent = FakeAgent(probe)
+    sim = processes.start(
+        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
+    )
+
+    # paused from the start: step 0's sensors are answered, but time does not advance
+    assert probe.until(lambda: 0 in agent.stamps, 30), sim.stderr.read() if sim.poll() else ""
+    probe.until(lambda: False, 0.5)
+    assert probe.clock_ns == 0 and agent.stamps == [0]
+    # ~/step advances exactly one control step
+    assert call(probe, "step").success
+    assert probe.until(lambda: probe.clock_ns == 10_000_000, 5)
+    probe.until(lambda: False, 0.3)
+    assert probe.clock_ns == 10_000_000
+    # ~/resume runs on; ~/pause stops again
+    assert call(probe, "resume").success
+    assert probe.until(lambda: probe.clock_ns >= 300_000_000, 20)
+    assert call(probe, "pause").success
+    probe.until(lambda: False, 0.2)
+    held = probe.clock_ns
+    probe.until(lambda: False, 0.5)
+    assert probe.clock_ns == held < 1_000_000_000
+    # ~/reset goes back to t = 0 and the initial pose
+    assert call(probe, "reset").success
+    assert probe.until(lambda: probe.clock_ns == 0, 5)
+    assert probe.until(lambda: 0 in agent.truth and agent.truth[0][0] == 1.0, 5)
+    assert agent.truth[0][:3] == (1.0, -2.0, pytest.approx(0.3))
+    agent.truth.clear()
+    assert call(probe, "resume").success
+    assert probe.until(lambda: sim.poll() is not None, 30)  # keep answering until the end
+    assert sim.returncode == 0
+
+    # the recorded ground truth of the (reset) run follows the analytic motion under FORCE
+    traj = read_trajectory(tmp_path / "out" / "trajectory.csv")
+    assert traj.shape == (100, 7)
+    t = traj[:, 0]
+    m, inertia = 8.0, 8.0 * (1.0**2 + 0.5**2) / 12.0
+    np.testing.assert_allclose(traj[:, 1], 1.0 + 0.5 * FORCE.fx / m * t**2, atol=1e-9)
+    np.testing.assert_allclose(traj[:, 2], -2.0 + 0.5 * FORCE.fy / m * t**2, atol=1e-9)
+    np.testing.assert_allclose(traj[:, 3], 0.3 + 0.5 * FORCE.mz / inertia * t**2, atol=1e-9)
+    np.testing.assert_allclose(traj[:, 4], FORCE.fx / m * t, atol=1e-9)
+    np.testing.assert_allclose(traj[:, 6], FORCE.mz / inertia * t, atol=1e-9)
+    assert math.isclose(t[-1], 1.0)
+    m_json = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m_json["status"] == "completed" and m_json["agents"]["pusher"]["missed_commands"] == 0
+    # /load/odom carried the same truth as the record
+    last = agent.truth[1_000_000_000]
+    np.testing.assert_allclose(last, traj[-1, 1:], atol=1e-12)
+
+
+def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
+    scenario = tmp_path / "solo.yaml"
+    solo = dict(SOLO, timing={"control_hz": 100, "physics_hz": 1000, "duration_s": 0.03})
+    scenario.write_text(yaml.safe_dump(solo))
+    params = tmp_path / "sim.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {f"/{SIM_NODE}": {"ros__parameters": {
+                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"),
+                "report": False, "lockstep_timeout_s": 0.3,
+            }}}
+        )
+    )  # fmt: skip
+    # an "agent" that connects (publishes on the wrench topic and reads its odom) but never answers
+    probe.node.create_publisher(WrenchStamped, wrench_topic("pusher"), command_qos("lockstep"))
+    seen = []
+    probe.node.create_subscription(
+        Odometry, odom_topic("pusher"), lambda m: seen.append(1), LOCKSTEP_QOS
+    )
+    sim = processes.start(
+        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
+    )
+    assert probe.until(lambda: sim.poll() is not None, 30)
+    assert sim.returncode == 0
+    err = sim.stderr.read() + sim.stdout.read()
+    assert "no wrench for t=0.000 s from pusher" in err
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["agents"]["pusher"]["missed_commands"] == 3
+    traj = read_trajectory(tmp_path / "out" / "trajectory.csv")
+    assert np.all(traj[:, 1] == 1.0)  # nobody pushed
+    assert len(seen) >= 6  # each step's sensors were sent again halfway through the wait
+
+
+def test_agent_node_rejects_bad_parameters(processes, tmp_path):
+    cfg = load_scenario(DEFAULT_CONFIG).agent_configs()["follower_1"]
+    from cotransport_agent.params import to_parameters
+
+    params = to_parameters(cfg)
+    params["attachments"] = [0.1, 0.2, 0.1, 0.2]
+    path = tmp_path / "f1.yaml"
+    path.write_text(yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": params}}))
+    proc = processes.start(
+        [
+            "-m",
+            "cotransport_agent.node",
+            "--ros-args",
+            "-r",
+            "__ns:=/follower_1",
+            "--params-file",
+            str(path),
+        ]
+    )
+    assert wait_exit(proc, 30) == 2
+    assert "parameter error: attachments: the two attachment points coincide" in proc.stderr.read()
+    # an integer where a double belongs is named too
+    params = to_parameters(cfg)
+    params["load.mass"] = 20
+    path.write_text(yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": params}}))
+    proc = processes.start(
+        [
+            "-m",
+            "cotransport_agent.node",
+            "--ros-args",
+            "-r",
+            "__ns:=/follower_1",
+            "--params-file",
+            str(path),
+        ]
+    )
+    assert wait_exit(proc, 30) == 2
+    assert "parameter error: load.mass: must be of type double" in proc.stderr.read()
+    # outside an agent namespace
+    proc = processes.start(["-m", "cotransport_agent.node"])
+    assert wait_exit(proc, 30) == 2
+    assert "parameter error: namespace:" in proc.stderr.read()
