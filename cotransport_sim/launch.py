@@ -58,7 +58,8 @@ RECORD_FILE = "record.pkl"
 
 def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}, sort_keys=False, width=100))
+    doc = {node: {"ros__parameters": params}}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False, width=100, default_flow_style=None))
 
 
 def write_params(scenario: Scenario, out: Path, mode: str, duration_s: float) -> dict[str, Path]:

@@ -1,0 +1,135 @@
+"""The launcher's pieces that need no DDS: params files, process stopping, the environment."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+
+import pytest
+import yaml
+
+from cotransport_agent.params import from_parameters
+from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
+from cotransport_sim.launch import Child, ros_env, stop_all, write_params
+from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+
+rclpy_parameter = pytest.importorskip("rclpy.parameter")
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(DEFAULT_CONFIG)
+
+
+@pytest.fixture
+def files(scenario, tmp_path):
+    return write_params(scenario, tmp_path, "lockstep", 5.0)
+
+
+def ros_values(path, node):
+    """The parameters as ROS itself parses the file (rcl's YAML rules)."""
+    from rclpy.parameter import Parameter
+
+    parsed = rclpy_parameter.parameter_dict_from_yaml_file(str(path), target_nodes=[node])
+    return {k: Parameter.from_parameter_msg(v).value for k, v in parsed.items()}
+
+
+def test_one_params_file_per_node(scenario, files):
+    assert set(files) == {SIM_NODE, *scenario.agent_names()}
+    for label, path in files.items():
+        doc = yaml.safe_load(path.read_text())
+        node = f"/{SIM_NODE}" if label == SIM_NODE else f"/{label}/{AGENT_NODE}"
+        assert list(doc) == [node]
+        assert list(doc[node]) == ["ros__parameters"]
+
+
+def test_agent_files_parse_with_ros_rules_into_the_same_config(scenario, files):
+    for name, cfg in scenario.agent_configs().items():
+        values = ros_values(files[name], f"/{name}/{AGENT_NODE}")
+        assert values.pop("use_sim_time") is True
+        assert values.pop("mode") == "lockstep"
+        values = {k: list(v) if isinstance(v, list | tuple) else v for k, v in values.items()}
+        assert from_parameters(name, values) == cfg
+
+
+def test_an_agent_file_holds_only_what_that_agent_may_know(scenario, files):
+    names = scenario.agent_names()
+    attachments = {n: spec.attachments for n, spec in zip(names, scenario.agents, strict=True)}
+    for name in names:
+        text = files[name].read_text()
+        params = yaml.safe_load(text)[f"/{name}/{AGENT_NODE}"]["ros__parameters"]
+        for other in names:
+            if other != name:
+                assert other not in text, (name, other)
+        flat_own = [v for p in attachments[name] for v in p]
+        assert params["attachments"] == flat_own
+        role = params["role"]
+        assert not any(k.startswith("follower." if role == "leader" else "leader.") for k in params)
+        if role == "follower":
+            assert "trajectory" not in text
+        # nothing of the world (obstacles, noise, seed): only these groups of keys
+        own = ("use_sim_time", "mode", "role", "team_size", "control_hz", "attachments")
+        groups = ("lasers.", "load.", f"{role}.")
+        assert all(k in own or k.startswith(groups) for k in params), sorted(params)
+        n_lasers = len(scenario.agents[names.index(name)].lasers)
+        assert params["lasers.count"] == n_lasers
+
+
+def test_sim_file_points_at_the_resolved_scenario(scenario, files, tmp_path):
+    values = ros_values(files[SIM_NODE], f"/{SIM_NODE}")
+    resolved = load_scenario(values["scenario_file"])
+    assert resolved == scenario
+    assert values["seed"] == scenario.seed and values["duration_s"] == 5.0
+    assert values["mode"] == "lockstep"
+    assert values["record_file"].startswith(str(tmp_path.resolve()))
+
+
+def test_discovery_defaults_to_localhost_and_domain_is_set(monkeypatch):
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
+    env = ros_env(42)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert env["ROS_DOMAIN_ID"] == "42"
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert ros_env(None)["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+
+
+STUBBORN = """
+import signal, sys, time
+for name in sys.argv[1:]:
+    signal.signal(getattr(signal, name), signal.SIG_IGN)
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_stop_all_escalates_and_every_child_is_gone_within_5_s(tmp_path):
+    children = [
+        Child(label, [sys.executable, "-c", STUBBORN, *ignored], tmp_path / f"{label}.log")
+        for label, ignored in (
+            ("polite", []),
+            ("ignores_int", ["SIGINT"]),
+            ("ignores_both", ["SIGINT", "SIGTERM"]),
+        )
+    ]
+    for c in children:
+        c.start({}, None)
+
+    def ready(c: Child) -> bool:
+        return c.log.exists() and "ready" in c.log.read_text()
+
+    deadline = time.monotonic() + 10
+    while not all(ready(c) for c in children):
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    t0 = time.monotonic()
+    stop_all(children)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 5.0
+    codes = {c.label: c.poll() for c in children}
+    assert codes == {
+        "polite": -signal.SIGINT,
+        "ignores_int": -signal.SIGTERM,
+        "ignores_both": -signal.SIGKILL,
+    }
+    assert elapsed > 4.0  # the last one really needed SIGKILL
