@@ -56,10 +56,21 @@ SIGNAL_STEPS = ((0.0, signal.SIGINT), (2.5, signal.SIGTERM), (4.5, signal.SIGKIL
 RECORD_FILE = "record.pkl"
 
 
+class _ParamsDumper(yaml.SafeDumper):
+    """One line per parameter: block mappings, flow-style lists."""
+
+
+_ParamsDumper.add_representer(
+    list, lambda d, data: d.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True)
+)
+
+
 def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {node: {"ros__parameters": params}}
-    path.write_text(yaml.safe_dump(doc, sort_keys=False, width=100, default_flow_style=None))
+    path.write_text(
+        yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=False, width=100, default_flow_style=False)
+    )
 
 
 def write_params(scenario: Scenario, out: Path, mode: str, duration_s: float) -> dict[str, Path]:

@@ -44,6 +44,16 @@ def test_one_params_file_per_node(scenario, files):
         assert list(doc[node]) == ["ros__parameters"]
 
 
+def test_rcl_accepts_every_params_file(files):
+    """rcl's own YAML parser (not PyYAML) reads each file."""
+    import rclpy
+
+    for path in files.values():
+        ctx = rclpy.Context()
+        rclpy.init(args=["--ros-args", "--params-file", str(path)], context=ctx)
+        rclpy.shutdown(context=ctx)
+
+
 def test_agent_files_parse_with_ros_rules_into_the_same_config(scenario, files):
     for name, cfg in scenario.agent_configs().items():
         values = ros_values(files[name], f"/{name}/{AGENT_NODE}")
