@@ -248,9 +248,9 @@ class AgentNode(Node):
                 del buf[s]
         cmd = self.controller.step(obs)
         wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
-        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, cmd.plain_diagnostics()))
         self._last_msg = wrench_to_msg(wrench)
         self.wrench_pub.publish(self._last_msg)
+        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, cmd.plain_diagnostics()))
         self.previous = wrench
         self._last_stamp = stamp
         self.steps += 1

@@ -108,7 +108,13 @@ def run_scenario(
 
 
 def default_out_dir() -> Path:
-    return Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    """A new folder ``runs/<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if that one exists)."""
+    base = Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    out, k = base, 1
+    while out.exists():
+        k += 1
+        out = base.with_name(f"{base.name}-{k}")
+    return out
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
