@@ -66,6 +66,17 @@ class LeaderGains(Strict):
     trajectory: Trajectory | None = None
 
 
+ERROR_SCALE_DEFAULT = {"d": 0.01, "v": 0.01, "omega": 0.01}
+SLACK_WEIGHTS_DEFAULT = {"d": 1e6, "v": 1e3, "omega": 1e3}
+
+
+def _complete_kinds(value: object, default: dict[str, float]) -> object:
+    """A per-barrier-kind mapping given in part keeps the defaults of the kinds not given."""
+    if isinstance(value, dict):
+        return {**default, **value}
+    return value
+
+
 class TrustConfig(Strict):
     """Dynamic trust, eqs. (45)-(49)."""
 
@@ -75,9 +86,10 @@ class TrustConfig(Strict):
     tau_max: Annotated[float, Field(gt=0, lt=1)] = 0.2
     """Bound of |tau|; < 1 keeps every update factor 1 + tau positive."""
     error_scale: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
-        default_factory=lambda: {"d": 0.01, "v": 0.01, "omega": 0.01}
+        default_factory=lambda: dict(ERROR_SCALE_DEFAULT)
     )
-    """tau(e) = -tau_max tanh(e / scale), per barrier kind (units of that h)."""
+    """tau(e) = -tau_max tanh(e / scale), per barrier kind (units of that h); kinds not given
+    keep their default."""
     sign: Literal["decreasing", "paper_nondecreasing"] = "decreasing"
     """``decreasing``: trust falls when the system turns out less safe than predicted (the
     paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""
@@ -90,6 +102,11 @@ class TrustConfig(Strict):
     teammates changing their inputs)."""
     apply_to: Literal["input", "correction"] = "input"
     """``input``: u = u_bar / psi (eq. 49); ``correction``: u = u_nom + (u_bar - u_nom) / psi."""
+
+    @field_validator("error_scale", mode="before")
+    @classmethod
+    def _all_kinds(cls, v):
+        return _complete_kinds(v, ERROR_SCALE_DEFAULT)
 
     @model_validator(mode="after")
     def _range(self):
@@ -107,10 +124,16 @@ class QPConfig(Strict):
     max_iter: Annotated[int, Field(ge=10)] = 20000
     polish: bool = True
     slack_weights: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
-        default_factory=lambda: {"d": 1e6, "v": 1e3, "omega": 1e3}
+        default_factory=lambda: dict(SLACK_WEIGHTS_DEFAULT)
     )
     """Fallback QP: weight of each barrier kind's squared slack (slacks in N along the
-    unit-normalised constraint row; collision is kept hardest)."""
+    unit-normalised constraint row; collision is kept hardest); kinds not given keep their
+    default."""
+
+    @field_validator("slack_weights", mode="before")
+    @classmethod
+    def _all_kinds(cls, v):
+        return _complete_kinds(v, SLACK_WEIGHTS_DEFAULT)
 
 
 class PerceptionConfig(Strict):

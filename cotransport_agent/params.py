@@ -291,6 +291,13 @@ def from_parameters(name: str, values: Mapping[str, Any]) -> AgentConfig:
         err = e.errors()[0]
         path = _param_path(err["loc"], data)
         msg = err["msg"].removeprefix("Value error, ")
+        parts = path.split(".")
+        for n in range(len(parts), 0, -1):  # an array element: name the array
+            if ".".join(parts[:n]) in known:
+                path = ".".join(parts[:n])
+                break
+        if not path and "trajectory" in msg:
+            path = "leader.trajectory.type"
         raise ParameterError(path, msg) from None
 
 

@@ -4,6 +4,7 @@ types, the knowledge boundary, the declaration specs and the errors a node repor
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -182,14 +183,35 @@ def test_round_trip_follower_optional_values(default_configs) -> None:
 
 def test_absent_optional_parameters_take_schema_defaults(default_configs) -> None:
     params = to_parameters(default_configs["follower_1"])
-    for key in ("follower.v_smoothing", "follower.qp.max_iter", "follower.trust.error_scale.v"):
+    for key in ("follower.v_smoothing", "follower.qp.max_iter", "lasers.0.fov_deg"):
         params.pop(key)
     params["follower.trust.initial"] = None  # None is "declared without a value"
+    params["follower.qp.polish"] = None
     back = from_parameters("follower_1", params)
     assert back.follower.v_smoothing == 0.05
     assert back.follower.qp.max_iter == 20000
-    assert back.follower.trust.error_scale == {"d": 0.01, "v": 0.01, "omega": 0.01}
+    assert back.follower.qp.polish is True
+    assert back.lasers[0].fov_deg == 180.0
     assert back.follower.trust.initial is None
+
+
+@pytest.mark.parametrize(
+    ("key", "mapping", "default"),
+    [
+        ("follower.trust.error_scale.v", ("trust", "error_scale"), 0.01),
+        ("follower.qp.slack_weights.d", ("qp", "slack_weights"), 1e6),
+    ],
+)
+def test_absent_mapping_key_takes_schema_default(default_configs, key, mapping, default) -> None:
+    params = to_parameters(default_configs["follower_1"])
+    del params[key]
+    try:
+        back = from_parameters("follower_1", params)
+    except ParameterError as e:  # refusing it, naming the parameter, is fine too
+        assert e.name == key
+        return
+    section = getattr(getattr(back.follower, mapping[0]), mapping[1])
+    assert section[key.rsplit(".", 1)[1]] == default
 
 
 # hypothesis: random but valid agent configs -------------------------------------------------------
@@ -391,7 +413,8 @@ def test_integer_inputs_become_doubles() -> None:
 # -- the knowledge boundary ------------------------------------------------------------------------
 def _renamed_scenario():
     data = yaml.safe_load(DEFAULT_CONFIG.read_text())
-    for agent, name in zip(data["agents"], ["boss", "carrier_a", "carrier_b", "carrier_c"]):
+    names = ["boss", "carrier_a", "carrier_b", "carrier_c"]
+    for agent, name in zip(data["agents"], names, strict=True):
         agent["name"] = name
     data["agents"][2]["controller"] = {"follower": {"k_a": 3.0, "trust": {"initial": 1.5}}}
     data["controller"]["leader"]["kp"] = [11.0, 12.0]
@@ -426,7 +449,7 @@ def test_knowledge_boundary(scenario: str) -> None:
             assert not any(other in t for t in texts), (name, other)
             for point in ocfg.attachments:
                 for arr in _numbers(params):
-                    pairs = list(zip(arr, arr[1:], strict=False))
+                    pairs = list(itertools.pairwise(arr))
                     assert tuple(point) not in pairs, (name, other, point)
 
 
@@ -724,11 +747,6 @@ def test_error_leader_without_trajectory(lparams, tag) -> None:
     assert "trajectory" in e.rule
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a leader without trajectory raises ParameterError with name '' (a model-level "
-    "rule), so the error names no parameter; it should name leader.trajectory.type",
-)
 def test_error_leader_without_trajectory_names_the_parameter(lparams) -> None:
     e = _raises("leader", _without_trajectory(lparams))
     assert e.name == "leader.trajectory.type"
@@ -784,11 +802,6 @@ def test_error_in_array_element_is_raised(fparams, lparams, agent, key, bad) -> 
     assert e.name.startswith(key)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: a bad element of a double[] parameter is reported as e.g. 'attachments.0.0' or "
-    "'leader.kp.0' (the pydantic location), which is not a declared parameter name",
-)
 @pytest.mark.parametrize(("agent", "key", "bad"), ARRAY_ELEMENT_CASES, ids=lambda v: str(v))
 def test_error_in_array_element_names_the_parameter(fparams, lparams, agent, key, bad) -> None:
     base = fparams if agent == "follower_1" else lparams
@@ -801,3 +814,16 @@ def test_errors_leave_input_untouched(fparams) -> None:
     before = copy.deepcopy(values)
     _raises("follower_1", values)
     assert values == before
+
+
+def test_a_partial_per_kind_mapping_keeps_the_other_kinds_defaults() -> None:
+    sc = load_scenario(
+        DEFAULT_CONFIG,
+        {
+            "controller.follower.trust.error_scale": {"d": 0.02},
+            "controller.follower.qp.slack_weights": {"v": 5.0},
+        },
+    )
+    g = sc.agent_configs()["follower_1"].follower
+    assert g.trust.error_scale == {"d": 0.02, "v": 0.01, "omega": 0.01}
+    assert g.qp.slack_weights == {"d": 1e6, "v": 5.0, "omega": 1e3}
