@@ -11,9 +11,10 @@ the ground truth ``/load/odom`` and the obstacles ``/obstacles`` (RViz markers).
 Timing (``mode``): ``lockstep`` publishes the sensors of step k, waits until every agent's wrench
 stamped t_k has arrived, then steps (deterministic; after ``lockstep_timeout_s`` a missing agent
 is reported, counted in ``missed_commands`` and applies zero; halfway through the wait the step's
-sensors are sent once more). ``realtime`` steps on a wall-clock timer at ``control_hz`` and holds
-each agent's latest wrench. The step loop is :class:`~cotransport_sim.episode.Episode`, the same
-as the in-process runner's, so lockstep over ROS reproduces ``cotransport_sim.run`` exactly.
+sensors are sent once more to the agents that have not answered). ``realtime`` steps on a
+wall-clock timer at ``control_hz`` and holds each agent's latest wrench. The step loop is
+:class:`~cotransport_sim.episode.Episode`, the same as the in-process runner's, so lockstep over
+ROS reproduces ``cotransport_sim.run`` exactly.
 
 At the end (duration reached, divergence, Ctrl-C/SIGTERM) the node writes the run's record to
 ``record_file`` (a pickled :class:`~cotransport_sim.recording.RunRecord`, which the launcher
@@ -192,14 +193,20 @@ class SimNode(Node):
 
     # -- publishing one step -------------------------------------------------------------------
     def _publish_step(self) -> None:
+        """Step k: the clock, markers (while obstacles move), ground truth, every agent's own
+        sensor readings."""
         ep = self.episode
         t = ep.t_ns
         self.clock_pub.publish(clock_msg(t))
         if ep.world.kinematic and self.steps % self.marker_every == 0:
             self._publish_obstacles()
         self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
-        for a in self.names:
-            r = ep.readings[a]
+        self._publish_sensors(self.names)
+        self.sent_at = time.monotonic()
+
+    def _publish_sensors(self, agents: list[str]) -> None:
+        for a in agents:
+            r = self.episode.readings[a]
             self.odom_pubs[a].publish(
                 load_state_to_odometry(
                     r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
@@ -208,7 +215,6 @@ class SimNode(Node):
             if a in self.scan_pubs:
                 for s in r.scans:
                     self.scan_pubs[a].publish(scan_to_laser_scan(s, self.scan_time))
-        self.sent_at = time.monotonic()
 
     def _publish_obstacles(self) -> None:
         ep = self.episode
@@ -282,9 +288,7 @@ class SimNode(Node):
             self._advance()
         elif waited > 0.5 * self.timeout_s and not self.resent:
             self.resent = True
-            t = self.sent_at
-            self._publish_step()
-            self.sent_at = t
+            self._publish_sensors([a for a in self.names if a not in self.pending])
 
     def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
         w = msg_to_wrench(msg)

@@ -29,7 +29,7 @@ from cotransport_msgs_py.topics import (
 )
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-from tests.ros_harness import cmdline, spin_until
+from tests.ros_harness import claim_domain_id, cmdline, spin_until
 
 rclpy = pytest.importorskip("rclpy")
 pytestmark = pytest.mark.ros
@@ -182,8 +182,10 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
 
 # -- realtime -----------------------------------------------------------------------------------
 def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
-    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "realtime"))
+    args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
+    proc = processes.start([*args, "--duration", "3", "--mode", "realtime"])
     assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    assert (tmp_path / "report.png").stat().st_size > 10_000
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["mode"] == "realtime" and m["status"] == "completed"
     assert m["collisions"] == 0 and m["steps"] == 300
@@ -209,6 +211,43 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
     assert processes.running() == []
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "aborted"
+
+
+def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--mode", "realtime"))
+    assert probe.until(lambda: probe.clock_ns > 200_000_000, 40), "the run did not start"
+    t0 = time.monotonic()
+    launcher.send_signal(signal.SIGTERM)
+    assert wait_exit(launcher, 8.0) == 128 + signal.SIGTERM
+    assert time.monotonic() - t0 < 6.0
+    assert processes.running() == []
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "aborted" and m["mode"] == "realtime"
+
+
+def test_domain_id_isolates_a_run(processes, probe, tmp_path):
+    other, lock = claim_domain_id()
+    try:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=other)
+        try:
+            there = Probe(ctx, "test_probe_other_domain")
+            proc = processes.start(
+                launch_args(tmp_path, "--duration", "60", "--domain-id", str(other))
+            )
+            assert there.until(lambda: there.clock_ns > 100_000_000, 40), "the run did not start"
+            assert (SIM_NODE, "/") in there.nodes()
+            # this session's domain sees nothing of it
+            probe.until(lambda: False, 1.0)
+            assert {n for n, _ in probe.nodes()} <= {"test_probe"}
+            assert probe.clock_ns == -1
+            proc.send_signal(signal.SIGINT)
+            assert wait_exit(proc, 8.0) == 128 + signal.SIGINT
+            there.close()
+        finally:
+            rclpy.shutdown(context=ctx)
+    finally:
+        lock.close()
 
 
 def test_launcher_reports_a_bad_config_in_one_line(processes, tmp_path):
