@@ -50,6 +50,7 @@ PURE_MODULES = (
     "cotransport_msgs_py.odom_wire",
     "cotransport_msgs_py.scan_wire",
     "cotransport_msgs_py.obstacle_wire",
+    "cotransport_msgs_py.diagnostics_wire",
 )
 _ROS_PROBE = """
 import json, sys
