@@ -12,8 +12,9 @@ same :class:`~cotransport_agent.controller.Controller` as the in-process runner.
 Timing (parameter ``mode``): ``lockstep`` steps the controller as soon as the odometry and every
 laser's scan of one sensor time have arrived and answers with a wrench stamped with that time (a
 repeated sensor time, when the simulator re-sends a step, gets the same answer again);
-``realtime`` steps on a timer at ``control_hz`` of the ROS clock (simulation time) with the
-newest complete sensor set, if it is newer than the last one used. A sensor time that goes
+``realtime`` steps once per period of a timer at ``control_hz`` of the ROS clock (simulation
+time), on the newest complete sensor set that it has not used yet (or, if there is none at the
+tick, on the next one to complete). A sensor time that goes
 backwards (the simulator was reset) resets the controller.
 
 A drop-in controller: parameter ``controller_factory`` = ``package.module:function``, a callable
@@ -36,9 +37,10 @@ from rclpy.exceptions import (
     InvalidParameterTypeException,
     ParameterUninitializedException,
 )
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.config import AgentConfig
@@ -55,6 +57,7 @@ from cotransport_agent.params import (
     from_parameters,
     parameter_specs,
 )
+from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     diagnostics_to_msg,
     laser_scan_to_scan,
@@ -138,6 +141,7 @@ class AgentNode(Node):
         self._scans: dict[int, dict[str, Scan]] = {}
         self._last_stamp: int | None = None
         self._last_msg: WrenchStamped | None = None
+        self._due = False
         self.previous: Wrench | None = None
         self.steps = 0
 
@@ -206,24 +210,31 @@ class AgentNode(Node):
         return stamp in self._odom and len(self._scans.get(stamp, {})) == len(self.frames)
 
     def _arrived(self, stamp: int) -> None:
-        if len(self._odom) > _KEEP_STAMPS or len(self._scans) > _KEEP_STAMPS:
-            newest = max([*self._odom, *self._scans])
-            for buf in (self._odom, self._scans):
-                for s in [s for s in buf if s < newest - _KEEP_STAMPS * self._period_ns()]:
-                    del buf[s]
-        if self.mode == "lockstep" and self._complete(stamp):
-            self._step(stamp)
+        """Buffer bookkeeping after a message of sensor time ``stamp``; in lockstep, step as
+        soon as that time is complete."""
+        horizon = stamp - _KEEP_STAMPS * self._period_ns()
+        for buf in (self._odom, self._scans):
+            for s in [s for s in buf if s < horizon]:
+                del buf[s]
+        if self._complete(stamp) and (self.mode == "lockstep" or self._due):
+            if self.mode == "lockstep" or stamp != self._last_stamp:
+                self._due = False
+                self._step(stamp)
 
     def _period_ns(self) -> int:
         return round(1e9 / self.config.control_hz)
 
     def _on_timer(self) -> None:
+        """Realtime: a control period is due. Step now on the newest complete sensor set if it
+        is new (newer, or older after a reset of the simulator); otherwise on the next one to
+        complete (the executor runs timers before the subscriptions that came with them)."""
         complete = [s for s in self._odom if self._complete(s)]
-        if not complete:
-            return
-        stamp = max(complete)
-        if self._last_stamp is None or stamp > self._last_stamp:
+        stamp = max(complete) if complete else None
+        if stamp is not None and stamp != self._last_stamp:
+            self._due = False
             self._step(stamp)
+        else:
+            self._due = True
 
     # -- control -------------------------------------------------------------------------------
     def _step(self, stamp: int) -> None:
@@ -235,6 +246,9 @@ class AgentNode(Node):
             self.get_logger().info("sensor time went backwards: resetting the controller")
             self.controller.reset()
             self.previous = None
+            for buf in (self._odom, self._scans):  # readings from before the reset
+                for s in [s for s in buf if s > stamp]:
+                    del buf[s]
         scans = self._scans.pop(stamp, {})
         obs = Observation(
             agent=self.agent,
@@ -257,8 +271,11 @@ class AgentNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; exit 0 on a normal stop (Ctrl-C, SIGTERM), 2 for a bad parameter."""
-    rclpy.init(args=sys.argv if argv is None else argv)
+    """Entry point; exit 0 on a normal stop (SIGINT, SIGTERM), 2 for a bad parameter."""
+    stop = StopSignals().install()
+    rclpy.init(
+        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
+    )
     try:
         node = AgentNode()
     except ParameterError as e:
@@ -268,9 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while not stop.requested:
+            executor.spin_once(timeout_sec=0.1)
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -51,6 +51,7 @@ class Episode:
         self.steps: list[StepRecord] = []
         self.diagnostics: dict[int, dict[str, dict[str, Any]]] = {}
         self.missed = dict.fromkeys(self.world.names, 0)
+        self.late = dict.fromkeys(self.world.names, 0)
         self.status, self.status_time_s, self.status_reason = "completed", None, ""
         self.done = False
         return self.readings
@@ -76,6 +77,9 @@ class Episode:
         stamp = self.world.t_ns
         bad = _divergence(wrenches, limits.divergence_force_n)
         self.readings = self.world.step(wrenches)
+        for name, w in wrenches.items():
+            if w.stamp_ns != stamp:
+                self.late[name] += 1
         truth = self.world.truth()
         moving = _moving_origins(self.world)
         self.steps.append(
@@ -107,6 +111,7 @@ class Episode:
             rec.hits.append(s.hits)
         for name, n in self.missed.items():
             rec.agents[name].missed_commands = n
+            rec.agents[name].late_commands = self.late[name]
         rec.status, rec.status_time_s, rec.status_reason = (
             self.status,
             self.status_time_s,

@@ -38,6 +38,7 @@ from typing import IO, Any
 import yaml
 
 from cotransport_agent.params import to_parameters
+from cotransport_agent.stop import PARENT_PID_VAR
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import default_out_dir, parse_overrides
@@ -123,6 +124,7 @@ class Child:
             stderr=subprocess.STDOUT,
             start_new_session=True,
             text=True,
+            errors="replace",
             bufsize=1,
         )
         t = threading.Thread(target=self._pump, args=(echo,), daemon=True)
@@ -132,14 +134,18 @@ class Child:
     def _pump(self, echo: IO[str] | None) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         with self.log.open("w") as fh:
-            for line in self.proc.stdout:
+            for line in self.proc.stdout:  # keep draining whatever happens to the echo
                 fh.write(line)
                 fh.flush()
                 if echo is not None:
-                    print(f"[{self.label}] {line}", end="", file=echo, flush=True)
+                    try:
+                        print(f"[{self.label}] {line}", end="", file=echo, flush=True)
+                    except (OSError, ValueError):
+                        echo = None
 
     def poll(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
+        """The exit code, ``None`` while running (a child never started counts as exited)."""
+        return -1 if self.proc is None else self.proc.poll()
 
     def signal(self, sig: int) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -179,6 +185,7 @@ def ros_env(domain_id: int | None) -> dict[str, str]:
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_PID_VAR] = str(os.getpid())
     return env
 
 
@@ -201,7 +208,37 @@ def launch(
     echo: IO[str] | None = sys.stderr,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded)."""
+    stop = _StopRequest()
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        code = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
+        rec_path = out / RECORD_FILE
+        if not rec_path.exists():
+            return code or 1, None
+        with rec_path.open("rb") as fh:
+            rec: RunRecord = pickle.load(fh)
+        metrics = write_outputs(rec, out, report=report)
+        rec_path.unlink()
+        if code == 0 and stop.signum is not None:
+            code = 128 + stop.signum
+        return code, metrics
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _run(
+    scenario: Scenario,
+    out: Path,
+    mode: str,
+    duration_s: float,
+    domain_id: int | None,
+    echo: IO[str] | None,
+    stop: _StopRequest,
+) -> int:
+    """Start, supervise and stop the nodes; returns the exit code."""
     files = write_params(scenario, out, mode, duration_s)
+    (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     py = sys.executable
     children = []
@@ -214,13 +251,11 @@ def launch(
         children.append(Child(label, cmd, out / "logs" / f"{label}.log"))
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
-
-    stop = _StopRequest()
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
     try:
         for c in [*agents, sim]:
-            c.start(env, echo)
+            if stop.signum is None:
+                c.start(env, echo)
         while True:
             if stop.signum is not None:
                 print(
@@ -251,15 +286,7 @@ def launch(
             time.sleep(0.05)
     finally:
         stop_all(children)
-        for s, h in previous.items():
-            signal.signal(s, h)
-    rec_path = out / RECORD_FILE
-    if not rec_path.exists():
-        return code or 1, None
-    with rec_path.open("rb") as fh:
-        rec: RunRecord = pickle.load(fh)
-    rec_path.unlink()
-    return code, write_outputs(rec, out, report=report)
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

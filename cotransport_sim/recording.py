@@ -30,6 +30,8 @@ class AgentTrace:
     qp_relaxed: int = 0
     missed_commands: int = 0
     """Lockstep steps that timed out waiting for this agent's wrench (it applied zero)."""
+    late_commands: int = 0
+    """Steps that held a wrench answering an older sensor time (realtime: no answer yet)."""
     step_time_s: list[float] = field(default_factory=list)
 
 
@@ -136,6 +138,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             "qp_failures": tr.qp_failures,
             "qp_relaxed": tr.qp_relaxed,
             "missed_commands": tr.missed_commands,
+            "late_commands": tr.late_commands,
             "mean_step_time_s": float(np.mean(tr.step_time_s)) if tr.step_time_s else None,
         }
     h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]

@@ -37,13 +37,16 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
     load_state_to_odometry,
@@ -108,7 +111,7 @@ class SimNode(Node):
         self.record_file = p["record_file"]
         self.out_dir = p["out_dir"]
         self.report = p["report"]
-        self.scan_time = 1.0 / sc.timing.control_hz
+        self.scan_time = self.period_s = 1.0 / sc.timing.control_hz
         self.marker_every = max(1, round(sc.timing.control_hz / MARKER_HZ))
         n = sc.noise.odom
         self.pose_var = [n.position_std**2, n.position_std**2, 0.0, 0.0, 0.0, n.yaw_std**2]
@@ -135,7 +138,10 @@ class SimNode(Node):
         }
         for a in self.names:
             self.create_subscription(
-                DiagnosticArray, diagnostics_topic(a), self._on_diagnostics, DIAGNOSTICS_QOS
+                DiagnosticArray,
+                diagnostics_topic(a),
+                lambda msg, a=a: self._on_diagnostics(a, msg),
+                DIAGNOSTICS_QOS,
             )
         for name, cb in (
             ("pause", self._srv_pause),
@@ -160,6 +166,8 @@ class SimNode(Node):
         self._reset_wait()
         self.latest: dict[str, Wrench] = {}
         self.create_timer(WATCHDOG_S, self._watchdog, clock=self.steady)
+        self._due = False
+        self._due_gc = self.create_guard_condition(self._on_due)
         if self.mode == "realtime":
             self.create_timer(0.5 / sc.timing.control_hz, self._on_tick, clock=self.steady)
         self.get_logger().info(
@@ -185,7 +193,7 @@ class SimNode(Node):
             desc = ParameterDescriptor(description=text, read_only=True)
             try:
                 out[name] = self.declare_parameter(name, default, desc).value
-            except rclpy.exceptions.InvalidParameterTypeException:
+            except InvalidParameterTypeException:
                 raise ConfigError(name, f"must be of type {type(default).__name__}") from None
         if not out["scenario_file"]:
             raise ConfigError("scenario_file", "the simulator needs a scenario file")
@@ -193,15 +201,15 @@ class SimNode(Node):
 
     # -- publishing one step -------------------------------------------------------------------
     def _publish_step(self) -> None:
-        """Step k: the clock, markers (while obstacles move), ground truth, every agent's own
-        sensor readings."""
+        """Step k: every agent's own sensor readings, ground truth, markers (while obstacles
+        move) and the clock."""
         ep = self.episode
         t = ep.t_ns
-        self.clock_pub.publish(clock_msg(t))
+        self._publish_sensors(self.names)
+        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
         if ep.world.kinematic and self.steps % self.marker_every == 0:
             self._publish_obstacles()
-        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
-        self._publish_sensors(self.names)
+        self.clock_pub.publish(clock_msg(t))  # last: a realtime agent's timer fires on it
         self.sent_at = time.monotonic()
 
     def _publish_sensors(self, agents: list[str]) -> None:
@@ -248,8 +256,12 @@ class SimNode(Node):
         self.t_start = time.monotonic()
         self._anchor()
         self.get_logger().info("all agents connected: starting")
-        self._publish_obstacles()
+        if not self.episode.world.kinematic:
+            self._publish_obstacles()
         self._reset_wait()
+        if self.total_steps <= 0:
+            self._end()
+            return
         self._publish_step()
 
     def _watchdog(self) -> None:
@@ -276,6 +288,9 @@ class SimNode(Node):
             return
         if self.mode != "lockstep" or len(self.pending) == len(self.names):
             return
+        if self.paused and self.step_budget <= 0:
+            self.sent_at = now  # a pause is not a missing agent: the wait starts on resume
+            return
         waited = now - self.sent_at
         if waited > self.timeout_s:
             missing = [a for a in self.names if a not in self.pending]
@@ -293,7 +308,8 @@ class SimNode(Node):
     def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
         w = msg_to_wrench(msg)
         if self.mode == "realtime":
-            self.latest[agent] = w
+            if w.stamp_ns <= self.episode.t_ns:  # a later stamp was sent before a reset
+                self.latest[agent] = w
             return
         if not self.started or self.drain_until is not None or w.stamp_ns != self.episode.t_ns:
             return
@@ -302,6 +318,8 @@ class SimNode(Node):
             self._maybe_advance()
 
     def _maybe_advance(self) -> None:
+        if not self.started or self.drain_until is not None or self.finished:
+            return
         if self.paused and self.step_budget <= 0:
             return
         if self.paused:
@@ -309,18 +327,24 @@ class SimNode(Node):
         self._advance()
 
     def _on_tick(self) -> None:
-        """Realtime: step whenever the wall clock has passed the next step's time; a run that
-        falls more than :data:`MAX_LAG_S` behind is re-anchored (reported), not rushed."""
+        """Realtime: a step is due when the wall clock has passed the next step's time; a run
+        that falls more than :data:`MAX_LAG_S` behind is re-anchored (reported), not rushed.
+
+        The step itself runs from a guard condition: the executor serves timers before the
+        subscriptions of the same wake-up, so stepping here would miss wrenches that have
+        already arrived."""
         if not self.started or self.drain_until is not None or self.finished:
             return
         if self.paused:
             if self.step_budget > 0:
                 self.step_budget -= 1
-                self._advance()
+                self._due_gc.trigger()
             self._anchor()
             return
-        lag = time.monotonic() - self.wall_origin - self.episode.t_ns * 1e-9
-        if lag < 0.0:
+        # step k -> k+1 covers [t_k, t_k+1]: it is taken when the wall clock reaches t_k+1,
+        # which leaves the agents one control period to answer step k's sensors
+        lag = time.monotonic() - self.wall_origin - self.episode.t_ns * 1e-9 - self.period_s
+        if lag < 0.0 or self._due:
             return
         if lag > MAX_LAG_S:
             self.get_logger().warning(
@@ -328,7 +352,13 @@ class SimNode(Node):
                 throttle_duration_sec=5.0,
             )
             self._anchor()
-        self._advance()
+        self._due = True
+        self._due_gc.trigger()
+
+    def _on_due(self) -> None:
+        self._due = False
+        if self.started and self.drain_until is None and not self.finished:
+            self._advance()
 
     def _anchor(self) -> None:
         """Realtime: the wall-clock time that corresponds to simulation time 0."""
@@ -336,24 +366,32 @@ class SimNode(Node):
 
     def _advance(self) -> None:
         ep = self.episode
-        wrenches = dict(self.pending) if self.mode == "lockstep" else dict(self.latest)
-        ep.step(wrenches)
+        held = self.pending if self.mode == "lockstep" else self.latest
+        ep.step({a: held[a] for a in self.names if a in held})
         if ep.done or self.steps >= self.total_steps:
-            self.t_end = time.monotonic()
-            self.clock_pub.publish(clock_msg(ep.t_ns))
-            self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
-            self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
+            self._end()
             return
         self._reset_wait()
         self._publish_step()
 
+    def _end(self) -> None:
+        """The last step is taken: publish its time and truth, then collect the last
+        diagnostics (the drain) before saving."""
+        ep = self.episode
+        self.pending = {}
+        self.t_end = time.monotonic()
+        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
+        self.clock_pub.publish(clock_msg(ep.t_ns))
+        self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
+
     # -- diagnostics ---------------------------------------------------------------------------
-    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+    def _on_diagnostics(self, topic_agent: str, msg: DiagnosticArray) -> None:
         try:
             agent, stamp, diag = msg_to_diagnostics(msg)
         except ValueError:
             return
-        self.episode.note_diagnostics(agent, stamp, diag)
+        if agent == topic_agent:
+            self.episode.note_diagnostics(agent, stamp, diag)
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode
@@ -367,6 +405,7 @@ class SimNode(Node):
 
     def _srv_resume(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         self.paused = False
+        self.sent_at = time.monotonic()
         self._anchor()
         self.step_budget = 0
         res.success, res.message = True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
@@ -375,10 +414,14 @@ class SimNode(Node):
         return res
 
     def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        if self.drain_until is not None or self.finished:
+            res.success, res.message = False, "the run is over"
+            return res
         if not self.paused:
             res.success, res.message = False, "not paused: call ~/pause first"
             return res
         self.step_budget += 1
+        self.sent_at = time.monotonic()
         res.success, res.message = True, f"stepping from t={self.episode.t_ns * 1e-9:.3f} s"
         if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
             self._maybe_advance()
@@ -414,7 +457,6 @@ class SimNode(Node):
         """Write the record (and outputs, if asked) once."""
         if getattr(self, "_saved", False):
             return
-        self._saved = True
         rec = self.record()
         if self.record_file:
             path = Path(self.record_file)
@@ -425,13 +467,19 @@ class SimNode(Node):
             tmp.replace(path)
         if self.out_dir:
             write_outputs(rec, Path(self.out_dir), report=self.report)
+        self._saved = True
         self.get_logger().info(
             f"{rec.status}: {len(rec.t)} steps, {rec.t[-1] if rec.t else 0.0:.2f} s simulated"
         )
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    """Entry point: 0 for a finished or stopped run, 1 when the agents never connected, 2 for a
+    bad configuration. SIGINT/SIGTERM end the run as ``aborted`` and save it."""
+    stop = StopSignals().install()
+    rclpy.init(
+        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
+    )
     try:
         node = SimNode()
     except ConfigError as e:
@@ -441,12 +489,12 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not node.finished:
+        while not node.finished and not stop.requested:
             executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node.drain_until is None:
-            node.episode.abort("interrupted")
-        node.save()
+        if not node.finished:
+            if node.drain_until is None:
+                node.episode.abort("interrupted")
+            node.save()
     finally:
         executor.shutdown()
         node.destroy_node()

@@ -172,7 +172,7 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
     assert np.max(np.abs(ros - local)) <= 1e-6
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["mode"] == "lockstep" and m["status"] == "completed"
-    assert all(a["missed_commands"] == 0 for a in m["agents"].values())
+    assert all(a["missed_commands"] == a["late_commands"] == 0 for a in m["agents"].values())
     # the diagnostics came back over DDS too: trust and the first intervention match
     assert m["first_intervention_s"] == rec.first_intervention_s
     for name, tr in rec.agents.items():
@@ -248,6 +248,69 @@ def test_domain_id_isolates_a_run(processes, probe, tmp_path):
             rclpy.shutdown(context=ctx)
     finally:
         lock.close()
+
+
+def test_no_node_outlives_a_killed_launcher(processes, probe, tmp_path):
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
+    assert probe.until(lambda: probe.clock_ns > 100_000_000, 40), "the run did not start"
+    assert len(processes.running()) == 1 + 1 + len(AGENTS)
+    launcher.send_signal(signal.SIGKILL)
+    launcher.wait(5)
+    end = time.monotonic() + 6.0
+    while processes.running() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert processes.running() == []  # each node got SIGTERM when its parent died
+
+
+def test_realtime_reset_restarts_the_agents(processes, probe, tmp_path):
+    truth = {}
+
+    def on_truth(msg: Odometry) -> None:
+        state, stamp = odometry_to_load_state(msg)
+        truth[stamp] = state
+
+    from cotransport_msgs_py.qos import SENSOR_QOS
+
+    probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, SENSOR_QOS)
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--mode", "realtime"))
+    assert probe.until(lambda: probe.clock_ns > 1_500_000_000, 40), "the run did not start"
+    assert call(probe, "reset").success
+    assert probe.until(lambda: probe.clock_ns < 500_000_000, 5)
+    truth.clear()
+    assert probe.until(lambda: 600_000_000 <= probe.clock_ns < 1_400_000_000, 5)
+    probe.until(lambda: False, 0.3)
+    # the team pushes again right after the reset (it would idle until t passed 1.5 s otherwise)
+    early = [s for t, s in truth.items() if 400_000_000 <= t <= 1_000_000_000]
+    assert early, sorted(truth)[:5]
+    assert max(abs(s.vx) + abs(s.vy) for s in early) > 1e-3
+    launcher.send_signal(signal.SIGINT)
+    assert wait_exit(launcher, 8.0) == 128 + signal.SIGINT
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["sim_time_s"] < 20.0  # the record starts over at the reset
+
+
+def test_sigterm_to_the_sim_node_saves_the_record(processes, probe, tmp_path):
+    scenario = tmp_path / "solo.yaml"
+    scenario.write_text(yaml.safe_dump(dict(SOLO, timing={"control_hz": 100, "duration_s": 60})))
+    params = tmp_path / "sim.yaml"
+    params.write_text(
+        yaml.safe_dump(
+            {f"/{SIM_NODE}": {"ros__parameters": {
+                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"), "report": False,
+            }}}
+        )
+    )  # fmt: skip
+    FakeAgent(probe)
+    sim = processes.start(
+        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
+    )
+    assert probe.until(lambda: probe.clock_ns > 300_000_000, 30)
+    sim.send_signal(signal.SIGTERM)
+    assert probe.until(lambda: sim.poll() is not None, 10)
+    assert sim.returncode == 0, sim.stderr.read()
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["status"] == "aborted" and m["status_reason"] == "interrupted"
+    assert m["sim_time_s"] >= 0.3
 
 
 def test_launcher_reports_a_bad_config_in_one_line(processes, tmp_path):
@@ -376,7 +439,7 @@ def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
         yaml.safe_dump(
             {f"/{SIM_NODE}": {"ros__parameters": {
                 "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"),
-                "report": False, "lockstep_timeout_s": 0.3,
+                "report": False, "lockstep_timeout_s": 0.3, "start_paused": True,
             }}}
         )
     )  # fmt: skip
@@ -389,6 +452,11 @@ def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
     sim = processes.start(
         ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
     )
+    # while paused, a silent agent is not timed out: time stays at 0
+    assert probe.until(lambda: len(seen) >= 1, 30)
+    probe.until(lambda: False, 1.0)
+    assert probe.clock_ns == 0
+    assert call(probe, "resume").success
     assert probe.until(lambda: sim.poll() is not None, 30)
     assert sim.returncode == 0
     err = sim.stderr.read() + sim.stdout.read()

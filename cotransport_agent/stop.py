@@ -1,0 +1,56 @@
+"""A clean stop of a node process on SIGINT or SIGTERM (pure: the ``signal`` module only).
+
+rclpy's own signal handlers shut the context down from under a callback that may be publishing
+at that moment, which then raises. Instead the nodes start rclpy with its handlers off
+(``SignalHandlerOptions.NO``), install :class:`StopSignals`, and their spin loop checks
+:attr:`StopSignals.requested` between callbacks: the current callback always completes, then
+the node saves what it must and shuts down.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+from types import FrameType
+
+PARENT_PID_VAR = "COTRANSPORT_PARENT_PID"
+"""Set by the launcher: the pid whose death must stop this node."""
+_PR_SET_PDEATHSIG = 1
+
+
+def stop_with_parent() -> None:
+    """If started by the launcher (``$COTRANSPORT_PARENT_PID``), get SIGTERM when it dies, even
+    by SIGKILL, so no node outlives it (Linux ``PR_SET_PDEATHSIG``; elsewhere a no-op)."""
+    parent = os.environ.get(PARENT_PID_VAR)
+    if not parent:
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if str(os.getppid()) != parent:  # it died before the request was in place
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+class StopSignals:
+    """Records the first SIGINT/SIGTERM instead of raising."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def install(self) -> StopSignals:
+        """Install the handlers, then ask for SIGTERM on the launcher's death."""
+        for s in self.SIGNALS:
+            signal.signal(s, self._record)
+        stop_with_parent()
+        return self
+
+    def _record(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is None:
+            self.signum = signum
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
