@@ -197,6 +197,10 @@ class SimNode(Node):
                 raise ConfigError(name, f"must be of type {type(default).__name__}") from None
         if not out["scenario_file"]:
             raise ConfigError("scenario_file", "the simulator needs a scenario file")
+        if out["lockstep_timeout_s"] < 0:
+            raise ConfigError("lockstep_timeout_s", "must be >= 0")
+        if out["startup_timeout_s"] <= 0:
+            raise ConfigError("startup_timeout_s", "must be > 0")
         return out
 
     # -- publishing one step -------------------------------------------------------------------
@@ -495,6 +499,10 @@ def main(argv: list[str] | None = None) -> int:
             if node.drain_until is None:
                 node.episode.abort("interrupted")
             node.save()
+    except Exception as e:  # a bug: keep what was recorded, then fail loudly
+        node.episode.abort(f"simulator error: {type(e).__name__}: {e}")
+        node.save()
+        raise
     finally:
         executor.shutdown()
         node.destroy_node()
