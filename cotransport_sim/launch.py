@@ -211,12 +211,14 @@ def launch(
     stop = _StopRequest()
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        code = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
+        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
         rec_path = out / RECORD_FILE
         if not rec_path.exists():
             return code or 1, None
         with rec_path.open("rb") as fh:
             rec: RunRecord = pickle.load(fh)
+        if failure and rec.status == "aborted":
+            rec.status_reason = failure
         metrics = write_outputs(rec, out, report=report)
         rec_path.unlink()
         if code == 0 and stop.signum is not None:
@@ -235,8 +237,8 @@ def _run(
     domain_id: int | None,
     echo: IO[str] | None,
     stop: _StopRequest,
-) -> int:
-    """Start, supervise and stop the nodes; returns the exit code."""
+) -> tuple[int, str]:
+    """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
     files = write_params(scenario, out, mode, duration_s)
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
@@ -251,7 +253,7 @@ def _run(
         children.append(Child(label, cmd, out / "logs" / f"{label}.log"))
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
-    code = 0
+    code, failure = 0, ""
     try:
         for c in [*agents, sim]:
             if stop.signum is None:
@@ -280,13 +282,14 @@ def _run(
                         f"ended (its log: {out / 'logs' / (label + '.log')})",
                         file=sys.stderr,
                     )
+                failure = "; ".join(f"agent {label} exited with code {rc}" for label, rc in dead)
                 stop_all([sim, *agents])
                 code = 1
                 break
             time.sleep(0.05)
     finally:
         stop_all(children)
-    return code
+    return code, failure
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -211,6 +211,7 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
     assert processes.running() == []
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "aborted"
+    assert m["status_reason"] == "agent follower_2 exited with code -9"
 
 
 def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
