@@ -23,7 +23,6 @@ Exit code: 0 when the run went through (whatever its safety status), 1 when a no
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import pickle
 import signal
@@ -41,13 +40,11 @@ from cotransport_agent.params import to_parameters
 from cotransport_agent.stop import PARENT_PID_VAR
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
 from cotransport_sim.recording import RunRecord, write_outputs
-from cotransport_sim.run import default_out_dir, parse_overrides
+from cotransport_sim.run import add_run_arguments, default_out_dir, scenario_from_args, summary
 from cotransport_sim.scenario import (
-    DEFAULT_CONFIG,
     ConfigError,
     Scenario,
     exit_config_error,
-    load_scenario,
 )
 
 STOP_GRACE_S = 5.0
@@ -296,33 +293,20 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m cotransport_sim.launch", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="scenario YAML")
-    p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>)")
-    p.add_argument("--duration", type=float, default=None, help="simulated seconds")
+    add_run_arguments(p)
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None,
                    help="timing mode (default: the scenario's sim.mode)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for this run")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config value"
-    )
-    p.add_argument("--no-report", action="store_true", help="skip report.png")
     p.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
     args = p.parse_args(argv)
     try:
-        overrides = parse_overrides(args.set)
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.mode is not None:
-            overrides["sim.mode"] = args.mode
-        scenario = load_scenario(args.config, overrides)
-        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-            raise ConfigError("--duration", "must be a positive number of seconds")
+        scenario, duration = scenario_from_args(
+            args, {"sim.mode": args.mode} if args.mode is not None else None
+        )
         if args.domain_id is not None and not 0 <= args.domain_id <= 232:
             raise ConfigError("--domain-id", "must be between 0 and 232")
     except ConfigError as e:
         exit_config_error(e)
-    duration = scenario.timing.duration_s if args.duration is None else args.duration
     out = Path(args.out) if args.out else default_out_dir()
     code, m = launch(
         scenario,
@@ -336,12 +320,7 @@ def main(argv: list[str] | None = None) -> int:
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)
         return code
-    print(
-        f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s "
-        f"({scenario.sim.mode}), collisions {m['collisions']}, "
-        f"min clearance {m['min_clearance_m']:.3f} m, peak force {m['peak_force_n']:.1f} N "
-        f"-> {out}"
-    )
+    print(summary(m, out, scenario.sim.mode))
     return code
 
 

@@ -130,10 +130,8 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="python -m cotransport_sim.run", description=__doc__.split("\n")[0]
-    )
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options every runner shares (``run`` and ``launch``)."""
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="scenario YAML")
     p.add_argument("--out", default=None, help="output folder (default runs/<timestamp>)")
     p.add_argument("--duration", type=float, default=None, help="simulated seconds")
@@ -146,21 +144,44 @@ def main(argv: list[str] | None = None) -> int:
         help="override a config value, e.g. --set controller.follower.c1=3",
     )
     p.add_argument("--no-report", action="store_true", help="skip report.png")
-    args = p.parse_args(argv)
-    try:
-        scenario = load_scenario(args.config, parse_overrides(args.set))
-        if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
-            raise ConfigError("--duration", "must be a positive number of seconds")
-    except ConfigError as e:
-        exit_config_error(e)
-    rec = run_scenario(scenario, duration_s=args.duration, seed=args.seed, progress=None)
-    out = Path(args.out) if args.out else default_out_dir()
-    m = write_outputs(rec, out, report=not args.no_report)
-    print(
-        f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s, "
+
+
+def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None = None):
+    """The validated scenario of :func:`add_run_arguments`' options (``--seed`` included) and
+    the duration to run; raises :class:`ConfigError`."""
+    values = {**parse_overrides(args.set), **(overrides or {})}
+    if args.seed is not None:
+        values["seed"] = args.seed
+    scenario = load_scenario(args.config, values)
+    if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError("--duration", "must be a positive number of seconds")
+    duration = scenario.timing.duration_s if args.duration is None else args.duration
+    return scenario, duration
+
+
+def summary(m: dict[str, Any], out: Path, mode: str = "") -> str:
+    """The one line a run prints at the end."""
+    how = f" ({mode})" if mode else ""
+    return (
+        f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s{how}, "
         f"collisions {m['collisions']}, min clearance {m['min_clearance_m']:.3f} m, "
         f"peak force {m['peak_force_n']:.1f} N -> {out}"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m cotransport_sim.run", description=__doc__.split("\n")[0]
+    )
+    add_run_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        scenario, duration = scenario_from_args(args)
+    except ConfigError as e:
+        exit_config_error(e)
+    rec = run_scenario(scenario, duration_s=duration, progress=None)
+    out = Path(args.out) if args.out else default_out_dir()
+    print(summary(write_outputs(rec, out, report=not args.no_report), out))
     return 0
 
 

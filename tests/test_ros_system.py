@@ -470,43 +470,23 @@ def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
 
 
 def test_agent_node_rejects_bad_parameters(processes, tmp_path):
-    cfg = load_scenario(DEFAULT_CONFIG).agent_configs()["follower_1"]
     from cotransport_agent.params import to_parameters
 
-    params = to_parameters(cfg)
-    params["attachments"] = [0.1, 0.2, 0.1, 0.2]
+    cfg = load_scenario(DEFAULT_CONFIG).agent_configs()["follower_1"]
     path = tmp_path / "f1.yaml"
-    path.write_text(yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": params}}))
-    proc = processes.start(
-        [
-            "-m",
-            "cotransport_agent.node",
-            "--ros-args",
-            "-r",
-            "__ns:=/follower_1",
-            "--params-file",
-            str(path),
-        ]
-    )
-    assert wait_exit(proc, 30) == 2
-    assert "parameter error: attachments: the two attachment points coincide" in proc.stderr.read()
+
+    def run_with(**changes) -> str:
+        params = {**to_parameters(cfg), **changes}
+        path.write_text(yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": params}}))
+        args = ["--ros-args", "-r", "__ns:=/follower_1", "--params-file", str(path)]
+        proc = processes.start(["-m", "cotransport_agent.node", *args])
+        assert wait_exit(proc, 30) == 2
+        return proc.stderr.read()
+
+    err = run_with(attachments=[0.1, 0.2, 0.1, 0.2])
+    assert "parameter error: attachments: the two attachment points coincide" in err
     # an integer where a double belongs is named too
-    params = to_parameters(cfg)
-    params["load.mass"] = 20
-    path.write_text(yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": params}}))
-    proc = processes.start(
-        [
-            "-m",
-            "cotransport_agent.node",
-            "--ros-args",
-            "-r",
-            "__ns:=/follower_1",
-            "--params-file",
-            str(path),
-        ]
-    )
-    assert wait_exit(proc, 30) == 2
-    assert "parameter error: load.mass: must be of type double" in proc.stderr.read()
+    assert "parameter error: load.mass: must be of type double" in run_with(**{"load.mass": 20})
     # outside an agent namespace
     proc = processes.start(["-m", "cotransport_agent.node"])
     assert wait_exit(proc, 30) == 2
