@@ -237,7 +237,7 @@ def test_domain_id_isolates_a_run(processes, probe, tmp_path):
                 launch_args(tmp_path, "--duration", "60", "--domain-id", str(other))
             )
             assert there.until(lambda: there.clock_ns > 100_000_000, 40), "the run did not start"
-            assert (SIM_NODE, "/") in there.nodes()
+            assert there.until(lambda: (SIM_NODE, "/") in there.nodes(), 20)
             # this session's domain sees nothing of it
             probe.until(lambda: False, 1.0)
             assert {n for n, _ in probe.nodes()} <= {"test_probe"}
