@@ -291,20 +291,8 @@ def test_realtime_reset_restarts_the_agents(processes, probe, tmp_path):
 
 
 def test_sigterm_to_the_sim_node_saves_the_record(processes, probe, tmp_path):
-    scenario = tmp_path / "solo.yaml"
-    scenario.write_text(yaml.safe_dump(dict(SOLO, timing={"control_hz": 100, "duration_s": 60})))
-    params = tmp_path / "sim.yaml"
-    params.write_text(
-        yaml.safe_dump(
-            {f"/{SIM_NODE}": {"ros__parameters": {
-                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"), "report": False,
-            }}}
-        )
-    )  # fmt: skip
     FakeAgent(probe)
-    sim = processes.start(
-        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
-    )
+    sim = start_sim(processes, tmp_path, dict(SOLO, timing={"control_hz": 100, "duration_s": 60}))
     assert probe.until(lambda: probe.clock_ns > 300_000_000, 30)
     sim.send_signal(signal.SIGTERM)
     assert probe.until(lambda: sim.poll() is not None, 10)
@@ -335,6 +323,18 @@ SOLO = {
     "controller": {"leader": {"trajectory": {"type": "circle", "radius": 1.0, "period_s": 10.0}}},
 }  # fmt: skip
 FORCE = Wrench(4.0, -2.0, 0.5)
+
+
+def start_sim(processes, tmp_path: Path, scenario: dict, **params):
+    """The simulator node alone, on ``scenario``, writing its outputs to ``tmp_path/out``."""
+    path = tmp_path / "solo.yaml"
+    path.write_text(yaml.safe_dump(scenario))
+    values = {"scenario_file": str(path), "out_dir": str(tmp_path / "out"), "report": False}
+    file = tmp_path / "sim.yaml"
+    file.write_text(yaml.safe_dump({f"/{SIM_NODE}": {"ros__parameters": {**values, **params}}}))
+    return processes.start(
+        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(file)]
+    )
 
 
 class FakeAgent:
@@ -370,21 +370,8 @@ def call(probe: Probe, name: str) -> Trigger.Response:
 
 
 def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, tmp_path):
-    scenario = tmp_path / "solo.yaml"
-    scenario.write_text(yaml.safe_dump(SOLO))
-    params = tmp_path / "sim.yaml"
-    params.write_text(
-        yaml.safe_dump(
-            {f"/{SIM_NODE}": {"ros__parameters": {
-                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"),
-                "report": False, "start_paused": True,
-            }}}
-        )
-    )  # fmt: skip
     agent = FakeAgent(probe)
-    sim = processes.start(
-        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
-    )
+    sim = start_sim(processes, tmp_path, SOLO, start_paused=True)
 
     # paused from the start: step 0's sensors are answered, but time does not advance
     assert probe.until(lambda: 0 in agent.stamps, 30), sim.stderr.read() if sim.poll() else ""
@@ -432,27 +419,14 @@ def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, 
 
 
 def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
-    scenario = tmp_path / "solo.yaml"
     solo = dict(SOLO, timing={"control_hz": 100, "physics_hz": 1000, "duration_s": 0.03})
-    scenario.write_text(yaml.safe_dump(solo))
-    params = tmp_path / "sim.yaml"
-    params.write_text(
-        yaml.safe_dump(
-            {f"/{SIM_NODE}": {"ros__parameters": {
-                "scenario_file": str(scenario), "out_dir": str(tmp_path / "out"),
-                "report": False, "lockstep_timeout_s": 0.3, "start_paused": True,
-            }}}
-        )
-    )  # fmt: skip
     # an "agent" that connects (publishes on the wrench topic and reads its odom) but never answers
     probe.node.create_publisher(WrenchStamped, wrench_topic("pusher"), command_qos("lockstep"))
     seen = []
     probe.node.create_subscription(
         Odometry, odom_topic("pusher"), lambda m: seen.append(1), LOCKSTEP_QOS
     )
-    sim = processes.start(
-        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(params)]
-    )
+    sim = start_sim(processes, tmp_path, solo, lockstep_timeout_s=0.3, start_paused=True)
     # while paused, a silent agent is not timed out: time stays at 0
     assert probe.until(lambda: len(seen) >= 1, 30)
     probe.until(lambda: False, 1.0)
