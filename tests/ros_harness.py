@@ -123,3 +123,25 @@ def spin_until(executor, cond: Callable[[], bool], timeout_s: float) -> bool:
             return False
         executor.spin_once(timeout_sec=0.05)
     return True
+
+
+class ConstantPush:
+    """A drop-in controller for tests (``controller_factory: tests.ros_harness:ConstantPush``):
+    a constant world-frame wrench, whatever it observes."""
+
+    WRENCH = (3.0, 1.0, -0.2)
+
+    def __init__(self, config) -> None:
+        self.name = config.name
+
+    def reset(self) -> None:
+        """No state."""
+
+    def step(self, observation):
+        import numpy as np
+
+        from cotransport_agent.observation import Command
+        from cotransport_msgs_py.types import Wrench
+
+        fx, fy, mz = self.WRENCH
+        return Command(np.zeros(4), Wrench(fx, fy, mz, observation.stamp_ns), {"status": "ok"})

@@ -443,6 +443,33 @@ def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
     assert len(seen) >= 6  # each step's sensors were sent again halfway through the wait
 
 
+def test_agent_node_runs_a_drop_in_controller(processes, probe, tmp_path):
+    """A real agent process with ``controller_factory`` set: its wrench moves the load."""
+    from cotransport_agent.params import to_parameters
+    from cotransport_sim.scenario import scenario_from_dict
+    from tests.ros_harness import ConstantPush
+
+    solo = dict(SOLO, timing={"control_hz": 100, "physics_hz": 1000, "duration_s": 0.5})
+    cfg = scenario_from_dict(solo).agent_configs()["pusher"]
+    params = {
+        "use_sim_time": True,
+        "controller_factory": "tests.ros_harness:ConstantPush",
+        **to_parameters(cfg),
+    }
+    path = tmp_path / "pusher.yaml"
+    path.write_text(yaml.safe_dump({f"/pusher/{AGENT_NODE}": {"ros__parameters": params}}))
+    args = ["--ros-args", "-r", "__ns:=/pusher", "--params-file", str(path)]
+    agent = processes.start(["-m", "cotransport_agent.node", *args])
+    sim = start_sim(processes, tmp_path, solo)
+    assert probe.until(lambda: sim.poll() is not None, 30)
+    assert sim.returncode == 0 and agent.poll() is None
+    traj = read_trajectory(tmp_path / "out" / "trajectory.csv")
+    fx, fy, _ = ConstantPush.WRENCH
+    t = traj[:, 0]
+    np.testing.assert_allclose(traj[:, 1], 1.0 + 0.5 * fx / 8.0 * t**2, atol=1e-9)
+    np.testing.assert_allclose(traj[:, 2], -2.0 + 0.5 * fy / 8.0 * t**2, atol=1e-9)
+
+
 def test_agent_node_rejects_bad_parameters(processes, tmp_path):
     from cotransport_agent.params import to_parameters
 
