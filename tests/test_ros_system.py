@@ -316,7 +316,7 @@ def test_launcher_reports_a_bad_config_in_one_line(processes, tmp_path):
 SOLO = {
     "name": "solo",
     "seed": 1,
-    "timing": {"control_hz": 100, "physics_hz": 1000, "duration_s": 1.0},
+    "timing": {"control_hz": 100, "physics_hz": 1000, "duration_s": 3.0},
     "load": {"shape": {"type": "rectangle", "width": 1.0, "height": 0.5}, "mass": 8.0,
              "initial": {"x": 1.0, "y": -2.0, "theta": 0.3}},
     "agents": [{"name": "pusher", "role": "leader", "attachments": [[0.5, 0.1], [0.5, -0.1]]}],
@@ -389,7 +389,7 @@ def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, 
     probe.until(lambda: False, 0.2)
     held = probe.clock_ns
     probe.until(lambda: False, 0.5)
-    assert probe.clock_ns == held < 1_000_000_000
+    assert probe.clock_ns == held < 3_000_000_000
     # ~/reset goes back to t = 0 and the initial pose
     assert call(probe, "reset").success
     assert probe.until(lambda: probe.clock_ns == 0, 5)
@@ -402,7 +402,7 @@ def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, 
 
     # the recorded ground truth of the (reset) run follows the analytic motion under FORCE
     traj = read_trajectory(tmp_path / "out" / "trajectory.csv")
-    assert traj.shape == (100, 7)
+    assert traj.shape == (300, 7)
     t = traj[:, 0]
     m, inertia = 8.0, 8.0 * (1.0**2 + 0.5**2) / 12.0
     np.testing.assert_allclose(traj[:, 1], 1.0 + 0.5 * FORCE.fx / m * t**2, atol=1e-9)
@@ -410,11 +410,11 @@ def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, 
     np.testing.assert_allclose(traj[:, 3], 0.3 + 0.5 * FORCE.mz / inertia * t**2, atol=1e-9)
     np.testing.assert_allclose(traj[:, 4], FORCE.fx / m * t, atol=1e-9)
     np.testing.assert_allclose(traj[:, 6], FORCE.mz / inertia * t, atol=1e-9)
-    assert math.isclose(t[-1], 1.0)
+    assert math.isclose(t[-1], 3.0)
     m_json = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert m_json["status"] == "completed" and m_json["agents"]["pusher"]["missed_commands"] == 0
     # /load/odom carried the same truth as the record
-    last = agent.truth[1_000_000_000]
+    last = agent.truth[3_000_000_000]
     np.testing.assert_allclose(last, traj[-1, 1:], atol=1e-12)
 
 
