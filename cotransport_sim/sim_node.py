@@ -156,6 +156,7 @@ class SimNode(Node):
         self.step_budget = 0
         self.started = False
         self.finished = False
+        self._saved = False
         self.exit_code = 0
         self.matched_at: float | None = None
         self.created_at = time.monotonic()
@@ -238,6 +239,25 @@ class SimNode(Node):
     def steps(self) -> int:
         return len(self.episode.steps)
 
+    @property
+    def over(self) -> bool:
+        """The last step is taken (draining the last diagnostics, or finished)."""
+        return self.drain_until is not None or self.finished
+
+    @property
+    def running(self) -> bool:
+        return self.started and not self.over
+
+    def _may_step(self) -> bool:
+        """Whether a step may be taken now: always while running unpaused; while paused, once
+        per ``~/step`` request."""
+        if not self.paused:
+            return True
+        if self.step_budget > 0:
+            self.step_budget -= 1
+            return True
+        return False
+
     # -- the step loop ---------------------------------------------------------------------------
     def _reset_wait(self) -> None:
         self.pending: dict[str, Wrench] = {}
@@ -257,11 +277,15 @@ class SimNode(Node):
 
     def _start(self) -> None:
         self.started = True
+        self.get_logger().info("all agents connected: starting")
+        self._begin()
+
+    def _begin(self) -> None:
+        """Publish step 0 of a run (at the start and after ``~/reset``)."""
         self.t_start = time.monotonic()
         self._anchor()
-        self.get_logger().info("all agents connected: starting")
         if not self.episode.world.kinematic:
-            self._publish_obstacles()
+            self._publish_obstacles()  # moving ones are published with each step's sensors
         self._reset_wait()
         if self.total_steps <= 0:
             self._end()
@@ -315,20 +339,16 @@ class SimNode(Node):
             if w.stamp_ns <= self.episode.t_ns:  # a later stamp was sent before a reset
                 self.latest[agent] = w
             return
-        if not self.started or self.drain_until is not None or w.stamp_ns != self.episode.t_ns:
+        if not self.running or w.stamp_ns != self.episode.t_ns:
             return
         self.pending[agent] = w
-        if len(self.pending) == len(self.names):
-            self._maybe_advance()
+        self._advance_if_answered()
 
-    def _maybe_advance(self) -> None:
-        if not self.started or self.drain_until is not None or self.finished:
-            return
-        if self.paused and self.step_budget <= 0:
-            return
-        if self.paused:
-            self.step_budget -= 1
-        self._advance()
+    def _advance_if_answered(self) -> None:
+        """Lockstep: step once every agent has answered (and stepping is allowed)."""
+        answered = len(self.pending) == len(self.names)
+        if self.mode == "lockstep" and self.running and answered and self._may_step():
+            self._advance()
 
     def _on_tick(self) -> None:
         """Realtime: a step is due when the wall clock has passed the next step's time; a run
@@ -337,11 +357,10 @@ class SimNode(Node):
         The step itself runs from a guard condition: the executor serves timers before the
         subscriptions of the same wake-up, so stepping here would miss wrenches that have
         already arrived."""
-        if not self.started or self.drain_until is not None or self.finished:
+        if not self.running:
             return
         if self.paused:
-            if self.step_budget > 0:
-                self.step_budget -= 1
+            if self._may_step():
                 self._due_gc.trigger()
             self._anchor()
             return
@@ -361,7 +380,7 @@ class SimNode(Node):
 
     def _on_due(self) -> None:
         self._due = False
-        if self.started and self.drain_until is None and not self.finished:
+        if self.running:
             self._advance()
 
     def _anchor(self) -> None:
@@ -413,12 +432,11 @@ class SimNode(Node):
         self._anchor()
         self.step_budget = 0
         res.success, res.message = True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
-        if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
-            self._maybe_advance()
+        self._advance_if_answered()
         return res
 
     def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        if self.drain_until is not None or self.finished:
+        if self.over:
             res.success, res.message = False, "the run is over"
             return res
         if not self.paused:
@@ -427,12 +445,11 @@ class SimNode(Node):
         self.step_budget += 1
         self.sent_at = time.monotonic()
         res.success, res.message = True, f"stepping from t={self.episode.t_ns * 1e-9:.3f} s"
-        if self.mode == "lockstep" and self.started and len(self.pending) == len(self.names):
-            self._maybe_advance()
+        self._advance_if_answered()
         return res
 
     def _srv_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        if self.drain_until is not None or self.finished:
+        if self.over:
             res.success, res.message = False, "the run is over"
             return res
         self.episode.reset()
@@ -440,11 +457,7 @@ class SimNode(Node):
         self.step_budget = 0
         res.success, res.message = True, "reset to t=0"
         if self.started:
-            self.t_start = time.monotonic()
-            self._anchor()
-            self._reset_wait()
-            self._publish_obstacles()
-            self._publish_step()
+            self._begin()
         return res
 
     # -- the end -------------------------------------------------------------------------------
@@ -459,7 +472,7 @@ class SimNode(Node):
 
     def save(self) -> None:
         """Write the record (and outputs, if asked) once."""
-        if getattr(self, "_saved", False):
+        if self._saved:
             return
         rec = self.record()
         if self.record_file:
