@@ -30,7 +30,6 @@ from pydantic import BaseModel, ValidationError
 from cotransport_agent.config import AgentConfig
 
 BOOL, INTEGER, DOUBLE, STRING, DOUBLE_ARRAY = "bool", "integer", "double", "string", "double[]"
-_NO_DEFAULT = object()
 _SKIP_TOP = frozenset({"name"})
 
 
@@ -58,22 +57,20 @@ class ParamSpec:
     """A ``.count`` or ``.type`` parameter: later names depend on its value."""
 
 
-def _unwrap(ann: Any) -> tuple[Any, bool]:
-    """(annotation without Annotated/Optional, whether None is allowed)."""
-    optional = False
+def _unwrap(ann: Any) -> Any:
+    """The annotation without ``Annotated`` and ``Optional`` (``None`` is how an absent
+    parameter reads, whatever the type)."""
     while True:
         origin = typing.get_origin(ann)
         if origin is typing.Annotated:
             ann = typing.get_args(ann)[0]
         elif origin in (typing.Union, types.UnionType):
             args = [a for a in typing.get_args(ann) if a is not type(None)]
-            optional = optional or len(args) < len(typing.get_args(ann))
-            if len(args) == 1:
-                ann = args[0]
-            else:
-                return typing.Union[tuple(args)], optional  # noqa: UP007
+            if len(args) != 1:
+                return typing.Union[tuple(args)]  # noqa: UP007
+            ann = args[0]
         else:
-            return ann, optional
+            return ann
 
 
 def _is_model(ann: Any) -> bool:
@@ -82,14 +79,14 @@ def _is_model(ann: Any) -> bool:
 
 def _union_members(ann: Any) -> list[type[BaseModel]] | None:
     if typing.get_origin(ann) in (typing.Union, types.UnionType):
-        members = [_unwrap(a)[0] for a in typing.get_args(ann)]
+        members = [_unwrap(a) for a in typing.get_args(ann)]
         if all(_is_model(m) for m in members):
             return members
     return None
 
 
 def _tag(model: type[BaseModel]) -> str:
-    return typing.get_args(_unwrap(model.model_fields["type"].annotation)[0])[0]
+    return typing.get_args(_unwrap(model.model_fields["type"].annotation))[0]
 
 
 def _numeric_array(ann: Any) -> tuple[bool, int | None]:
@@ -98,7 +95,7 @@ def _numeric_array(ann: Any) -> tuple[bool, int | None]:
     if origin not in (tuple, list):
         return False, None
     args = [a for a in typing.get_args(ann) if a is not Ellipsis]
-    inner = _unwrap(args[0])[0] if args else None
+    inner = _unwrap(args[0]) if args else None
     if inner in (float, int):
         return True, None
     if typing.get_origin(inner) in (tuple, list):
@@ -134,7 +131,7 @@ def _field_default(field: Any, instance: BaseModel | None, fname: str) -> Any:
     if instance is not None:
         return getattr(instance, fname)
     if field.is_required():
-        return _NO_DEFAULT
+        return None
     return field.get_default(call_default_factory=True)
 
 
@@ -181,15 +178,11 @@ def _model_specs(
 def _field_specs(
     name: str, field: Any, annotation: Any, default: Any, lookup: Callable[[str], Any]
 ) -> Iterator[ParamSpec]:
-    ann, _ = _unwrap(annotation)
+    ann = _unwrap(annotation)
     desc = _description(field, ann)
-    if default is None or default is _NO_DEFAULT:
-        plain = None
-    else:
-        plain = default
     members = _union_members(ann)
     if members is not None:
-        tag = _tag(type(plain)) if isinstance(plain, BaseModel) else ""
+        tag = _tag(type(default)) if isinstance(default, BaseModel) else ""
         tags = [_tag(m) for m in members]
         yield ParamSpec(
             f"{name}.type",
@@ -203,44 +196,44 @@ def _field_specs(
             if chosen not in tags:
                 raise ParameterError(f"{name}.type", f"must be one of {', '.join(tags)}")
             member = members[tags.index(chosen)]
-            inst = plain if isinstance(plain, member) else None
+            inst = default if isinstance(default, member) else None
             yield from _model_specs(member, f"{name}.", inst, lookup, skip=frozenset({"type"}))
         return
     if _is_model(ann):
-        yield from _model_specs(ann, f"{name}.", plain, lookup)
+        yield from _model_specs(ann, f"{name}.", default, lookup)
         return
     origin = typing.get_origin(ann)
-    if origin is list and _is_model(_unwrap(typing.get_args(ann)[0])[0]):
-        item = _unwrap(typing.get_args(ann)[0])[0]
+    if origin is list and _is_model(_unwrap(typing.get_args(ann)[0])):
+        item = _unwrap(typing.get_args(ann)[0])
         yield ParamSpec(
-            f"{name}.count", INTEGER, len(plain or []), f"Number of {name}.", structural=True
+            f"{name}.count", INTEGER, len(default or []), f"Number of {name}.", structural=True
         )
         count = int(lookup(f"{name}.count") or 0)
         if count < 0:
             raise ParameterError(f"{name}.count", "must be >= 0")
-        items = list(plain or [])
+        items = list(default or [])
         for i in range(count):
             inst = items[i] if i < len(items) else None
             yield from _model_specs(item, f"{name}.{i}.", inst, lookup)
         return
     if origin is dict:
         key_ann, value_ann = typing.get_args(ann)
-        kind = _scalar_kind(_unwrap(value_ann)[0])
-        keys = typing.get_args(_unwrap(key_ann)[0])
+        kind = _scalar_kind(_unwrap(value_ann))
+        keys = typing.get_args(_unwrap(key_ann))
         if kind is None or not keys:
             raise TypeError(f"{name}: unsupported mapping type {ann}")
         for key in keys:
-            dv = plain.get(key) if isinstance(plain, Mapping) else None
+            dv = default.get(key) if isinstance(default, Mapping) else None
             yield ParamSpec(f"{name}.{key}", kind, dv, desc)
         return
     is_array, row = _numeric_array(ann)
     if is_array:
-        yield ParamSpec(name, DOUBLE_ARRAY, None if plain is None else _flat(plain), desc, row)
+        yield ParamSpec(name, DOUBLE_ARRAY, None if default is None else _flat(default), desc, row)
         return
     kind = _scalar_kind(ann)
     if kind is None:
         raise TypeError(f"{name}: unsupported parameter type {ann}")
-    yield ParamSpec(name, kind, plain, desc)
+    yield ParamSpec(name, kind, default, desc)
 
 
 def _flat(value: Any) -> list[float]:
