@@ -75,6 +75,7 @@ from cotransport_msgs_py.topics import (
     wrench_topic,
 )
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
+from cotransport_msgs_py.wire import period_ns
 
 _TYPES = {
     BOOL: Parameter.Type.BOOL,
@@ -143,7 +144,7 @@ class AgentNode(Node):
         self._last_msg: WrenchStamped | None = None
         self._due = False
         self.previous: Wrench | None = None
-        self.steps = 0
+        self.period_ns = period_ns(self.config.control_hz)
 
         qos = sensor_qos(self.mode)
         self.create_subscription(Odometry, "odom", self._on_odom, qos)
@@ -212,17 +213,19 @@ class AgentNode(Node):
     def _arrived(self, stamp: int) -> None:
         """Buffer bookkeeping after a message of sensor time ``stamp``; in lockstep, step as
         soon as that time is complete."""
-        horizon = stamp - _KEEP_STAMPS * self._period_ns()
-        for buf in (self._odom, self._scans):
-            for s in [s for s in buf if s < horizon]:
-                del buf[s]
-        if self._complete(stamp) and (self.mode == "lockstep" or self._due):
-            if self.mode == "lockstep" or stamp != self._last_stamp:
-                self._due = False
-                self._step(stamp)
+        horizon = stamp - _KEEP_STAMPS * self.period_ns
+        self._drop(lambda s: s < horizon)
+        if not self._complete(stamp):
+            return
+        if self.mode == "lockstep" or (self._due and stamp != self._last_stamp):
+            self._due = False
+            self._step(stamp)
 
-    def _period_ns(self) -> int:
-        return round(1e9 / self.config.control_hz)
+    def _drop(self, stale: Callable[[int], bool]) -> None:
+        """Forget the buffered readings whose sensor time is ``stale``."""
+        for buf in (self._odom, self._scans):
+            for s in [s for s in buf if stale(s)]:
+                del buf[s]
 
     def _on_timer(self) -> None:
         """Realtime: a control period is due. Step now on the newest complete sensor set if it
@@ -246,9 +249,7 @@ class AgentNode(Node):
             self.get_logger().info("sensor time went backwards: resetting the controller")
             self.controller.reset()
             self.previous = None
-            for buf in (self._odom, self._scans):  # readings from before the reset
-                for s in [s for s in buf if s > stamp]:
-                    del buf[s]
+            self._drop(lambda s: s > stamp)  # readings from before the reset
         scans = self._scans.pop(stamp, {})
         obs = Observation(
             agent=self.agent,
@@ -257,9 +258,7 @@ class AgentNode(Node):
             scans=tuple(scans[f] for f in self.frames),
             previous=self.previous,
         )
-        for buf in (self._odom, self._scans):
-            for s in [s for s in buf if s < stamp]:
-                del buf[s]
+        self._drop(lambda s: s < stamp)
         cmd = self.controller.step(obs)
         wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
         self._last_msg = wrench_to_msg(wrench)
@@ -267,7 +266,6 @@ class AgentNode(Node):
         self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, cmd.plain_diagnostics()))
         self.previous = wrench
         self._last_stamp = stamp
-        self.steps += 1
 
 
 def main(argv: list[str] | None = None) -> int:
