@@ -4,7 +4,7 @@ rclpy's own signal handlers shut the context down from under a callback that may
 at that moment, which then raises. Instead the nodes start rclpy with its handlers off
 (``SignalHandlerOptions.NO``), install :class:`StopSignals`, and their spin loop checks
 :attr:`StopSignals.requested` between callbacks: the current callback always completes, then
-the node saves what it must and shuts down.
+the node saves what it must and shuts down. The launcher uses the same flag for its own loop.
 """
 
 from __future__ import annotations
@@ -39,13 +39,20 @@ class StopSignals:
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self._previous: dict[int, object] = {}
 
-    def install(self) -> StopSignals:
-        """Install the handlers, then ask for SIGTERM on the launcher's death."""
-        for s in self.SIGNALS:
-            signal.signal(s, self._record)
-        stop_with_parent()
+    def install(self, follow_parent: bool = True) -> StopSignals:
+        """Install the handlers; a node also asks for SIGTERM on the launcher's death."""
+        self._previous = {s: signal.signal(s, self._record) for s in self.SIGNALS}
+        if follow_parent:
+            stop_with_parent()
         return self
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before :meth:`install`."""
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        self._previous = {}
 
     def _record(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is None:

@@ -37,7 +37,7 @@ from typing import IO, Any
 import yaml
 
 from cotransport_agent.params import to_parameters
-from cotransport_agent.stop import PARENT_PID_VAR
+from cotransport_agent.stop import PARENT_PID_VAR, StopSignals
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import add_run_arguments, default_out_dir, scenario_from_args, summary
@@ -186,14 +186,6 @@ def ros_env(domain_id: int | None) -> dict[str, str]:
     return env
 
 
-class _StopRequest:
-    def __init__(self) -> None:
-        self.signum: int | None = None
-
-    def __call__(self, signum: int, frame: object) -> None:
-        self.signum = signum
-
-
 def launch(
     scenario: Scenario,
     out: Path,
@@ -205,8 +197,7 @@ def launch(
     echo: IO[str] | None = sys.stderr,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded)."""
-    stop = _StopRequest()
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop = StopSignals().install(follow_parent=False)
     try:
         code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
         rec_path = out / RECORD_FILE
@@ -222,8 +213,7 @@ def launch(
             code = 128 + stop.signum
         return code, metrics
     finally:
-        for s, h in previous.items():
-            signal.signal(s, h)
+        stop.restore()
 
 
 def _run(
@@ -233,7 +223,7 @@ def _run(
     duration_s: float,
     domain_id: int | None,
     echo: IO[str] | None,
-    stop: _StopRequest,
+    stop: StopSignals,
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
     files = write_params(scenario, out, mode, duration_s)
