@@ -20,7 +20,7 @@ ROS_ALLOWED = {
     "cotransport_msgs_py/convert.py",
     "cotransport_msgs_py/qos.py",
 }
-HARNESSES = ("cotransport_sim.run", "cotransport_sim.launch")
+HARNESSES = ("cotransport_sim.run", "cotransport_sim.launch", "cotransport_sim.sweep")
 ROS_EXACT = {"rclpy", "rcl_interfaces", "builtin_interfaces", "rosgraph_msgs", "rpyutils"}
 
 
@@ -184,7 +184,10 @@ def test_harnesses_not_imported_by_library_code() -> None:
         for harness in HARNESSES
         if name != harness and any(within(m, harness) for m in imports)
     }
-    assert edges == {("cotransport_sim/launch.py", "cotransport_sim.run")}
+    assert edges == {
+        ("cotransport_sim/launch.py", "cotransport_sim.run"),
+        ("cotransport_sim/sweep.py", "cotransport_sim.run"),
+    }
 
 
 # -- (d) importing the pure core loads no ROS ------------------------------------------------------
