@@ -28,6 +28,7 @@ from cotransport_agent.config import (
     NonNegFloat,
     PositiveFloat,
 )
+from cotransport_sim.team import LaserView, Outline, plan_team, uncovered
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
@@ -291,7 +292,22 @@ class AgentSpec(Strict):
         return None if v is None else check_agent_name(v)
 
 
+ControllerKind = Literal["paper", "no_safety", "no_trust", "centralized_oracle"]
+
+_KIND_FOLLOWER: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "no_safety": {"safety_filter": False},
+    "no_trust": {"trust": {"enabled": False}},
+    "centralized_oracle": {},
+}
+"""What each kind sets in every follower's own config (it overrides the follower settings)."""
+
+
 class ControllerSection(Strict):
+    kind: ControllerKind = "paper"
+    """``paper``: the method; ``no_safety``: followers run the assist law (25)-(26) only;
+    ``no_trust``: psi = 1; ``centralized_oracle``: one QP over all followers with the truth
+    (breaks the no-communication rule: in-process only, ``cotransport_sim.oracle``)."""
     leader: LeaderGains = LeaderGains()
     follower: FollowerGains = FollowerGains()
 
@@ -311,6 +327,49 @@ class RunOptions(Strict):
     stop_on_collision: bool = False
 
 
+class TeamLaser(Strict):
+    """The laser of every generated follower; mount, field of view and beams come from the
+    outline (``cotransport_sim.team``)."""
+
+    min_fov_deg: Annotated[float, Field(gt=0, le=360)] = 180.0
+    """Narrowest field of view; wider where the follower's share of the outline needs it."""
+    fov_margin_deg: Annotated[float, Field(ge=0, le=90)] = 5.0
+    """Added to the field of view the follower's share of the outline needs."""
+    resolution_deg: Annotated[float, Field(ge=0.1, le=90)] = 2.5
+    """Largest angle between beams: fov / resolution beams (+1 below 360 degrees)."""
+    range_min: NonNegFloat = 0.05
+    range_max: PositiveFloat = 4.0
+    noise_std: NonNegFloat | None = None
+    """Gaussian range noise (m); ``None`` takes ``noise.laser_range_std``."""
+    coverage_offset_m: PositiveFloat = 0.05
+    """Every point this far outside the outline is within some follower laser's view and
+    range."""
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if self.range_min >= self.range_max:
+            raise ValueError("range_min must be below range_max")
+        if self.range_min > self.coverage_offset_m:
+            raise ValueError(
+                "range_min must not exceed coverage_offset_m (a laser could not see the outline "
+                "next to it)"
+            )
+        return self
+
+
+class TeamSpec(Strict):
+    """A generated team, the alternative to an ``agents:`` list: a leader at the front (where
+    the load's +x axis meets the outline) and followers spread evenly by arc length around the
+    outline, starting half a spacing after the leader; names ``leader``, ``follower_1``..."""
+
+    followers: Annotated[int, Field(ge=1, le=64)] = 3
+    leader: bool = True
+    attachment_spread_m: PositiveFloat = 0.3
+    """Distance along the outline between an agent's two attachment points; each point stays
+    within a third of the arc to the nearest neighbour."""
+    laser: TeamLaser = TeamLaser()
+
+
 class Scenario(Strict):
     """A validated scenario: world, load, team, timing, noise, controllers."""
 
@@ -324,6 +383,11 @@ class Scenario(Strict):
     controller: ControllerSection = ControllerSection()
     sim: SimOptions = SimOptions()
     run: RunOptions = RunOptions()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _generate_team(cls, data: Any) -> Any:
+        return expand_team(data) if isinstance(data, dict) else data
 
     def check_team(self) -> None:
         """Team rules across agents (raised with the offending agent's key path)."""
@@ -401,6 +465,8 @@ def _agent_config(sc: Scenario, index: int, name: str) -> AgentConfig:
     raw[spec.role] = _deep_merge(
         section.model_dump(exclude_none=True), spec.controller.get(spec.role, {})
     )
+    if spec.role == "follower":
+        raw["follower"] = _deep_merge(raw["follower"], _KIND_FOLLOWER[sc.controller.kind])
     try:
         return AgentConfig.model_validate(raw)
     except ValidationError as e:
@@ -445,16 +511,124 @@ def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+_BOTH_FORMS = "give either agents or team, not both"
+
+
+def _check_one_team_form(data: Mapping[str, Any]) -> None:
+    if "agents" in data and "team" in data:
+        raise ConfigError("team", _BOTH_FORMS)
+
+
+def _validate_section(model: type[BaseModel], value: Any, key: str) -> Any:
+    try:
+        return model.model_validate(value)
+    except ValidationError as e:
+        path, rule = _first_error(e)
+        raise ConfigError(f"{key}.{path}" if path else key, rule) from None
+
+
+def team_agents(team: TeamSpec, load: Load) -> list[dict[str, Any]]:
+    """The ``agents:`` list a ``team:`` section stands for, as plain data."""
+    las = team.laser
+    plans = plan_team(
+        load.vertices(),
+        followers=team.followers,
+        leader=team.leader,
+        spread=team.attachment_spread_m,
+        min_fov_deg=las.min_fov_deg,
+        resolution_deg=las.resolution_deg,
+        fov_margin_deg=las.fov_margin_deg,
+        offset=las.coverage_offset_m,
+    )
+    agents: list[dict[str, Any]] = []
+    views: list[LaserView] = []
+    for plan in plans:
+        spec: dict[str, Any] = {
+            "name": plan.name,
+            "role": plan.role,
+            "attachments": [list(p) for p in plan.attachments],
+        }
+        if plan.laser is not None:
+            if plan.laser.range_needed > las.range_max:
+                raise ConfigError(
+                    "team.laser.range_max",
+                    f"too short: {plan.name} needs {plan.laser.range_needed:.3g} m to see its "
+                    "share of the outline",
+                )
+            laser = {
+                "mount": list(plan.laser.mount),
+                "fov_deg": plan.laser.fov_deg,
+                "beams": plan.laser.beams,
+                "range_min": las.range_min,
+                "range_max": las.range_max,
+            }
+            if las.noise_std is not None:
+                laser["noise_std"] = las.noise_std
+            spec["lasers"] = [laser]
+            views.append(
+                LaserView(plan.laser.mount, plan.laser.fov_deg, las.range_min, las.range_max)
+            )
+        agents.append(spec)
+    outline = Outline(load.vertices())
+    gaps = uncovered(outline, views, las.coverage_offset_m, min(0.01, outline.perimeter / 400))
+    if len(gaps):
+        x, y = gaps[0]
+        raise ConfigError("team", f"the lasers leave the outline unseen near ({x:.3g}, {y:.3g})")
+    return agents
+
+
+def expand_team(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with its ``team:`` section replaced by the ``agents:`` list it generates
+    (unchanged without one); errors name ``team.<key>``."""
+    if "team" not in data:
+        return data
+    _check_one_team_form(data)
+    team = _validate_section(TeamSpec, data["team"], "team")
+    if "load" not in data:
+        raise ConfigError("load", "Field required")
+    load = _validate_section(Load, data["load"], "load")
+    out = {k: v for k, v in data.items() if k != "team"}
+    out["agents"] = team_agents(team, load)
+    return out
+
+
+def _override(data: dict[str, Any], key: str, value: Any) -> None:
+    try:
+        set_path(data, key, value)
+    except (IndexError, KeyError, TypeError, AttributeError, ValueError):
+        raise ConfigError(key, "no such key path to override") from None
+
+
+def apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Set each dotted key path. A ``team...`` key on a scenario with ``agents:`` makes a team
+    that replaces them; ``agents`` as a whole replaces a ``team:``; ``agents[i]...`` on a team
+    edits the agents it generates (after every other override)."""
+    heads = {key: key.replace("[", ".").split(".")[0] for key in overrides}
+    if "team" in heads.values() and "agents" in overrides:
+        raise ConfigError("team", _BOTH_FORMS)
+    later = []
+    for key, value in sorted(overrides.items(), key=lambda kv: heads[kv[0]] != "team"):
+        if heads[key] == "team" and "team" not in data:
+            data.pop("agents", None)
+        elif heads[key] == "agents" and "team" in data:
+            if key != "agents":
+                later.append((key, value))
+                continue
+            if "agents" not in data:
+                data.pop("team")
+        _override(data, key, value)
+    if later:
+        data = expand_team(data)
+        for key, value in later:
+            _override(data, key, value)
+    return data
+
+
 def scenario_from_dict(data: Any, overrides: Mapping[str, Any] | None = None) -> Scenario:
     """Validate a scenario given as plain data; ``overrides`` maps dotted key paths to values."""
     if not isinstance(data, dict):
         raise ConfigError("", "the scenario must be a mapping at top level")
-    data = copy.deepcopy(data)
-    for key, value in (overrides or {}).items():
-        try:
-            set_path(data, key, value)
-        except (IndexError, KeyError, TypeError, AttributeError, ValueError):
-            raise ConfigError(key, "no such key path to override") from None
+    data = expand_team(apply_overrides(copy.deepcopy(data), overrides or {}))
     try:
         sc = Scenario.model_validate(data)
     except ValidationError as e:
@@ -477,6 +651,8 @@ def load_scenario(path: str | Path, overrides: Mapping[str, Any] | None = None) 
         mark = getattr(e, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(str(p), f"invalid YAML{where}") from None
+    if isinstance(data, dict):
+        _check_one_team_form(data)
     if isinstance(data, dict) and "extends" in data:
         data = _extend(p, data, depth=0)
     try:
@@ -503,8 +679,13 @@ def _extend(path: Path, data: dict[str, Any], depth: int) -> dict[str, Any]:
         raise ConfigError("extends", f"invalid YAML in {base_name}") from None
     if not isinstance(base, dict):
         raise ConfigError("extends", f"{base_name} is not a mapping")
+    _check_one_team_form(base)
     if "extends" in base:
         base = _extend(base_path, base, depth + 1)
+    if "team" in data:
+        base.pop("agents", None)
+    if "agents" in data:
+        base.pop("team", None)
     return _deep_merge(base, data)
 
 
