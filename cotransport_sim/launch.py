@@ -52,6 +52,11 @@ STOP_GRACE_S = 5.0
 SIGNAL_STEPS = ((0.0, signal.SIGINT), (2.5, signal.SIGTERM), (4.5, signal.SIGKILL))
 """Seconds after the stop request at which each signal is sent to a child still running."""
 RECORD_FILE = "record.pkl"
+IN_PROCESS_ONLY = {
+    "centralized_oracle": "centralized_oracle breaks the no-communication rule and runs "
+    "in-process only (python -m cotransport_sim.run)"
+}
+"""Controller kinds the ROS system refuses, with the reason."""
 
 
 class _ParamsDumper(yaml.SafeDumper):
@@ -196,7 +201,10 @@ def launch(
     report: bool = True,
     echo: IO[str] | None = sys.stderr,
 ) -> tuple[int, dict[str, Any] | None]:
-    """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded)."""
+    """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded).
+    Raises :class:`ConfigError` for a controller kind that runs in-process only."""
+    if scenario.controller.kind in IN_PROCESS_ONLY:
+        raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals().install(follow_parent=False)
     try:
         code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
@@ -297,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--domain-id", "must be between 0 and 232")
     except ConfigError as e:
         exit_config_error(e)
+    if scenario.controller.kind in IN_PROCESS_ONLY:
+        reason = IN_PROCESS_ONLY[scenario.controller.kind]
+        print(f"launch error: controller.kind: {reason}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else default_out_dir()
     code, m = launch(
         scenario,

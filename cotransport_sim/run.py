@@ -25,6 +25,7 @@ from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.episode import Episode
+from cotransport_sim.oracle import CentralizedOracle
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
@@ -81,7 +82,14 @@ def run_scenario(
 ) -> RunRecord:
     """Run the closed loop for ``duration_s`` (default: the scenario's) and record it."""
     episode = Episode(scenario, seed)
-    controllers = {name: factory(cfg) for name, cfg in episode.scenario.agent_configs().items()}
+    oracle = None
+    if scenario.controller.kind == "centralized_oracle":
+        oracle = CentralizedOracle(episode.scenario)
+    controllers = {
+        name: factory(cfg)
+        for name, cfg in episode.scenario.agent_configs().items()
+        if oracle is None or name not in oracle.followers
+    }
     previous: dict[str, Wrench | None] = dict.fromkeys(controllers)
     duration = scenario.timing.duration_s if duration_s is None else duration_s
     steps = round(duration * scenario.timing.control_hz)
@@ -95,6 +103,11 @@ def run_scenario(
                 cmd = c.step(observation_for(n, readings[n], previous[n]))
                 episode.note_diagnostics(n, readings[n].stamp_ns, cmd.plain_diagnostics())
                 wrenches[n] = cmd.wrench
+            if oracle is not None:
+                truth = episode.world.state()
+                for n, cmd in oracle.step(truth, episode.t_ns, readings, dict(wrenches)).items():
+                    episode.note_diagnostics(n, episode.t_ns, cmd.plain_diagnostics())
+                    wrenches[n] = cmd.wrench
             episode.step(wrenches)
             previous = wrenches
             if episode.done:
