@@ -51,6 +51,7 @@ controller:
     kd: [20.0, 20.0]
     k_theta: 20.0
     k_omega: 15.0
+    max_point_force_n: 100.0   # actuator bound per attachment point (a mobile base's push)
     trajectory: {type: circle, center: [0.0, 3.0], radius: 3.0, period_s: 30.0,
                  phase: -1.5707963267948966, direction: ccw}
   follower:
@@ -62,7 +63,8 @@ controller:
     c2: 8.0
     alpha_v: 2.0
     alpha_omega: 2.0
-    trust: {enabled: true, tau_max: 0.2, sign: decreasing, apply_to: input}
+    max_point_force_n: 100.0
+    trust: {enabled: true, tau_max: 0.2, sign: decreasing}
 
 sim:
   load_occludes_lasers: false

@@ -3,7 +3,7 @@
 # section IV-E). Each one, predicting that the others keep their last inputs (34), tries to do
 # the whole evasive manoeuvre alone; their corrections add up, overshoot and flip sign every
 # control period, and the inputs grow without bound shortly after the first evasive action.
-extends: default.yaml
+extends: paper.yaml
 name: fig4a_no_trust
 agents:
   - role: leader

@@ -60,6 +60,9 @@ class LeaderGains(Strict):
     kd: tuple[NonNegFloat, NonNegFloat] = (30.0, 30.0)
     k_theta: NonNegFloat = 20.0
     k_omega: NonNegFloat = 15.0
+    max_point_force_n: PositiveFloat | None = None
+    """Actuator bound on each attachment point's force (N): the allocated input (24) is scaled
+    into it."""
     heading_sign_from: Literal["velocity", "position"] = "velocity"
     """Vector in gamma of eq. (22): ``velocity`` uses p_d_dot (what (23) and the text intend);
     ``position`` is the literal p_d of (22)."""
@@ -75,6 +78,58 @@ def _complete_kinds(value: object, default: dict[str, float]) -> object:
     if isinstance(value, dict):
         return {**default, **value}
     return value
+
+
+class EstimatorConfig(Strict):
+    """Load state and team-wrench estimation from the agent's own odometry and own applied
+    wrench (``cotransport_agent.estimation``; beyond the paper's Euler difference of IV-C)."""
+
+    kind: Literal["kalman", "finite_difference"] = "kalman"
+    """``kalman``: disturbance-observer Kalman filter (filtered state, others' wrench as a
+    random walk); ``finite_difference``: the paper's m (v[k] - v[k-1]) / dt - F_i (eq. 38)."""
+    position_std: PositiveFloat = 0.01
+    """Assumed odometry noise (m): the agent's sensor model, not the simulator's noise."""
+    yaw_std: PositiveFloat = 0.005
+    velocity_std: PositiveFloat = 0.02
+    omega_std: PositiveFloat = 0.02
+    others_accel_rw: PositiveFloat = 0.1
+    """Random-walk intensity of the others' force, in load-acceleration units
+    ((m/s^2)^2 per s; times m^2 for the force): the observer's bandwidth."""
+    others_alpha_rw: PositiveFloat = 0.1
+    """Likewise for the others' moment ((rad/s^2)^2 per s, times I^2)."""
+    velocity_rw: NonNegFloat = 1e-4
+    """Random walk of the load velocity ((m/s)^2 per s): unmodelled effects."""
+    omega_rw: NonNegFloat = 1e-4
+    initial_others_accel_std: PositiveFloat = 5.0
+    """Prior std of the others' wrench at the first step, in acceleration units."""
+    stabilize_team: bool = True
+    """Lower the random-walk intensity (by halves) until the worst-case team prediction loop
+    (every other follower reacting to one barrier, trust at psi_min) is stable."""
+    loop_decay_per_s: PositiveFloat = 1.0
+    """Slowest decay rate (1/s) the worst-case team loop must keep (``stabilize_team``): its
+    spectral radius per step stays below exp(-loop_decay_per_s dt). The filter's own slowest
+    mode decays at velocity_std / position_std (and omega_std / yaw_std), so this must be
+    below both."""
+
+    @model_validator(mode="after")
+    def _decay_reachable(self):
+        own = min(self.velocity_std / self.position_std, self.omega_std / self.yaw_std)
+        if self.loop_decay_per_s >= own:
+            raise ValueError(
+                f"loop_decay_per_s must be below the filter's own slowest decay rate {own:.6g} "
+                "/s (min of velocity_std / position_std and omega_std / yaw_std)"
+            )
+        return self
+
+
+class RobustConfig(Strict):
+    """Barrier margins from the estimator's uncertainty (measurement-robust CBFs, Cosner et
+    al. 2021): each constraint row's bound is raised by kappa times the std of its residual."""
+
+    kappa: NonNegFloat = 1.0
+    """Number of standard deviations; 0 switches the margins off. The covariance is the
+    estimator's own (from its assumed sensor model), so the margin does not grow with the
+    actual noise."""
 
 
 class TrustConfig(Strict):
@@ -94,14 +149,34 @@ class TrustConfig(Strict):
     """``decreasing``: trust falls when the system turns out less safe than predicted (the
     paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""
     psi_min: PositiveFloat = 1.0
-    psi_max: PositiveFloat = 10.0
+    psi_max: PositiveFloat | None = None
+    """Upper bound of psi; ``None`` means n - 1 (at least psi_min): no agent trusts more
+    teammates than it has."""
     predict_with: Literal["qp_solution", "applied"] = "qp_solution"
     """Input in the predictive barrier value (46)/(47): the QP's safe input u_bar (so a team
     that does less than trust assumed shows up as "less safe than predicted"), or the input
     actually applied, u_bar / psi (then the prediction is self-consistent and trust only sees
     teammates changing their inputs)."""
-    apply_to: Literal["input", "correction"] = "input"
-    """``input``: u = u_bar / psi (eq. 49); ``correction``: u = u_nom + (u_bar - u_nom) / psi."""
+    apply_to: Literal["increment", "input", "correction"] = "increment"
+    """``input``: u = u_bar / psi (eq. 49 literally); ``correction``: u = u_nom + (u_bar -
+    u_nom) / psi; ``increment``: the nominal share u_nom / psi as in (49), and 1/psi of the
+    change of safety correction the QP (solved around that share) asks for this step, so the
+    team converges to the QP solution instead of to u_bar / psi (see docs/method.md)."""
+    update: Literal["smoothed", "paper"] = "smoothed"
+    """``paper``: (48) at every step with the raw prediction error, and the aggregate (45) as
+    is. ``smoothed``: the error is low-passed (``error_filter_s``), each step's factor is
+    limited to [1 - ``fall_rate_per_s`` dt, 1 + ``rate_per_s`` dt], a barrier stays "actively
+    enforced" for ``release_s`` after it last engaged (hysteresis), and the applied aggregate
+    changes by at most as much per step."""
+    error_filter_s: NonNegFloat = 0.1
+    """Time constant of the low-pass on the prediction error (``smoothed``)."""
+    rate_per_s: PositiveFloat = 2.0
+    """Largest relative rise of psi per second (``smoothed``)."""
+    fall_rate_per_s: PositiveFloat = 20.0
+    """Largest relative fall of psi per second (``smoothed``): trust may drop fast (the agent
+    then acts more itself, the safe direction) and recovers slowly."""
+    release_s: NonNegFloat = 0.3
+    """How long a barrier counts as actively enforced after it last engaged (``smoothed``)."""
 
     @field_validator("error_scale", mode="before")
     @classmethod
@@ -110,7 +185,7 @@ class TrustConfig(Strict):
 
     @model_validator(mode="after")
     def _range(self):
-        if self.psi_min > self.psi_max:
+        if self.psi_max is not None and self.psi_min > self.psi_max:
             raise ValueError("psi_min must not exceed psi_max")
         return self
 
@@ -142,6 +217,15 @@ class PerceptionConfig(Strict):
     cluster_tolerance_m: PositiveFloat = 0.3
     track_gate_m: PositiveFloat = 0.5
     max_obstacles: Annotated[int, Field(ge=1, le=128)] = 12
+    nearest: Literal["surface", "points"] = "surface"
+    """Obstacle point of a barrier: the nearest point of the scanned surface (the polyline
+    through consecutive returns, continuous as the load moves) or the nearest return (the
+    paper's reading; it jumps from beam to beam)."""
+    point_smoothing: Annotated[float, Field(gt=0, le=1)] = 0.15
+    """alpha of a per-barrier alpha-beta filter of the obstacle point in the world frame
+    (1: none, the raw nearest point)."""
+    point_velocity_gain: Annotated[float, Field(ge=0, lt=1)] = 0.01
+    """beta of that filter (0: a plain low-pass, which lags a moving point)."""
     activation_range_m: PositiveFloat | None = None
     """Only obstacle points within this distance of the load's protected points raise a
     barrier; ``None`` uses every detection."""
@@ -150,6 +234,9 @@ class PerceptionConfig(Strict):
 class FollowerGains(Strict):
     """Nominal follower (25)-(26) and the safety layer (27)-(49)."""
 
+    safety_filter: bool = True
+    """``false``: the assist law (25)-(26) alone, no QP and no trust (the ``no_safety``
+    baseline: the communication-free follower of Force-ANTS, Wang and Schwager 2016)."""
     k_a: NonNegFloat = 20.0
     v_smoothing: PositiveFloat = 0.05
     """F_d = k_a v / sqrt(|v|^2 + v_smoothing^2): eq. (25), smooth at v = 0."""
@@ -166,7 +253,9 @@ class FollowerGains(Strict):
     alpha_v: PositiveFloat = 2.0
     alpha_omega: PositiveFloat = 2.0
     max_point_force_n: PositiveFloat | None = None
-    """Optional input bound (beyond the paper) on each attachment point's force."""
+    """Actuator bound (beyond the paper) on each attachment point's force (N)."""
+    estimator: EstimatorConfig = EstimatorConfig()
+    robust: RobustConfig = RobustConfig()
     trust: TrustConfig = TrustConfig()
     qp: QPConfig = QPConfig()
     perception: PerceptionConfig = PerceptionConfig()
@@ -232,6 +321,18 @@ class AgentConfig(Strict):
         (ax, ay), (bx, by) = v
         if math.hypot(ax - bx, ay - by) < 1e-6:
             raise ValueError("the two attachment points coincide (eq. 24 needs two points)")
+        return v
+
+    @field_validator("follower")
+    @classmethod
+    def _trust_range(cls, v: FollowerGains, info):
+        n = info.data.get("team_size")
+        t = v.trust
+        if n is not None and t.psi_max is None and t.psi_min > max(1.0, n - 1.0):
+            raise ValueError(
+                f"trust.psi_min must not exceed psi_max (n - 1 = {max(1, n - 1)} when "
+                "psi_max is not set)"
+            )
         return v
 
     @model_validator(mode="after")

@@ -19,14 +19,21 @@ from cotransport_agent.allocation import allocate, wrench_of
 from cotransport_agent.barrier import Barrier, distance_barriers, omega_barrier, velocity_barrier
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.ecbf import EcbfGains, place_poles
+from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import follower_force, heading_error, leader_force, leader_moment
 from cotransport_agent.observation import BarrierReport, Command, Observation
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import ZerothOrderPredictor, rotate
-from cotransport_agent.qp import SafetyQP, octagon_rows
+from cotransport_agent.qp import SafetyQP, scale_into_octagon
+from cotransport_agent.robust import (
+    distance_sensitivity,
+    margins,
+    omega_sensitivity,
+    velocity_sensitivity,
+)
 from cotransport_agent.trajectory import make_trajectory
 from cotransport_agent.trust import TrustBank, apply_trust
-from cotransport_msgs_py.types import Wrench
+from cotransport_msgs_py.types import LoadState, Wrench
 
 
 class Controller(Protocol):
@@ -69,10 +76,13 @@ class LeaderController:
         r1, r2 = rotate(s.theta, self.a1), rotate(s.theta, self.a2)
         beta = heading_error(0.5 * (r1 + r2), p_d, v_d, self.gains.heading_sign_from)
         moment = leader_moment(beta, s.omega, self.gains)
-        u = allocate(force, moment, r1, r2)
+        u, saturated = scale_into_octagon(
+            allocate(force, moment, r1, r2), self.gains.max_point_force_n
+        )
         fx, fy, mz = wrench_of(u, r1, r2)
         diag = {
             "status": "ok",
+            "saturated": saturated,
             "p_d": [float(p_d[0]), float(p_d[1])],
             "tracking_error_m": float(np.hypot(*(pos - p_d))),
             "heading_error_rad": beta,
@@ -95,12 +105,23 @@ class FollowerController:
         self.a2 = np.asarray(config.attachments[1], dtype=float)
         load = config.load
         self.protected = np.asarray(load.protected_points, dtype=float)
-        self.predictor = ZerothOrderPredictor(self.a1, self.a2, load.mass, load.inertia)
+        self.predictor = ZerothOrderPredictor(
+            self.a1,
+            self.a2,
+            load.mass,
+            load.inertia,
+            make_estimator(
+                self.g.estimator,
+                load.mass,
+                load.inertia,
+                config.control_hz,
+                reacting_others=max(0, config.team_size - 2),
+                psi_min=self.g.trust.psi_min if self.g.trust.enabled else 1.0,
+            ),
+        )
         self.perception = Perception(self.g.perception, self.protected)
         self.qp = SafetyQP(self.g.qp, self.g.max_point_force_n)
-        limit = self.g.max_point_force_n
-        self._octagon = octagon_rows(limit) if limit is not None else None
-        self.trust = TrustBank(self.g.trust, config.team_size)
+        self.trust = TrustBank(self.g.trust, config.team_size, self.dt)
         self.reset()
 
     def reset(self) -> None:
@@ -108,29 +129,38 @@ class FollowerController:
         self.perception.reset()
         self.trust.reset()
         self.gains: dict[str, EcbfGains] = {}
+        self._correction = np.zeros(4)
 
-    def _barriers(self, obs: Observation, pd) -> list[Barrier]:
+    def _barriers(self, state: LoadState, scans, pd) -> tuple[list[Barrier], np.ndarray]:
+        """The barriers of this step: h_v, h_omega, then h_d per (track, protected point),
+        the nearest ``qp.max_constraints - 2`` of them; and the h_d pairs' geometry (P, 2, 2):
+        protected point (load frame), obstacle point (world)."""
         out = [velocity_barrier(pd, self.g.delta_v), omega_barrier(pd, self.g.delta_omega)]
-        ops = self.perception.update(obs.odom, obs.scans)
+        ops = self.perception.update(state, scans)
+        geometry = np.zeros((0, 2, 2))
         if ops:
-            out += distance_barriers(
-                pd,
-                self.protected[[op.point for op in ops]],
-                np.array([op.position for op in ops]),
-                self.g.delta_p,
-                [f"d/{op.track}/{op.point}" for op in ops],
+            points = self.protected[[op.point for op in ops]]
+            obstacles = np.array([op.position for op in ops])
+            dist = distance_barriers(
+                pd, points, obstacles, self.g.delta_p, [f"d/{op.track}/{op.point}" for op in ops]
             )
-        room = self.g.qp.max_constraints - 2
-        if len(out) - 2 > room:
-            out = out[:2] + sorted(out[2:], key=lambda b: b.h)[:room]
-        return out
+            geometry = np.stack([points, obstacles], axis=1)
+            room = self.g.qp.max_constraints - 2
+            if len(dist) > room:
+                keep = np.argsort([b.h for b in dist], kind="stable")[:room]
+                dist, geometry = [dist[i] for i in keep], geometry[keep]
+            out += dist
+        return out, geometry
 
-    def _rows(self, barriers: list[Barrier], u_nom: np.ndarray):
-        """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44)."""
+    def _rows(self, barriers: list[Barrier], geometry: np.ndarray, pd, u_nom: np.ndarray):
+        """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
+        by its margin from the estimator's covariance (``robust``, cotransport_agent.robust)."""
         live = {b.key for b in barriers}
         self.gains = {k: v for k, v in self.gains.items() if k in live}
         a = np.empty((len(barriers), 4))
         b = np.empty(len(barriers))
+        k0 = np.empty(len(barriers) - 2)
+        k1 = np.empty(len(barriers) - 2)
         for i, bar in enumerate(barriers):
             a[i] = bar.lg
             if bar.kind == "d":
@@ -147,23 +177,22 @@ class FollowerController:
                     )
                     self.gains[bar.key] = gains
                 b[i] = gains.bound(bar.h, bar.lf) - bar.lf2
+                k0[i - 2], k1[i - 2] = gains.k
             else:
                 alpha = self.g.alpha_v if bar.kind == "v" else self.g.alpha_omega
                 b[i] = -alpha * bar.h - bar.lf
+        est = self.predictor.estimate
+        kappa = self.g.robust.kappa
+        if kappa > 0.0 and est is not None and est.has_covariance:
+            sens = np.concatenate(
+                [
+                    velocity_sensitivity(pd, u_nom, self.g.alpha_v)[None],
+                    omega_sensitivity(pd, u_nom, self.g.alpha_omega)[None],
+                    distance_sensitivity(pd, geometry[:, 0], geometry[:, 1], u_nom, k0, k1),
+                ]
+            )
+            b += margins(sens, est.cov, kappa)
         return a, b
-
-    def _limit(self, u: np.ndarray) -> np.ndarray:
-        """Scale each attachment force into the octagon of the QP bounds (after 1/psi)."""
-        if self._octagon is None:
-            return u
-        c_mat, c = self._octagon
-        out = u.copy()
-        for p in (0, 1):
-            rows = c_mat[4 * p : 4 * p + 4]
-            worst = float(np.max(np.abs(rows @ u) / c[:4]))
-            if worst > 1.0:
-                out[[p, 2 + p]] /= worst
-        return out
 
     def step(self, obs: Observation) -> Command:
         t0 = time.perf_counter()
@@ -171,14 +200,21 @@ class FollowerController:
         if not s.is_finite():
             return _idle(obs, "invalid_observation")
         pd = self.predictor.update(obs.stamp_ns, s, obs.previous)
+        s = self.predictor.estimate.state
         vel = np.array([s.vx, s.vy])
         u_nom = allocate(follower_force(vel, self.g.k_a, self.g.v_smoothing), 0.0, pd.r1, pd.r2)
-        barriers = self._barriers(obs, pd)
-        a, b = self._rows(barriers, u_nom)
+        barriers, geometry = self._barriers(s, obs.scans, pd)
+        a, b = self._rows(barriers, geometry, pd, u_nom)
         engaged = a @ u_nom < b
         psi, per_barrier = self.trust.aggregate(barriers, engaged)
-        res = self.qp.solve(u_nom, a, b, [bar.kind for bar in barriers])
-        u = self._limit(apply_trust(res.u, u_nom, psi, self.g.trust.apply_to))
+        increment = self.g.trust.apply_to == "increment"
+        share = u_nom / psi if increment else u_nom
+        res = self.qp.solve(share, a, b, [bar.kind for bar in barriers])
+        u, saturated = scale_into_octagon(
+            apply_trust(res.u, share, psi, self.g.trust.apply_to, self._correction),
+            self.g.max_point_force_n,
+        )
+        self._correction = u - share
         u_pred = res.u if self.g.trust.predict_with == "qp_solution" else u
         self.trust.predict(barriers, u_pred, self.dt)
         fx, fy, mz = wrench_of(u, pd.r1, pd.r2)
@@ -191,6 +227,7 @@ class FollowerController:
             "qp_iterations": res.iterations,
             "step_time_s": time.perf_counter() - t0,
             "psi": psi,
+            "saturated": saturated,
             "h_v": barriers[0].h,
             "h_omega": barriers[1].h,
             "h_d_min": min(d_values) if d_values else math.inf,
@@ -203,8 +240,13 @@ class FollowerController:
         return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
 
 
-def make_controller(config: AgentConfig) -> LeaderController | FollowerController:
-    """The controller for an agent's role."""
+def make_controller(config: AgentConfig) -> Controller:
+    """The controller for an agent's role; ``follower.safety_filter: false`` gives the
+    assist-only baseline (25)-(26)."""
     if config.role == "leader":
         return LeaderController(config)
+    if not config.follower.safety_filter:
+        from cotransport_agent.baselines import AssistFollower
+
+        return AssistFollower(config)
     return FollowerController(config)

@@ -38,11 +38,60 @@ def scan_points(scan: Scan, pose: tuple[float, float, float]) -> np.ndarray:
     return np.stack([lx + r * np.cos(a), ly + r * np.sin(a)], axis=1)
 
 
+def scan_surface(
+    scan: Scan, pose: tuple[float, float, float], max_gap: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A scan's returns (:func:`scan_points`) and the surface between them: index pairs
+    (S, 2) of consecutive beams that both hit, no farther apart than ``max_gap``. The scanned
+    surface is then the polyline through them, not only its sampled points."""
+    pts = scan_points(scan, pose)
+    if pts.shape[0] < 2:
+        return pts, np.zeros((0, 2), dtype=int)
+    r = scan.ranges.astype(float)
+    keep = (np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)) | np.isneginf(r)
+    beam = np.flatnonzero(keep)
+    adjacent = np.diff(beam) == 1
+    close = np.sum(np.diff(pts, axis=0) ** 2, axis=1) <= max_gap * max_gap
+    i = np.flatnonzero(adjacent & close)
+    return pts, np.stack([i, i + 1], axis=1)
+
+
+def nearest_on_polyline(
+    queries: np.ndarray, points: np.ndarray, segments: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each query (Q, 2): the nearest point of ``points`` (N, 2) and of the segments
+    between them (``segments``: index pairs), and its distance."""
+    diff = queries[:, None, :] - points[None, :, :]
+    d2 = np.sum(diff * diff, axis=-1)
+    k = np.argmin(d2, axis=1)
+    best = points[k].copy()
+    best_d2 = d2[np.arange(len(queries)), k]
+    if segments.shape[0]:
+        a, b = points[segments[:, 0]], points[segments[:, 1]]
+        ab = b - a
+        length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+        t = np.clip(np.einsum("qsj,sj->qs", queries[:, None, :] - a[None], ab) / length2, 0, 1)
+        proj = a[None] + t[..., None] * ab[None]
+        pd2 = np.sum((queries[:, None, :] - proj) ** 2, axis=-1)
+        j = np.argmin(pd2, axis=1)
+        rows = np.arange(len(queries))
+        better = pd2[rows, j] < best_d2
+        best[better] = proj[rows[better], j[better]]
+        best_d2 = np.where(better, pd2[rows, j], best_d2)
+    return best, np.sqrt(best_d2)
+
+
 def cluster(points: np.ndarray, tolerance: float) -> list[np.ndarray]:
     """Single-linkage clusters: points closer than ``tolerance`` (chained) share a cluster."""
+    labels = cluster_labels(points, tolerance)
+    return [points[labels == k] for k in range(int(labels.max()) + 1 if labels.size else 0)]
+
+
+def cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """The cluster index of each point (single linkage within ``tolerance``)."""
     n = points.shape[0]
     if n == 0:
-        return []
+        return np.zeros(0, dtype=int)
     d2 = np.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1)
     adj = d2 <= tolerance * tolerance
     labels = np.full(n, -1)
@@ -58,7 +107,7 @@ def cluster(points: np.ndarray, tolerance: float) -> list[np.ndarray]:
             member |= frontier
         labels[member] = current
         current += 1
-    return [points[labels == k] for k in range(current)]
+    return labels
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +116,8 @@ class Track:
 
     id: int
     points: np.ndarray
+    segments: np.ndarray | None = None
+    """Index pairs into ``points``: the scanned surface between consecutive returns."""
 
 
 class ObstacleTracker:
@@ -80,7 +131,9 @@ class ObstacleTracker:
         self.tracks: list[Track] = []
         self._next_id = 0
 
-    def update(self, clusters: list[np.ndarray]) -> list[Track]:
+    def update(
+        self, clusters: list[np.ndarray], segments: list[np.ndarray] | None = None
+    ) -> list[Track]:
         gate2 = self.config.track_gate_m**2
         pairs = []
         for ci, c in enumerate(clusters):
@@ -103,7 +156,7 @@ class ObstacleTracker:
             if ci not in ids:
                 ids[ci] = self._next_id
                 self._next_id += 1
-            out.append(Track(ids[ci], c))
+            out.append(Track(ids[ci], c, None if segments is None else segments[ci]))
         self.tracks = out
         return out
 
@@ -125,30 +178,71 @@ class Perception:
         self.config = config
         self.protected = np.asarray(protected_points, dtype=float)
         self.tracker = ObstacleTracker(config)
+        self._smoothed: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def reset(self) -> None:
         self.tracker.reset()
+        self._smoothed: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
         """Nearest obstacle points per (track, protected point), nearest tracks first, at most
-        ``max_obstacles`` tracks."""
+        ``max_obstacles`` tracks. With ``point_smoothing`` < 1 each (track, protected point)
+        keeps an alpha-beta filter (constant velocity per step) of its obstacle point in the
+        world frame: alpha = ``point_smoothing``, beta = ``point_velocity_gain``; a feature
+        that moves steadily (a moving obstacle, or the nearest point sliding along a wall) is
+        followed without lag, and beam-to-beam jitter is averaged."""
         pose = (state.x, state.y, state.theta)
-        parts = [scan_points(s, pose) for s in scans]
+        surface = self.config.nearest == "surface"
+        parts, links, offset = [], [], 0
+        for scan in scans:
+            pts, seg = scan_surface(scan, pose, self.config.cluster_tolerance_m)
+            parts.append(pts)
+            links.append(seg + offset)
+            offset += pts.shape[0]
         pts = np.concatenate(parts) if parts else np.zeros((0, 2))
+        seg = np.concatenate(links) if links else np.zeros((0, 2), dtype=int)
         c, s = np.cos(state.theta), np.sin(state.theta)
         prot = self.protected @ np.array([[c, s], [-s, c]]) + np.array([state.x, state.y])
         if self.config.activation_range_m is not None and pts.shape[0]:
             dmin = np.sqrt(np.min(np.sum((pts[:, None] - prot[None]) ** 2, axis=-1), axis=1))
-            pts = pts[dmin <= self.config.activation_range_m]
-        tracks = self.tracker.update(cluster(pts, self.config.cluster_tolerance_m))
+            near = dmin <= self.config.activation_range_m
+            index = np.cumsum(near) - 1
+            seg = index[seg[near[seg].all(axis=1)]] if seg.size else seg
+            pts = pts[near]
+        labels = cluster_labels(pts, self.config.cluster_tolerance_m)
+        groups = range(int(labels.max()) + 1 if labels.size else 0)
+        clusters = [pts[labels == k] for k in groups]
+        local = np.cumsum(np.ones_like(labels)) - 1
+        for k in groups:
+            local[labels == k] = np.arange(np.count_nonzero(labels == k))
+        per_cluster = [
+            local[seg[labels[seg[:, 0]] == k]] if surface and seg.size else np.zeros((0, 2), int)
+            for k in groups
+        ]
+        tracks = self.tracker.update(clusters, per_cluster)
         per_track = []
+        gain, vgain = self.config.point_smoothing, self.config.point_velocity_gain
+        smoothed = {}
         for t in tracks:
-            d = np.sqrt(np.sum((prot[:, None, :] - t.points[None, :, :]) ** 2, axis=-1))
-            nearest = np.argmin(d, axis=1)
+            empty = np.zeros((0, 2), dtype=int)
+            nearest, dist = nearest_on_polyline(
+                prot, t.points, t.segments if t.segments is not None else empty
+            )
+            if gain < 1.0:
+                for k in range(prot.shape[0]):
+                    old = self._smoothed.get((t.id, k))
+                    vel = np.zeros(2)
+                    if old is not None:
+                        predicted = old[0] + old[1]
+                        residual = nearest[k] - predicted
+                        nearest[k] = predicted + gain * residual
+                        vel = old[1] + vgain * residual
+                    smoothed[(t.id, k)] = (nearest[k].copy(), vel)
+                dist = np.sqrt(np.sum((prot - nearest) ** 2, axis=1))
             items = [
-                ObstaclePoint(t.id, k, t.points[nearest[k]].copy(), float(d[k, nearest[k]]))
-                for k in range(prot.shape[0])
+                ObstaclePoint(t.id, k, nearest[k], float(dist[k])) for k in range(prot.shape[0])
             ]
             per_track.append((min(i.distance for i in items), items))
+        self._smoothed = smoothed
         per_track.sort(key=lambda x: x[0])
         return [i for _, items in per_track[: self.config.max_obstacles] for i in items]

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cotransport_agent.allocation import moment_row
+from cotransport_agent.estimation import FiniteDifferenceEstimator, LoadEstimate
 from cotransport_msgs_py.types import LoadState, Wrench
 
 
@@ -64,37 +65,35 @@ def f_vector(z: np.ndarray, others: np.ndarray, mass: float, inertia: float) -> 
 
 
 class ZerothOrderPredictor:
-    """Keeps the agent's own previous measurement and infers the others' last wrench.
+    """Robot i's predictive dynamics at each step from its estimator.
 
-    sum_{j != i} F_j[k-1] = m a[k-1] - F_i[k-1] and likewise for the moment (eqs. 35-38), with
-    the load acceleration over the last period a[k-1] = (v[k] - v[k-1]) / dt (first-order
-    Euler estimate from measured velocities); eq. (34) then predicts F_j[k] = F_j[k-1].
-    Under a zero-order hold with noise-free measurements this is exact.
+    Eq. (34) predicts that the others apply in this period what they applied in the last one;
+    the estimator (``cotransport_agent.estimation``) supplies that wrench and the load state:
+    by default the paper's finite difference (35)-(38), exact under a zero-order hold with
+    noise-free measurements.
     """
 
-    def __init__(self, a1, a2, mass: float, inertia: float) -> None:
+    def __init__(self, a1, a2, mass: float, inertia: float, estimator=None) -> None:
         self.a1 = np.asarray(a1, dtype=float)
         self.a2 = np.asarray(a2, dtype=float)
         self.mass = float(mass)
         self.inertia = float(inertia)
+        self.estimator = estimator or FiniteDifferenceEstimator(mass, inertia)
         self.reset()
 
     def reset(self) -> None:
-        self._prev_v: np.ndarray | None = None
-        self._prev_ns: int | None = None
-        self.others = np.zeros(3)
+        self.estimator.reset()
+        self.estimate: LoadEstimate | None = None
+
+    @property
+    def others(self) -> np.ndarray:
+        return self.estimate.others if self.estimate is not None else np.zeros(3)
 
     def update(self, stamp_ns: int, state: LoadState, own_previous: Wrench | None):
         """Advance to step k and return the :class:`PredictiveDynamics` there."""
-        z = state_vector(state)
-        v = np.array([state.vx, state.vy, state.omega])
-        if self._prev_v is not None and self._prev_ns is not None and stamp_ns > self._prev_ns:
-            dt = (stamp_ns - self._prev_ns) * 1e-9
-            acc = (v - self._prev_v) / dt
-            own = own_previous.as_array() if own_previous is not None else np.zeros(3)
-            self.others = np.array([self.mass * acc[0], self.mass * acc[1], self.inertia * acc[2]])
-            self.others -= own
-        self._prev_v, self._prev_ns = v, stamp_ns
-        g, r1, r2 = g_matrix(state.theta, self.a1, self.a2, self.mass, self.inertia)
-        f = f_vector(z, self.others, self.mass, self.inertia)
-        return PredictiveDynamics(z, f, g, self.others.copy(), r1, r2, self.mass, self.inertia)
+        self.estimate = est = self.estimator.update(stamp_ns, state, own_previous)
+        s = est.state
+        g, r1, r2 = g_matrix(s.theta, self.a1, self.a2, self.mass, self.inertia)
+        z = state_vector(s)
+        f = f_vector(z, est.others, self.mass, self.inertia)
+        return PredictiveDynamics(z, f, g, est.others.copy(), r1, r2, self.mass, self.inertia)

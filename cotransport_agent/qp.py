@@ -61,6 +61,26 @@ def octagon_rows(limit: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array(rows), c
 
 
+def scale_into_octagon(u: np.ndarray, limit: float | None) -> tuple[np.ndarray, bool]:
+    """Scale each attachment force of ``u = [F1x F2x F1y F2y]`` into the octagon of
+    :func:`octagon_rows` (direction kept); also say whether any point is at the bound."""
+    if limit is None:
+        return u, False
+    c_mat, c = octagon_rows(limit)
+    out = u.copy()
+    saturated = False
+    for p in (0, 1):
+        worst = float(np.max(np.abs(c_mat[4 * p : 4 * p + 4] @ u) / c[:4]))
+        if worst > 1.0:
+            out[[p, 2 + p]] /= worst
+        saturated = saturated or worst >= 1.0 - SATURATION_TOL
+    return out, saturated
+
+
+SATURATION_TOL = 1e-6
+"""An attachment force within this fraction of its bound counts as saturated."""
+
+
 def _dense_csc(rows: int, cols: int) -> sp.csc_matrix:
     """A CSC matrix whose every entry is stored (zeros included): a pattern that never changes."""
     indptr = np.arange(0, rows * cols + 1, rows)

@@ -28,6 +28,8 @@ class AgentTrace:
     h_d_min: list[float] = field(default_factory=list)
     qp_failures: int = 0
     qp_relaxed: int = 0
+    saturated_steps: int = 0
+    """Steps whose command had an attachment force at the actuator bound."""
     missed_commands: int = 0
     """Lockstep steps that timed out waiting for this agent's wrench (it applied zero)."""
     late_commands: int = 0
@@ -82,6 +84,7 @@ class RunRecord:
             w = applied.get(name, Wrench(0.0, 0.0, 0.0))
             tr.forces.append((w.fx, w.fy, w.mz))
             d = diagnostics.get(name, {})
+            tr.saturated_steps += bool(d.get("saturated", False))
             if tr.role == "leader":
                 self.desired.append(tuple(d.get("p_d", (nan, nan))))
             else:
@@ -109,6 +112,26 @@ def _longest_run(mask: np.ndarray) -> int:
     return longest
 
 
+def force_total_variation(forces: np.ndarray, duration_s: float) -> float:
+    """Mean of sum_k |F[k] - F[k-1]| per second (N/s) of an (K, >=2) force history."""
+    f = np.asarray(forces, dtype=float).reshape(len(forces), -1)[:, :2]
+    if len(f) < 2 or duration_s <= 0.0:
+        return 0.0
+    steps = np.hypot(*np.diff(f, axis=0).T)
+    return float(np.sum(steps[np.isfinite(steps)]) / duration_s)
+
+
+def actuator_bounds(sc: Scenario) -> dict[str, float | None]:
+    """Each agent's bound on its net force (N): two attachment points at
+    ``max_point_force_n`` each; ``None`` where the agent has no bound."""
+    out: dict[str, float | None] = {}
+    for name, cfg in sc.agent_configs().items():
+        gains = cfg.leader if cfg.role == "leader" else cfg.follower
+        bound = gains.max_point_force_n
+        out[name] = None if bound is None else 2.0 * bound
+    return out
+
+
 def compute_metrics(rec: RunRecord) -> dict[str, Any]:
     """The metrics.json schema (key names are fixed; tools read them)."""
     sc = rec.scenario
@@ -123,16 +146,24 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         a = a[np.isfinite(a)]
         return float(a.max()) if a.size else 0.0
 
-    peaks, agents = [], {}
+    duration = rec.t[-1] if rec.t else 0.0
+    bounds = actuator_bounds(sc)
+    peaks, agents, within = [], {}, True
     for name, tr in rec.agents.items():
         f = np.asarray(tr.forces, dtype=float).reshape(-1, 3)
         peak = fmax(np.hypot(f[:, 0], f[:, 1])) if f.size else 0.0
         peaks.append(peak)
+        bound = bounds.get(name)
+        ok = bound is None or (peak <= bound * (1.0 + 1e-9) and np.all(np.isfinite(f)))
+        within = within and bool(ok)
         trust = np.asarray(tr.trust, dtype=float)
         trust = trust[np.isfinite(trust)]
         agents[name] = {
             "role": tr.role,
             "peak_force_n": peak,
+            "force_bound_n": bound,
+            "force_tv_nps": force_total_variation(f, duration),
+            "saturation_s": tr.saturated_steps * dt,
             "mean_trust": float(np.mean(trust)) if trust.size else None,
             "min_trust": float(np.min(trust)) if trust.size else None,
             "qp_failures": tr.qp_failures,
@@ -176,6 +207,11 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "delta_v": follower.delta_v,
         "delta_omega": follower.delta_omega,
         "peak_force_n": max(peaks) if peaks else 0.0,
+        "force_within_bound": within,
+        "max_follower_force_tv_nps": max(
+            (a["force_tv_nps"] for a in agents.values() if a["role"] == "follower"), default=0.0
+        ),
+        "saturation_s": max((a["saturation_s"] for a in agents.values()), default=0.0),
         "tracking_rmse_m": track,
         "qp_failures": sum(a["qp_failures"] for a in agents.values()),
         "agents": agents,

@@ -384,6 +384,7 @@ BAD: list[Any] = [
     pytest.param(
         _set(["agents", 1, "controller"], {"follower": {"trust": {"psi_min": 20.0}}}),
         {
+            "agents[1].controller.follower",
             "agents[1].controller.follower.trust",
             "agents[1].controller.follower.trust.psi_min",
         },

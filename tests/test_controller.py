@@ -49,8 +49,20 @@ PINNED = {
         "phase": -math.pi / 2,
         "direction": "ccw",
     },
-    "controller.follower.trust": {"enabled": True, "tau_max": 0.2, "apply_to": "input"},
+    "controller.follower.trust": {
+        "enabled": True,
+        "tau_max": 0.2,
+        "apply_to": "input",
+        "update": "paper",
+        "psi_max": 10.0,
+    },
     "controller.follower.max_point_force_n": None,
+    "controller.leader.max_point_force_n": None,
+    # the paper's literal method (config/paper.yaml); the defaults beyond it are tested below
+    # and in test_robustness.py
+    "controller.follower.estimator": {"kind": "finite_difference"},
+    "controller.follower.robust": {"kappa": 0.0},
+    "controller.follower.perception": {"nearest": "points", "point_smoothing": 1.0},
 }
 
 

@@ -175,7 +175,7 @@ def test_round_trip_follower_optional_values(default_configs) -> None:
     back = from_parameters("follower_2", params)
     assert_same_config(back, cfg)
     # and unset again: the keys disappear and the values come back as None
-    plain = to_parameters(default_configs["follower_2"])
+    plain = to_parameters(variant(default_configs["follower_2"], follower__max_point_force_n=None))
     assert "follower.max_point_force_n" not in plain
     assert "follower.trust.initial" not in plain
     assert from_parameters("follower_2", plain).follower.trust.initial is None
@@ -572,6 +572,7 @@ OPTIONAL_NONE_FOLLOWER = {
     "lasers.1.noise_std",
     "follower.max_point_force_n",
     "follower.trust.initial",
+    "follower.trust.psi_max",
     "follower.perception.activation_range_m",
 }
 
@@ -633,6 +634,7 @@ def _full_follower(default_configs) -> AgentConfig:
         ],
         follower__max_point_force_n=80.0,
         follower__trust__initial=1.0,
+        follower__trust__psi_max=5.0,
         follower__perception__activation_range_m=2.0,
     )
 
@@ -780,8 +782,13 @@ def test_error_scalar_rules_name_the_parameter(fparams) -> None:
 
 
 def test_error_cross_field_rules_name_their_section(fparams) -> None:
-    e = _raises("follower_1", {**fparams, "follower.trust.psi_min": 50.0})
+    e = _raises(
+        "follower_1", {**fparams, "follower.trust.psi_max": 10.0, "follower.trust.psi_min": 50.0}
+    )
     assert e.name == "follower.trust" and "psi_min" in e.rule
+    # psi_max unset means n - 1 (3 here): the rule then spans the team size and the trust
+    e = _raises("follower_1", {**fparams, "follower.trust.psi_min": 50.0})
+    assert e.name == "follower" and "psi_min" in e.rule and "n - 1 = 3" in e.rule
     e = _raises("follower_1", {**fparams, "lasers.0.range_min": 9.0})
     assert e.name == "lasers.0" and "range_min" in e.rule
 

@@ -253,7 +253,9 @@ def test_nearest_points_match_brute_force(pose, base, obstacles):
     las = laser(mount=(0.1, 0.0, 0.3))
     segs = np.concatenate([disc(*c) for c in cs])
     state = LoadState(pose[0], pose[1], pose[2], 0.0, 0.0, 0.0)
-    per = Perception(PerceptionConfig(max_obstacles=12), PROTECTED)
+    per = Perception(
+        PerceptionConfig(max_obstacles=12, nearest="points", point_smoothing=1.0), PROTECTED
+    )
     out = per.update(state, (las.scan(pose, segs, 0),))
     pts = scan_world_points(las, pose, segs)
     owner = np.argmin(np.hypot(*(pts[:, None] - cs[None]).transpose(2, 0, 1)), axis=1)
@@ -302,3 +304,55 @@ def test_activation_range_ignores_distant_points():
 def test_no_scans_no_obstacles():
     per = Perception(PerceptionConfig(), PROTECTED)
     assert per.update(LoadState(0, 0, 0, 0, 0, 0), ()) == []
+
+
+# -- the scanned surface and the per-barrier smoothing (beyond the paper) -------------------------
+def test_nearest_on_polyline_hand_worked():
+    from cotransport_agent.perception import nearest_on_polyline
+
+    pts = np.array([[0.0, 1.0], [2.0, 1.0], [2.0, 3.0]])
+    seg = np.array([[0, 1], [1, 2]])
+    q = np.array([[1.0, 0.0], [3.0, 2.0], [-1.0, 1.0], [2.5, 0.5]])
+    best, dist = nearest_on_polyline(q, pts, seg)
+    np.testing.assert_allclose(best, [[1.0, 1.0], [2.0, 2.0], [0.0, 1.0], [2.0, 1.0]])
+    np.testing.assert_allclose(dist, [1.0, 1.0, 1.0, math.hypot(0.5, 0.5)])
+    # without segments only the points count
+    best, dist = nearest_on_polyline(q[:1], pts, np.zeros((0, 2), dtype=int))
+    assert dist[0] == pytest.approx(math.sqrt(2.0))
+
+
+def test_surface_distance_to_a_wall_is_continuous_and_exact():
+    """A load sliding along a long wall: the surface distance equals the true distance to the
+    wall within the laser's rounding (float32), while the nearest return is off by up to half
+    a beam spacing squared; and it changes smoothly from step to step."""
+    wall = np.array([[[-5.0, 1.0], [5.0, 1.0]]])
+    las = laser(mount=(0.0, 0.0, math.pi / 2), beams=73, range_max=4.0)
+    protected = np.array([[0.0, 0.0]])
+    surf = Perception(PerceptionConfig(point_smoothing=1.0), protected)
+    pts_mode = Perception(PerceptionConfig(nearest="points", point_smoothing=1.0), protected)
+    prev = None
+    for k in range(40):
+        x = 0.01 * k
+        state = LoadState(x, 0.0, 0.0, 0.0, 0.0, 0.0)
+        scan = las.scan((x, 0.0, 0.0), wall, 0)
+        d_surf = surf.update(state, (scan,))[0].distance
+        d_pts = pts_mode.update(state, (scan,))[0].distance
+        assert d_surf == pytest.approx(1.0, abs=1e-5)
+        assert d_pts >= d_surf - 1e-9
+        if prev is not None:
+            assert abs(d_surf - prev) < 1e-5
+        prev = d_surf
+
+
+def test_point_smoothing_low_passes_a_fixed_feature():
+    """gain g: the obstacle point moves g of the way to each new measurement."""
+    protected = np.array([[0.0, 0.0]])
+    per = Perception(PerceptionConfig(point_smoothing=0.25), protected)
+    las = laser(mount=(0.0, 0.0, 0.0), beams=361, range_max=4.0)
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    first = per.update(state, (las.scan((0, 0, 0), square(2.0, 0.0, 0.2), 0),))
+    x0 = first[0].position[0]
+    moved = per.update(state, (las.scan((0, 0, 0), square(2.1, 0.0, 0.2), 0),))
+    assert moved[0].track == first[0].track
+    assert moved[0].position[0] == pytest.approx(x0 + 0.25 * 0.1, abs=1e-4)
+    assert moved[0].distance == pytest.approx(np.hypot(*moved[0].position))

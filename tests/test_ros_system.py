@@ -197,6 +197,29 @@ def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_pat
     assert np.hypot(traj[-1, 1], traj[-1, 2]) > 0.05
 
 
+L2_NOISE = {
+    "noise.odom.position_std": 0.01,
+    "noise.odom.yaw_std": 0.005,
+    "noise.odom.velocity_std": 0.02,
+    "noise.odom.omega_std": 0.02,
+    "noise.laser_range_std": 0.02,
+}
+
+
+def test_realtime_default_scenario_at_l2_noise_is_safe(processes, tmp_path):
+    """Realistic odometry and laser noise (L2) over ROS in realtime, past the wall at (3, 3)
+    (the first obstacle, met at about 5-8 s): completed, no collision, forces within bounds."""
+    args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet", "--no-report"]
+    sets = [item for k, v in L2_NOISE.items() for item in ("--set", f"{k}={v}")]
+    proc = processes.start([*args, *sets, "--duration", "9", "--mode", "realtime"])
+    assert wait_exit(proc, 120) == 0, proc.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["mode"] == "realtime" and m["status"] == "completed"
+    assert m["collisions"] == 0 and m["min_clearance_m"] > 0.0
+    assert m["force_within_bound"] is True
+    assert m["speed_violation_s"] < 1.0 and m["omega_violation_s"] < 1.0
+
+
 # -- supervision --------------------------------------------------------------------------------
 def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path):
     launcher = processes.start(launch_args(tmp_path, "--duration", "120"))

@@ -47,6 +47,18 @@ def test_default_violations_are_mild_and_short(default_metrics: dict) -> None:
     assert m["peak_force_n"] < 412.0 * 2
 
 
+def test_default_no_worse_than_the_paper_reading(default_metrics: dict) -> None:
+    """The robust defaults against config/paper.yaml on the same 30 s (docs/robustness.md):
+    clearance >= 0.24 m (paper reading 0.246), h_d < 0 for at most 3.7 s (3.71), tracking
+    RMSE <= 0.7 m (0.66), and the followers' force variation within 30 N/s (115-194 N/s)."""
+    m = default_metrics
+    assert m["min_clearance_m"] >= 0.24
+    assert m["h_d_violation_s"] <= 3.7
+    assert m["tracking_rmse_m"] <= 0.7
+    assert m["max_follower_force_tv_nps"] <= 30.0
+    assert m["force_within_bound"] and m["saturation_s"] == 0.0
+
+
 def test_no_trust_with_aggressive_gains_blows_up_soon_after_the_first_evasive_action() -> None:
     m = metrics_of("fig4a_no_trust.yaml", duration_s=6.0)
     assert m["status"] == "diverged"

@@ -17,6 +17,11 @@ DT = 0.01
 U = np.zeros(4)
 
 
+def paper_trust(**kw) -> TrustConfig:
+    """(45)/(48) as written, with the original psi_max (the defaults smooth it: see below)."""
+    return TrustConfig(**({"update": "paper", "psi_max": 10.0} | kw))
+
+
 def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
     return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
 
@@ -45,8 +50,8 @@ def step(bank: TrustBank, bars: list[Barrier], engaged: list[bool]):
 )
 def test_tau_bounded_signed_monotone(e1, e2, tau_max, scale, kind):
     scales = {"d": 0.5, "v": 0.5, "omega": 0.5} | {kind: scale}
-    dec = TrustBank(TrustConfig(tau_max=tau_max, error_scale=scales), 4)
-    inc = TrustBank(TrustConfig(tau_max=tau_max, error_scale=scales, sign="paper_nondecreasing"), 4)
+    dec = TrustBank(paper_trust(tau_max=tau_max, error_scale=scales), 4)
+    inc = TrustBank(paper_trust(tau_max=tau_max, error_scale=scales, sign="paper_nondecreasing"), 4)
     for e in (e1, e2):
         t = dec.tau(e, kind)
         assert abs(t) <= tau_max
@@ -63,7 +68,7 @@ def test_tau_bounded_signed_monotone(e1, e2, tau_max, scale, kind):
 
 
 def test_tau_saturates_at_tau_max():
-    bank = TrustBank(TrustConfig(tau_max=0.3), 3)
+    bank = TrustBank(paper_trust(tau_max=0.3), 3)
     assert bank.tau(1e3, "d") == pytest.approx(-0.3)
     assert bank.tau(-1e3, "v") == pytest.approx(0.3)
     # the error scale sets the slope: tau(scale) = -tau_max tanh(1)
@@ -73,23 +78,23 @@ def test_tau_saturates_at_tau_max():
 # -- initial value -----------------------------------------------------------------------------
 @pytest.mark.parametrize(("n", "expected"), [(1, 1.0), (2, 1.0), (3, 2.0), (4, 3.0), (8, 7.0)])
 def test_initial_trust_is_n_minus_1(n, expected):
-    bank = TrustBank(TrustConfig(), n)
+    bank = TrustBank(paper_trust(), n)
     psi, used = bank.aggregate([barrier("v", 1.0)], [False])
     assert psi == expected
     assert used == {"v": expected}
 
 
 def test_initial_trust_explicit_and_clamped():
-    assert TrustBank(TrustConfig(initial=2.5), 10).aggregate([barrier("v", 1.0)], [True])[0] == 2.5
+    assert TrustBank(paper_trust(initial=2.5), 10).aggregate([barrier("v", 1.0)], [True])[0] == 2.5
     # n - 1 = 19 beyond psi_max = 10
-    assert TrustBank(TrustConfig(), 20).aggregate([barrier("v", 1.0)], [True])[0] == 10.0
-    assert TrustBank(TrustConfig(initial=0.2), 4).aggregate([barrier("v", 1.0)], [True])[0] == 1.0
+    assert TrustBank(paper_trust(), 20).aggregate([barrier("v", 1.0)], [True])[0] == 10.0
+    assert TrustBank(paper_trust(initial=0.2), 4).aggregate([barrier("v", 1.0)], [True])[0] == 1.0
 
 
 # -- update rule (48) ---------------------------------------------------------------------------
 @pytest.mark.parametrize("sign", ["decreasing", "paper_nondecreasing"])
 def test_less_safe_than_predicted_lowers_trust(sign):
-    bank = TrustBank(TrustConfig(sign=sign, tau_max=0.2, initial=3.0), 4)
+    bank = TrustBank(paper_trust(sign=sign, tau_max=0.2, initial=3.0), 4)
     step(bank, [barrier("d/0/0", 1.0)], [True])  # predicts h = 1.0 for the next step
     psi, used = step(bank, [barrier("d/0/0", 0.9)], [True])  # worse: error = +0.1
     assert used["d/0/0"] == 3.0  # psi(h)[k] is used this step; (48) gives psi(h)[k+1]
@@ -106,7 +111,7 @@ def test_less_safe_than_predicted_lowers_trust(sign):
 @pytest.mark.parametrize("kind", ["d", "v", "omega"])
 def test_safer_than_predicted_raises_trust(kind):
     key = "d/4/2" if kind == "d" else kind
-    bank = TrustBank(TrustConfig(initial=2.0), 4)
+    bank = TrustBank(paper_trust(initial=2.0), 4)
     step(bank, [barrier(key, 0.5, kind)], [True])
     step(bank, [barrier(key, 0.52, kind)], [True])  # better than predicted: error = -0.02
     _, used = step(bank, [barrier(key, 0.52, kind)], [True])
@@ -116,7 +121,7 @@ def test_safer_than_predicted_raises_trust(kind):
 def test_prediction_uses_the_applied_input_and_barrier_model():
     """h_hat by (47) with the barrier's own derivatives: a barrier that evolves exactly as it
     predicted keeps its trust."""
-    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bank = TrustBank(paper_trust(initial=3.0), 4)
     u = np.array([1.0, 0.0, 0.0, 0.0])
     b0 = Barrier("d/0/0", "d", 2, 1.0, -2.0, np.array([4.0, 0.0, 0.0, 0.0]), 1.0)
     bank.aggregate([b0], [True])
@@ -128,7 +133,7 @@ def test_prediction_uses_the_applied_input_and_barrier_model():
 
 
 def test_unengaged_barriers_keep_their_trust():
-    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bank = TrustBank(paper_trust(initial=3.0), 4)
     bars = [barrier("v", 1.0), barrier("d/0/0", 1.0)]
     step(bank, bars, [False, True])
     worse = [barrier("v", 0.5), barrier("d/0/0", 0.5)]
@@ -141,7 +146,7 @@ def test_unengaged_barriers_keep_their_trust():
 
 
 def test_aggregate_is_the_mean_of_engaged_barriers():
-    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bank = TrustBank(paper_trust(initial=3.0), 4)
     keys = ["d/0/0", "d/1/0", "v"]
     step(bank, [barrier(k, 1.0) for k in keys], [True, True, False])
     step(bank, [barrier("d/0/0", 0.0), barrier("d/1/0", 2.0), barrier("v", 1.0)], [True] * 3)
@@ -154,7 +159,7 @@ def test_aggregate_is_the_mean_of_engaged_barriers():
 
 
 def test_disappearing_barrier_restarts_from_initial():
-    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bank = TrustBank(paper_trust(initial=3.0), 4)
     step(bank, [barrier("v", 1.0), barrier("d/7/0", 1.0)], [False, True])
     for _ in range(3):
         step(bank, [barrier("v", 1.0), barrier("d/7/0", 0.5)], [False, True])
@@ -187,7 +192,7 @@ def test_disappearing_barrier_restarts_from_initial():
     sign=st.sampled_from(["decreasing", "paper_nondecreasing"]),
 )
 def test_psi_stays_within_bounds(data, psi_min, width, sign):
-    cfg = TrustConfig(psi_min=psi_min, psi_max=psi_min + width, tau_max=0.9, sign=sign)
+    cfg = paper_trust(psi_min=psi_min, psi_max=psi_min + width, tau_max=0.9, sign=sign)
     bank = TrustBank(cfg, 5)
     for items, u0 in data:
         seen: dict[str, tuple[float, bool]] = {}
@@ -204,7 +209,7 @@ def test_psi_stays_within_bounds(data, psi_min, width, sign):
 
 
 def test_disabled_trust_is_one():
-    bank = TrustBank(TrustConfig(enabled=False), 4)
+    bank = TrustBank(paper_trust(enabled=False), 4)
     bars = [barrier("v", 1.0), barrier("d/0/0", 1.0)]
     for h in (1.0, 0.1, 0.0):
         psi, used = step(bank, [barrier("v", h), barrier("d/0/0", h)], [True, True])
@@ -214,7 +219,7 @@ def test_disabled_trust_is_one():
 
 
 def test_reset_forgets_everything():
-    bank = TrustBank(TrustConfig(initial=3.0), 4)
+    bank = TrustBank(paper_trust(initial=3.0), 4)
     step(bank, [barrier("v", 1.0)], [True])
     step(bank, [barrier("v", 0.0)], [True])
     bank.reset()
@@ -241,3 +246,90 @@ def test_apply_trust_modes(u_bar, u_nom, psi):
     # psi = 1 is the untrusting agent: it applies the QP's answer as is
     np.testing.assert_allclose(apply_trust(u_bar, u_nom, 1.0, "input"), u_bar)
     np.testing.assert_allclose(apply_trust(u_bar, u_nom, 1.0, "correction"), u_bar, atol=1e-12)
+
+
+# -- the smoothed update (beyond the paper) ------------------------------------------------------
+def smoothed(**kw) -> TrustConfig:
+    return TrustConfig(**({"initial": 3.0, "psi_max": 10.0} | kw))
+
+
+@pytest.mark.parametrize(("h1", "factor"), [(0.0, 1.0 - 0.05), (2.0, 1.0 + 0.02)])
+def test_smoothed_step_is_rate_limited(h1, factor):
+    """Each step's factor is within [1 - fall_rate dt, 1 + rate dt], however large the error."""
+    cfg = smoothed(rate_per_s=2.0, fall_rate_per_s=5.0, error_filter_s=0.0, tau_max=0.9)
+    bank = TrustBank(cfg, 4, dt=0.01)
+    step(bank, [barrier("d/0/0", 1.0)], [True])
+    step(bank, [barrier("d/0/0", h1)], [True])
+    _, used = step(bank, [barrier("d/0/0", h1)], [True])
+    assert used["d/0/0"] == pytest.approx(3.0 * factor)
+
+
+def test_smoothed_error_is_low_passed():
+    """A one-step error moves psi by the filtered error only: beta = dt / (T + dt)."""
+    cfg = smoothed(error_filter_s=0.09, rate_per_s=1e3, tau_max=0.2)
+    bank = TrustBank(cfg, 4, dt=0.01)
+    step(bank, [barrier("d/0/0", 1.0)], [True])
+    step(bank, [barrier("d/0/0", 0.999)], [True])  # error +0.001 once
+    _, used = step(bank, [barrier("d/0/0", 0.999)], [True])
+    e = 0.1 * 0.001
+    assert used["d/0/0"] == pytest.approx(3.0 * (1.0 - 0.2 * math.tanh(e / 0.01)))
+
+
+def test_smoothed_hysteresis_keeps_enforcing_for_release_s():
+    """A barrier that stops engaging still counts as enforced (its trust updates and it alone
+    sets the aggregate) for release_s, then no longer."""
+    bank = TrustBank(smoothed(release_s=0.03, rate_per_s=1e3, error_filter_s=0.0), 4, dt=0.01)
+    step(bank, [barrier("v", 1.0), barrier("d/0/0", 1.0)], [False, True])
+    trace = []
+    for k in range(1, 8):  # h falls 0.1 a step: an error of +0.1 at every step
+        _, used = step(bank, [barrier("v", 1.0), barrier("d/0/0", 1.0 - 0.1 * k)], [False] * 2)
+        trace.append(used["d/0/0"])
+    # psi(h)[k] is used at step k; updates happen at the 3 released steps within release_s
+    assert trace[0] == 3.0
+    assert trace[0] > trace[1] > trace[2] > trace[3]
+    assert trace[3] == trace[4] == trace[5] == trace[6]
+
+
+def test_smoothed_aggregate_cannot_jump():
+    """Engaging a barrier of low trust moves the applied aggregate by at most fall_rate dt,
+    and releasing it lets the aggregate rise by at most rate dt."""
+    bank = TrustBank(smoothed(rate_per_s=2.0, fall_rate_per_s=10.0, release_s=0.0), 4, dt=0.01)
+    psi0, _ = step(bank, [barrier("v", 1.0)], [False])
+    assert psi0 == 3.0
+    bank.psi["d/0/0"] = 1.0
+    psi1, _ = step(bank, [barrier("v", 1.0), barrier("d/0/0", 1.0)], [False, True])
+    assert psi1 == pytest.approx(3.0 * (1 - 0.1))
+    psi2, _ = step(bank, [barrier("v", 1.0)], [False])  # the obstacle left view
+    assert psi2 == pytest.approx(psi1 * (1 + 0.02))
+
+
+@pytest.mark.parametrize(("n", "expected"), [(2, 1.0), (4, 3.0), (16, 15.0)])
+def test_default_psi_max_is_n_minus_1(n, expected):
+    bank = TrustBank(TrustConfig(initial=100.0), n)
+    assert bank.aggregate([barrier("v", 1.0)], [False])[0] == expected
+
+
+# -- the increment reading of (49) ----------------------------------------------------------------
+@settings(max_examples=30, deadline=None)
+@given(
+    u_bar=st.tuples(*[fl(-50, 50)] * 4),
+    u_nom=st.tuples(*[fl(-50, 50)] * 4),
+    psi=fl(1.0, 10.0),
+)
+def test_increment_converges_to_the_qp_solution(u_bar, u_nom, psi):
+    """With u_bar and u_nom held, u_k -> u_bar geometrically with ratio 1 - 1/psi."""
+    u_bar, u_nom = np.array(u_bar), np.array(u_nom)
+    c = np.zeros(4)
+    for k in range(1, 6):
+        u = apply_trust(u_bar, u_nom, psi, "increment", c)
+        c = u - u_nom
+        expected = u_bar + (1.0 - 1.0 / psi) ** k * (u_nom - u_bar)
+        np.testing.assert_allclose(u, expected, atol=1e-9 * (1 + np.abs(u_bar).max()))
+
+
+def test_increment_shares_a_correction_in_one_step():
+    """N identical followers with psi = N that each need the team to add C: each QP asks for
+    the whole C (zeroth-order prediction), each takes C / N, the team adds exactly C."""
+    n, target = 3, np.array([6.0, 0.0, 0.0, 0.0])
+    u = [apply_trust(target, np.zeros(4), float(n), "increment", np.zeros(4)) for _ in range(n)]
+    np.testing.assert_allclose(sum(u), target)

@@ -1,0 +1,243 @@
+"""Estimation of the load state and of the rest of the team's wrench from one agent's own data.
+
+The paper's prediction (34)-(41) needs the load's acceleration, which it suggests taking as a
+first-order Euler difference of measured velocity (``finite_difference``, kept for the Fig. 4
+reproductions). Under odometry noise that difference is the dominant error: with sigma_v =
+0.02 m/s at 100 Hz it is sigma_a = sqrt(2) sigma_v / dt = 2.8 m/s^2, about 57 N of phantom team
+force on 20 kg at every step. And N followers that each cancel the others' last reaction form
+a loop of gain -(N-1)/psi through that difference (docs/method.md), which is unstable at psi = 1.
+
+``kalman`` (the default) is a disturbance observer: per axis (x, y, theta) a Kalman filter
+on [q, q_dot, w] with w the others' generalised force (sum F_j^x, sum F_j^y, sum M_j of eq. 38)
+as a random walk, driven by the agent's own applied wrench and corrected by its own odometry
+(pose and velocity). The zero-order-hold model is discretised exactly, so on noise-free data
+with a constant team wrench the estimate converges to the exact (38). The random-walk
+intensity sets the observer's bandwidth; with ``stabilize_team`` it is lowered at construction
+until the worst-case team loop (every other follower reacting to the same barrier, trust at
+psi_min) decays at least at ``loop_decay_per_s`` (:func:`team_loop_radius`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from cotransport_agent.config import EstimatorConfig
+from cotransport_msgs_py.types import LoadState, Wrench
+
+_H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass(frozen=True, slots=True)
+class LoadEstimate:
+    """What an agent believes at step k.
+
+    ``state``: the load state; ``others``: [sum F^x_j, sum F^y_j, sum M_j] over j != i, the
+    zeroth-order prediction for this period (eq. 34); ``cov``: (3, 3, 3) covariance per axis
+    (x, y, theta) of [q, q_dot, w] (zeros when the estimator keeps none).
+    """
+
+    state: LoadState
+    others: np.ndarray
+    cov: np.ndarray
+
+    @property
+    def has_covariance(self) -> bool:
+        return bool(np.any(self.cov))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class FiniteDifferenceEstimator:
+    """The paper's reading: the measured state as is, and sum_{j != i} F_j[k-1] =
+    m a[k-1] - F_i[k-1] (eqs. 35-38) with a[k-1] = (v[k] - v[k-1]) / dt. Exact under a
+    zero-order hold with noise-free measurements. At the first step the others are taken to
+    apply nothing."""
+
+    def __init__(self, mass: float, inertia: float) -> None:
+        self.scale = np.array([mass, mass, inertia])
+        self.reset()
+
+    def reset(self) -> None:
+        self._prev_v: np.ndarray | None = None
+        self._prev_ns: int | None = None
+        self.others = np.zeros(3)
+
+    def update(self, stamp_ns: int, state: LoadState, own_previous: Wrench | None) -> LoadEstimate:
+        v = np.array([state.vx, state.vy, state.omega])
+        if self._prev_v is not None and self._prev_ns is not None and stamp_ns > self._prev_ns:
+            acc = (v - self._prev_v) / ((stamp_ns - self._prev_ns) * 1e-9)
+            own = own_previous.as_array() if own_previous is not None else np.zeros(3)
+            self.others = self.scale * acc - own
+        self._prev_v, self._prev_ns = v, stamp_ns
+        return LoadEstimate(state, self.others.copy(), np.zeros((3, 3, 3)))
+
+
+def transition(dt: float, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold model per axis: x+ = A x + B u for x = [q, q_dot, w], u the
+    agent's own generalised force; ``scale`` = (m, m, I). Returns A (3, 3, 3) and B (3, 3)."""
+    a = np.zeros((3, 3, 3))
+    a[:, 0, 0] = a[:, 1, 1] = a[:, 2, 2] = 1.0
+    a[:, 0, 1] = dt
+    a[:, 0, 2] = 0.5 * dt * dt / scale
+    a[:, 1, 2] = dt / scale
+    b = a[:, :, 2].copy()
+    b[:, 2] = 0.0
+    return a, b
+
+
+def process_noise(dt: float, scale: np.ndarray, config: EstimatorConfig, rw_scale: float = 1.0):
+    """Q (3, 3, 3): the random walk of w (intensity in acceleration units times scale^2) and
+    a small random walk of q_dot (unmodelled effects: contact, friction)."""
+    acc = np.array([config.others_accel_rw, config.others_accel_rw, config.others_alpha_rw])
+    vel = np.array([config.velocity_rw, config.velocity_rw, config.omega_rw])
+    q = np.zeros((3, 3, 3))
+    q[:, 1, 1] = vel * dt
+    q[:, 2, 2] = rw_scale * acc * scale * scale * dt
+    return q
+
+
+def measurement_noise(config: EstimatorConfig) -> np.ndarray:
+    """R (3, 2, 2): the assumed odometry noise of [q, q_dot] per axis."""
+    r = np.zeros((3, 2, 2))
+    r[:, 0, 0] = np.array([config.position_std, config.position_std, config.yaw_std]) ** 2
+    r[:, 1, 1] = np.array([config.velocity_std, config.velocity_std, config.omega_std]) ** 2
+    return r
+
+
+def steady_gain(a: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Steady-state Kalman gain (2-D measurement of [q, q_dot]) for one axis, from the
+    discrete algebraic Riccati equation of the prior covariance."""
+    p = scipy.linalg.solve_discrete_are(a.T, _H.T, q, r)
+    return p @ _H.T @ np.linalg.inv(_H @ p @ _H.T + r)
+
+
+def team_loop_radius(a: np.ndarray, k: np.ndarray, gain: float) -> float:
+    """Spectral radius of the worst-case prediction loop for one axis.
+
+    Every follower runs this observer and cancels the others' estimated force, u = -w_hat/psi
+    (an active barrier along this axis); the others' true force is then ``gain`` = (n_react -
+    1)/psi times each one's own. In the coordinates e = [q - q_hat, q_dot - q_hat_dot] and
+    w_hat (no plant integrators), with c = -(1 + gain):
+    prediction error p = A2 e + b2 c w_hat, then e+ = (I - K_qv) p, w_hat+ = w_hat + K_w p.
+    """
+    a2, b2 = a[:2, :2], a[:2, 2]
+    c = -(1.0 + gain)
+    m = np.zeros((3, 3))
+    kqv, kw = k[:2], k[2]
+    m[:2, :2] = (np.eye(2) - kqv) @ a2
+    m[:2, 2] = (np.eye(2) - kqv) @ b2 * c
+    m[2, :2] = kw @ a2
+    m[2, 2] = 1.0 + kw @ b2 * c
+    return float(np.max(np.abs(np.linalg.eigvals(m))))
+
+
+class KalmanEstimator:
+    """Disturbance observer over [q, q_dot, w] per axis (module docstring)."""
+
+    def __init__(
+        self,
+        config: EstimatorConfig,
+        mass: float,
+        inertia: float,
+        control_hz: float,
+        reacting_others: int = 0,
+        psi_min: float = 1.0,
+    ) -> None:
+        self.config = config
+        self.scale = np.array([mass, mass, inertia], dtype=float)
+        self.r = measurement_noise(config)
+        self.rw_scale = 1.0
+        if config.stabilize_team and reacting_others > 0:
+            self.rw_scale = _stable_rw_scale(
+                config, tuple(self.scale), 1.0 / control_hz, reacting_others / psi_min
+            )
+        self._model_dt: float | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.p = np.zeros((3, 3, 3))
+        self._prev_ns: int | None = None
+
+    def _model(self, dt: float):
+        if self._model_dt != dt:
+            self._a, self._b = transition(dt, self.scale)
+            self._q = process_noise(dt, self.scale, self.config, self.rw_scale)
+            self._model_dt = dt
+        return self._a, self._b, self._q
+
+    def update(self, stamp_ns: int, state: LoadState, own_previous: Wrench | None) -> LoadEstimate:
+        y = np.array([[state.x, state.vx], [state.y, state.vy], [state.theta, state.omega]])
+        if self.x is None or self._prev_ns is None or stamp_ns <= self._prev_ns:
+            self.x = np.column_stack([y, np.zeros(3)])
+            self.p = np.zeros((3, 3, 3))
+            self.p[:, :2, :2] = self.r
+            self.p[:, 2, 2] = (self.config.initial_others_accel_std * self.scale) ** 2
+        else:
+            a, b, q = self._model((stamp_ns - self._prev_ns) * 1e-9)
+            own = own_previous.as_array() if own_previous is not None else np.zeros(3)
+            xp = np.einsum("aij,aj->ai", a, self.x) + b * own[:, None]
+            pp = a @ self.p @ a.transpose(0, 2, 1) + q
+            innov = y - xp[:, :2]
+            innov[2, 0] = _wrap(innov[2, 0])
+            s = pp[:, :2, :2] + self.r
+            k = pp[:, :, :2] @ np.linalg.inv(s)
+            self.x = xp + np.einsum("aij,aj->ai", k, innov)
+            ikh = np.eye(3) - k @ _H
+            # Joseph form: stays symmetric positive semi-definite
+            self.p = ikh @ pp @ ikh.transpose(0, 2, 1) + k @ self.r @ k.transpose(0, 2, 1)
+        self._prev_ns = stamp_ns
+        x = self.x
+        est = LoadState(x[0, 0], x[1, 0], x[2, 0], x[0, 1], x[1, 1], x[2, 1])
+        return LoadEstimate(est, x[:, 2].copy(), self.p.copy())
+
+
+@functools.lru_cache(maxsize=256)
+def _stable_rw_scale(config: EstimatorConfig, scale: tuple[float, ...], dt: float, gain: float):
+    return stable_rw_scale(config, np.asarray(scale), dt, gain)
+
+
+def stable_rw_scale(
+    config: EstimatorConfig, scale: np.ndarray, dt: float, loop_gain: float
+) -> float:
+    """Largest factor (1, 1/2, 1/4, ... 2^-39) on the random-walk intensity for which the
+    worst-case team loop of :func:`team_loop_radius` is below exp(-``config.loop_decay_per_s``
+    dt) on every axis. The radius is not monotone in the factor (too little intensity freezes
+    the observer, whose force mode then tends to 1), so where no factor meets the limit (very
+    low control rates with large teams) the factor with the smallest radius is returned."""
+    r = measurement_noise(config)
+    a, _ = transition(dt, scale)
+    limit = math.exp(-config.loop_decay_per_s * dt)
+    best, best_radius = 1.0, math.inf
+    for k in range(40):
+        factor = 0.5**k
+        q = process_noise(dt, scale, config, factor)
+        worst = max(
+            team_loop_radius(a[i], steady_gain(a[i], q[i], r[i]), loop_gain) for i in range(3)
+        )
+        if worst < limit:
+            return factor
+        if worst < best_radius:
+            best, best_radius = factor, worst
+    return best
+
+
+def make_estimator(
+    config: EstimatorConfig,
+    mass: float,
+    inertia: float,
+    control_hz: float,
+    reacting_others: int = 0,
+    psi_min: float = 1.0,
+) -> KalmanEstimator | FiniteDifferenceEstimator:
+    """The estimator ``config.kind`` names."""
+    if config.kind == "finite_difference":
+        return FiniteDifferenceEstimator(mass, inertia)
+    return KalmanEstimator(config, mass, inertia, control_hz, reacting_others, psi_min)

@@ -1,0 +1,92 @@
+"""Barrier margins from the estimator's uncertainty (beyond the paper).
+
+A constraint row of (43) reads r(x_hat) = L_f^r h + L_g L_f^{r-1} h u + K eta >= 0 (K eta =
+alpha h for h_v, h_omega; K_ijk eta_ijk of (44) for h_d), evaluated at the *estimated* state
+and team wrench. With an estimation error e of covariance P, r(x) ~ r(x_hat) + S e, so asking
+r(x_hat) >= kappa sqrt(S P S^T) keeps the true row satisfied with about kappa standard
+deviations to spare: a measurement-robust CBF (Cosner et al. 2021) with a margin that follows the
+estimator instead of a fixed worst case. S is the row's sensitivity to [q, q_dot, w] on each
+axis (x, y, theta), in closed form below (tests check it against finite differences).
+
+For h_d the obstacle point is measured relative to the load (it is placed with the same
+estimated pose), so h_d does not depend on the pose estimate: only the velocity, the heading
+of the measured offset and the team wrench enter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cotransport_agent.prediction import PredictiveDynamics
+
+
+def _own(pd: PredictiveDynamics, u: np.ndarray) -> tuple[np.ndarray, float]:
+    return pd.b_force @ u, float(pd.b_moment @ u)
+
+
+def velocity_sensitivity(pd: PredictiveDynamics, u: np.ndarray, alpha: float) -> np.ndarray:
+    """S (3 axes, [q, q_dot, w]) of r = h_v_dot + alpha h_v, eq. (28)."""
+    f_u, _ = _own(pd, u)
+    v = pd.z[[1, 3]]
+    a = (pd.others[:2] + f_u) / pd.mass
+    s = np.zeros((3, 3))
+    s[:2, 1] = -2.0 * a - 2.0 * alpha * v
+    s[:2, 2] = -2.0 * v / pd.mass
+    return s
+
+
+def omega_sensitivity(pd: PredictiveDynamics, u: np.ndarray, alpha: float) -> np.ndarray:
+    """S of r = h_omega_dot + alpha h_omega, eq. (29)."""
+    _, m_u = _own(pd, u)
+    w = float(pd.z[5])
+    acc = (pd.others[2] + m_u) / pd.inertia
+    s = np.zeros((3, 3))
+    s[2, 1] = -2.0 * acc - 2.0 * alpha * w
+    s[2, 2] = -2.0 * w / pd.inertia
+    return s
+
+
+def distance_sensitivity(
+    pd: PredictiveDynamics,
+    points_body: np.ndarray,
+    obstacles: np.ndarray,
+    u: np.ndarray,
+    k0: np.ndarray,
+    k1: np.ndarray,
+) -> np.ndarray:
+    """S (P, 3, 3) of r = h_ddot + k1 h_dot + k0 h for each (protected point, obstacle point),
+    eq. (27) with the ECBF gains (44); see barrier.py for h, h_dot, h_ddot."""
+    z = pd.z
+    c, sn = np.cos(z[4]), np.sin(z[4])
+    r = points_body @ np.array([[c, sn], [-sn, c]])
+    jr = np.stack([-r[:, 1], r[:, 0]], axis=1)
+    w = z[5]
+    v = np.array([z[1], z[3]])
+    d = np.array([z[0], z[2]]) + r - obstacles
+    jd = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    d_dot = v + w * jr
+    f_u, m_u = _own(pd, u)
+    a = (pd.others[:2] + f_u) / pd.mass
+    alpha = (pd.others[2] + m_u) / pd.inertia
+    acc = a + alpha * jr - w * w * r
+    dr = np.einsum("ij,ij->i", d, r)
+    d_jr = np.einsum("ij,ij->i", d, jr)
+    s = np.zeros((len(d), 3, 3))
+    s[:, :2, 1] = 4.0 * d_dot + 2.0 * k1[:, None] * d
+    s[:, :2, 2] = 2.0 * d / pd.mass
+    s[:, 2, 0] = (
+        -4.0 * w * np.einsum("ij,ij->i", d_dot, r)
+        + 2.0 * np.einsum("ij,ij->i", jd, acc)
+        - 2.0 * alpha * dr
+        - 2.0 * w * w * d_jr
+        + 2.0 * k1 * (jd @ v)
+    )
+    s[:, 2, 1] = 4.0 * np.einsum("ij,ij->i", d_dot, jr) - 4.0 * w * dr + 2.0 * k1 * d_jr
+    s[:, 2, 2] = 2.0 * d_jr / pd.inertia
+    return s
+
+
+def margins(sensitivity: np.ndarray, cov: np.ndarray, kappa: float) -> np.ndarray:
+    """kappa sqrt(sum_axes S_a P_a S_a^T) per row; ``sensitivity`` (R, 3, 3), ``cov`` (3, 3, 3)."""
+    var = np.einsum("rai,aij,raj->r", sensitivity, cov, sensitivity)
+    return kappa * np.sqrt(np.maximum(var, 0.0))

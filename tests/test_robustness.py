@@ -1,0 +1,78 @@
+"""Robust safety (beyond the paper) in closed loop, on shortened runs and a few seeds.
+
+The full tables (30 s, all seeds, every scene) are in docs/robustness.md, made by
+docs/sweeps/robustness.sh; these tests assert the same claims where a short run shows them.
+The default course meets its first obstacle, the wall at (3, 3), at about 5-8 s.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from cotransport_sim.recording import compute_metrics
+from cotransport_sim.run import run_scenario
+from cotransport_sim.safety import is_safe, safety_failures
+from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, load_scenario
+
+pytestmark = pytest.mark.slow
+
+L2 = {
+    "noise.odom.position_std": 0.01,
+    "noise.odom.yaw_std": 0.005,
+    "noise.odom.velocity_std": 0.02,
+    "noise.odom.omega_std": 0.02,
+    "noise.laser_range_std": 0.02,
+}
+L3 = {
+    "noise.odom.position_std": 0.02,
+    "noise.odom.yaw_std": 0.01,
+    "noise.odom.velocity_std": 0.03,
+    "noise.odom.omega_std": 0.03,
+    "noise.laser_range_std": 0.03,
+}
+
+
+def metrics(overrides=None, duration=9.0, seed=1, config=DEFAULT_CONFIG):
+    return compute_metrics(
+        run_scenario(load_scenario(config, overrides or {}), duration_s=duration, seed=seed)
+    )
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_default_scene_at_l2_is_safe_and_smooth(seed):
+    m = metrics(L2, seed=seed)
+    assert is_safe(m), safety_failures(m)
+    assert m["force_within_bound"] and m["saturation_s"] == 0.0
+    assert m["max_follower_force_tv_nps"] <= 60.0
+    assert m["tracking_rmse_m"] <= 0.8
+    assert m["qp_failures"] == 0
+
+
+def test_default_scene_at_l3_is_safe():
+    m = metrics(L3, seed=3)
+    assert is_safe(m), safety_failures(m)
+
+
+def test_the_paper_reading_diverges_under_velocity_noise_where_the_default_does_not():
+    """The issue's first measurement: noise.odom.velocity_std = 0.02 alone, seed 7. The
+    literal method (config/paper.yaml) is unbounded and diverges within 3 s; the default
+    completes with every force within its bound."""
+    noise = {"noise.odom.velocity_std": 0.02}
+    paper = metrics(noise, duration=3.0, seed=7, config=CONFIG_DIR / "paper.yaml")
+    assert paper["status"] == "diverged"
+    m = metrics(noise, duration=3.0, seed=7)
+    assert m["status"] == "completed" and m["force_within_bound"]
+    assert m["peak_force_n"] < 100.0
+
+
+@pytest.mark.parametrize("mass", [5.0, 60.0])
+def test_light_and_heavy_loads_are_safe(mass):
+    m = metrics({"load.mass": mass}, seed=7)
+    assert is_safe(m), safety_failures(m)
+
+
+@pytest.mark.parametrize("followers", [1, 15])
+def test_generated_teams_of_2_and_16_are_safe_at_l2(followers):
+    m = metrics({**L2, "team.followers": followers}, duration=6.0 if followers < 10 else 2.5)
+    assert is_safe(m), safety_failures(m)
+    assert m["qp_failures"] == 0
