@@ -92,7 +92,9 @@ class LeaderController:
 
 class FollowerController:
     """Safe follower: nominal assist (25)-(26) filtered by the predictive ECBF-QP (43) and
-    scaled by dynamic trust (49)."""
+    scaled by dynamic trust (49). The prediction (34)-(41) comes from the agent's estimator
+    (``estimation``), the rows carry margins from its covariance (``robust``), and the command
+    is kept within the actuator bound (docs/method.md)."""
 
     def __init__(self, config: AgentConfig) -> None:
         if config.role != "follower":

@@ -34,7 +34,7 @@ sweep --grid controller.follower.c1=1,4,16 --grid controller.follower.c2=2,8,32 
   --out "$out/c1c2"
 sweep --grid controller.follower.alpha_v=0.5,2,8 --grid controller.follower.alpha_omega=0.5,2,8 \
   --seeds 2 --out "$out/alpha"
-sweep --grid timing.control_hz=10,20,50,100,200 --set timing.physics_hz=1000 --seeds 2 \
+sweep --grid timing.control_hz=5,10,20,50,100,200 --set timing.physics_hz=1000 --seeds 2 \
   --out "$out/rate"
 # 6. each odometry / laser noise alone, at the levels the issue measured
 sweep --grid noise.odom.velocity_std=0.005,0.01,0.02,0.04 --seeds 2 --out "$out/noise-velocity"
