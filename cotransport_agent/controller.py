@@ -18,7 +18,7 @@ import numpy as np
 from cotransport_agent.allocation import allocate, wrench_of
 from cotransport_agent.barrier import Barrier, distance_barriers, omega_barrier, velocity_barrier
 from cotransport_agent.config import AgentConfig
-from cotransport_agent.ecbf import EcbfGains, place_poles
+from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import follower_force, heading_error, leader_force, leader_moment
 from cotransport_agent.observation import BarrierReport, Command, Observation
@@ -157,32 +157,7 @@ class FollowerController:
     def _rows(self, barriers: list[Barrier], geometry: np.ndarray, pd, u_nom: np.ndarray):
         """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
         by its margin from the estimator's covariance (``robust``, cotransport_agent.robust)."""
-        live = {b.key for b in barriers}
-        self.gains = {k: v for k, v in self.gains.items() if k in live}
-        a = np.empty((len(barriers), 4))
-        b = np.empty(len(barriers))
-        k0 = np.empty(len(barriers) - 2)
-        k1 = np.empty(len(barriers) - 2)
-        for i, bar in enumerate(barriers):
-            a[i] = bar.lg
-            if bar.kind == "d":
-                gains = self.gains.get(bar.key)
-                if gains is None:
-                    gains = place_poles(
-                        bar.h,
-                        bar.lf,
-                        bar.top_derivative(u_nom),
-                        self.g.c1,
-                        self.g.c2,
-                        self.g.pole_limit,
-                        self.g.pole_rule,
-                    )
-                    self.gains[bar.key] = gains
-                b[i] = gains.bound(bar.h, bar.lf) - bar.lf2
-                k0[i - 2], k1[i - 2] = gains.k
-            else:
-                alpha = self.g.alpha_v if bar.kind == "v" else self.g.alpha_omega
-                b[i] = -alpha * bar.h - bar.lf
+        a, b, k = constraint_rows(barriers, self.gains, self.g, u_nom)
         est = self.predictor.estimate
         kappa = self.g.robust.kappa
         if kappa > 0.0 and est is not None and est.has_covariance:
@@ -190,7 +165,9 @@ class FollowerController:
                 [
                     velocity_sensitivity(pd, u_nom, self.g.alpha_v)[None],
                     omega_sensitivity(pd, u_nom, self.g.alpha_omega)[None],
-                    distance_sensitivity(pd, geometry[:, 0], geometry[:, 1], u_nom, k0, k1),
+                    distance_sensitivity(
+                        pd, geometry[:, 0], geometry[:, 1], u_nom, k[2:, 0], k[2:, 1]
+                    ),
                 ]
             )
             b += margins(sens, est.cov, kappa)

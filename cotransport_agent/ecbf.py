@@ -28,6 +28,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 _TINY = 1e-12
 
 
@@ -64,3 +66,32 @@ def place_poles(
     else:
         lam2 = _pole(h_ddot - lam1 * h_dot, h_dot - lam1 * h, c2, limit)
     return EcbfGains(lam1, lam2)
+
+
+def constraint_rows(barriers, gains: dict[str, EcbfGains], g, u_nom):
+    """Rows A u >= b of the QP (43) for ``barriers`` (Lie derivatives from barrier.py):
+    h_v, h_omega by alpha (relative degree 1), h_d by the ECBF bound with poles placed by (44)
+    when the barrier first appears (``gains`` is the cache by barrier key: pruned to the live
+    barriers and extended in place). ``g`` holds c1, c2, pole_limit, pole_rule, alpha_v,
+    alpha_omega (FollowerGains). Also returns each row's ECBF gains (k0, k1), zero for
+    relative degree 1."""
+    live = {b.key for b in barriers}
+    for key in [k for k in gains if k not in live]:
+        del gains[key]
+    a = np.array([bar.lg for bar in barriers]).reshape(len(barriers), -1)
+    b = np.empty(len(barriers))
+    k = np.zeros((len(barriers), 2))
+    for i, bar in enumerate(barriers):
+        if bar.kind == "d":
+            gain = gains.get(bar.key)
+            if gain is None:
+                gain = place_poles(
+                    bar.h, bar.lf, bar.top_derivative(u_nom), g.c1, g.c2, g.pole_limit, g.pole_rule
+                )
+                gains[bar.key] = gain
+            b[i] = gain.bound(bar.h, bar.lf) - bar.lf2
+            k[i] = gain.k
+        else:
+            alpha = g.alpha_v if bar.kind == "v" else g.alpha_omega
+            b[i] = -alpha * bar.h - bar.lf
+    return a, b, k

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -89,15 +90,36 @@ def _dense_csc(rows: int, cols: int) -> sp.csc_matrix:
 
 
 class SafetyQP:
-    """Persistent OSQP solver for (43) with at most ``config.max_constraints`` barrier rows."""
+    """Persistent OSQP solver for (43) with at most ``config.max_constraints`` barrier rows.
 
-    def __init__(self, config: QPConfig, max_point_force: float | None = None) -> None:
+    ``max_point_force`` is one agent's octagon bound (``None``: unbounded), or a sequence of
+    them, one per agent, for a joint QP over several agents' inputs stacked as
+    u = [u_1, ..., u_N] (each of eq. 39; the harness's centralized oracle uses this)."""
+
+    def __init__(
+        self,
+        config: QPConfig,
+        max_point_force: float | Sequence[float | None] | None = None,
+    ) -> None:
         self.config = config
+        limits = (
+            list(max_point_force)
+            if isinstance(max_point_force, list | tuple)
+            else [max_point_force]
+        )
+        self.n = N_U * len(limits)
         self.m = config.max_constraints
-        if max_point_force is not None:
-            self.bound_a, self.bound_c = octagon_rows(max_point_force)
-        else:
-            self.bound_a, self.bound_c = np.zeros((0, N_U)), np.zeros(0)
+        rows, bounds = [], []
+        for i, limit in enumerate(limits):
+            if limit is None:
+                continue
+            c_mat, c = octagon_rows(limit)
+            block = np.zeros((c_mat.shape[0], self.n))
+            block[:, N_U * i : N_U * (i + 1)] = c_mat
+            rows.append(block)
+            bounds.append(c)
+        self.bound_a = np.vstack(rows) if rows else np.zeros((0, self.n))
+        self.bound_c = np.concatenate(bounds) if bounds else np.zeros(0)
         self.nb = self.bound_a.shape[0]
         settings = dict(
             verbose=False,
@@ -108,19 +130,25 @@ class SafetyQP:
             warm_starting=True,
         )
         # exact problem: rows = barriers (m) + bounds (nb)
-        self._a = np.zeros((self.m + self.nb, N_U))
+        self._a = np.zeros((self.m + self.nb, self.n))
         self._a[self.m :] = self.bound_a
         self._l = np.full(self.m + self.nb, -_INF)
         self._u = np.full(self.m + self.nb, _INF)
         self._l[self.m :], self._u[self.m :] = -self.bound_c, self.bound_c
-        pattern = _dense_csc(self.m + self.nb, N_U)
+        pattern = _dense_csc(self.m + self.nb, self.n)
         pattern.data = self._a.T.ravel().copy()
         self.exact = osqp.OSQP()
         self.exact.setup(
-            sp.identity(N_U, format="csc"), np.zeros(N_U), pattern, self._l, self._u, **settings
+            sp.identity(self.n, format="csc"),
+            np.zeros(self.n),
+            pattern,
+            self._l,
+            self._u,
+            **settings,
         )
 
-    def _feasible(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, tol: float) -> bool:
+    def feasible(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, tol: float) -> bool:
+        """``a u >= b - tol`` and every octagon bound within a relative ``tol``."""
         ok = np.all(a @ u - b >= -tol)
         if self.nb:
             ok = ok and np.all(np.abs(self.bound_a @ u) <= self.bound_c * (1 + tol))
@@ -131,7 +159,7 @@ class SafetyQP:
         k = a.shape[0]
         if k > self.m:
             raise ValueError(f"{k} constraints exceed qp.max_constraints = {self.m}")
-        if self._feasible(a, b, u_nom, 0.0):
+        if self.feasible(a, b, u_nom, 0.0):
             return QPResult(u_nom.copy(), "nominal", True)
         # unit-norm rows: every slack and tolerance is then in newtons along the row's normal
         norms = np.linalg.norm(a, axis=1)
@@ -147,7 +175,7 @@ class SafetyQP:
         iters = res.info.iter
         if res.info.status_val == 1 and res.x is not None:
             u = np.asarray(res.x, dtype=float)
-            if np.all(np.isfinite(u)) and self._feasible(a, b, u, CHECK_TOL):
+            if np.all(np.isfinite(u)) and self.feasible(a, b, u, CHECK_TOL):
                 return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
         return self._solve_relaxed(u_nom, a, b, kinds, t0, iters)
 
@@ -155,28 +183,26 @@ class SafetyQP:
         """Slack-relaxed QP, solved exactly by a dense primal active-set method (a small,
         badly scaled problem that ADMM converges on slowly): x = [u, s],
         min 1/2 |u - u_nom|^2 + 1/2 sum w_r s_r^2, A u + s >= b, s >= 0, bounds."""
-        k = a.shape[0]
-        N_U + k
+        k, n = a.shape[0], self.n
         w = np.array([self.config.slack_weights[kind] for kind in kinds])
-        hdiag = np.concatenate([np.ones(N_U), w])
+        hdiag = np.concatenate([np.ones(n), w])
         g = np.concatenate([-u_nom, np.zeros(k)])
-        rows = [np.hstack([a, np.eye(k)]), np.hstack([np.zeros((k, N_U)), np.eye(k)])]
+        rows = [np.hstack([a, np.eye(k)]), np.hstack([np.zeros((k, n)), np.eye(k)])]
         rhs = [b, np.zeros(k)]
         if self.nb:
-            rows += [np.hstack([self.bound_a, np.zeros((self.nb, k))])] * 2
-            rows[-1] = -rows[-1]
+            bound = np.hstack([self.bound_a, np.zeros((self.nb, k))])
+            rows += [bound, -bound]
             rhs += [-self.bound_c, -self.bound_c]
-        c_mat, d_vec = np.vstack(rows), np.concatenate(rhs)
-        x0 = np.concatenate([np.zeros(N_U), np.maximum(b, 0.0)])
-        x, ok, it = active_set_qp(hdiag, g, c_mat, d_vec, x0)
+        x0 = np.concatenate([np.zeros(n), np.maximum(b, 0.0)])
+        x, ok, it = active_set_qp(hdiag, g, np.vstack(rows), np.concatenate(rhs), x0)
         dt = time.perf_counter() - t0
-        u = x[:N_U]
-        no_rows = np.zeros((0, N_U))
-        if ok and np.all(np.isfinite(u)) and self._feasible(no_rows, np.zeros(0), u, CHECK_TOL):
+        u = x[:n]
+        no_rows = np.zeros((0, n))
+        if ok and np.all(np.isfinite(u)) and self.feasible(no_rows, np.zeros(0), u, CHECK_TOL):
             residual = np.maximum(b - a @ u, 0.0)
             safe = bool(np.all(residual <= CHECK_TOL))
             return QPResult(u, "relaxed", safe, residual, dt, iters + it)
-        return QPResult(np.zeros(N_U), "failed", False, np.maximum(b, 0.0), dt, iters + it)
+        return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0), dt, iters + it)
 
 
 def active_set_qp(

@@ -33,129 +33,28 @@ import time
 from collections.abc import Mapping, Sequence
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 
 from cotransport_agent.allocation import allocate, wrench_of
 from cotransport_agent.barrier import Barrier, distance_barriers, omega_barrier, velocity_barrier
-from cotransport_agent.config import AgentConfig, FollowerGains, QPConfig
-from cotransport_agent.ecbf import EcbfGains, place_poles
+from cotransport_agent.config import AgentConfig, FollowerGains
+from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.nominal import follower_force
 from cotransport_agent.observation import BarrierReport, Command
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import PredictiveDynamics, f_vector, g_matrix, state_vector
-from cotransport_agent.qp import CHECK_TOL, QPResult, active_set_qp, octagon_rows
+from cotransport_agent.qp import (
+    N_U,
+    QPResult,
+    SafetyQP,
+)
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
 from cotransport_msgs_py.wire import period_ns
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import SensorReading
 
-N_U = 4
 HOLD_MARGIN = 1.01
 """Over-estimate of the hold term dt |a|^2 (it moves a little between iterations)."""
 HOLD_ITERATIONS = 4
-
-
-class JointQP:
-    """Persistent OSQP problem for the joint QP over ``n_agents`` inputs of 4 (u in R^{4N}),
-    at most ``config.max_constraints`` barrier rows A u >= b, and each agent's octagon bound
-    (``limits[i]``: its max point force, ``None`` for none)."""
-
-    def __init__(self, config: QPConfig, limits: Sequence[float | None]) -> None:
-        self.config = config
-        self.n = N_U * len(limits)
-        self.m = config.max_constraints
-        rows, bounds = [], []
-        for i, limit in enumerate(limits):
-            if limit is None:
-                continue
-            c_mat, c = octagon_rows(limit)
-            block = np.zeros((c_mat.shape[0], self.n))
-            block[:, N_U * i : N_U * (i + 1)] = c_mat
-            rows.append(block)
-            bounds.append(c)
-        self.bound_a = np.vstack(rows) if rows else np.zeros((0, self.n))
-        self.bound_c = np.concatenate(bounds) if bounds else np.zeros(0)
-        self.nb = self.bound_a.shape[0]
-        total = self.m + self.nb
-        self._a = np.zeros((total, self.n))
-        self._a[self.m :] = self.bound_a
-        self._l = np.full(total, -np.inf)
-        self._u = np.full(total, np.inf)
-        self._l[self.m :], self._u[self.m :] = -self.bound_c, self.bound_c
-        indptr = np.arange(0, total * self.n + 1, total)
-        indices = np.tile(np.arange(total), self.n)
-        pattern = sp.csc_matrix((self._a.T.ravel(), indices, indptr), shape=(total, self.n))
-        self.solver = osqp.OSQP()
-        self.solver.setup(
-            sp.identity(self.n, format="csc"),
-            np.zeros(self.n),
-            pattern,
-            self._l,
-            self._u,
-            verbose=False,
-            eps_abs=config.eps_abs,
-            eps_rel=config.eps_rel,
-            max_iter=config.max_iter,
-            polishing=config.polish,
-            warm_starting=True,
-        )
-
-    def feasible(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, tol: float) -> bool:
-        """``a u >= b - tol`` and every octagon bound within a relative ``tol``."""
-        ok = bool(np.all(a @ u - b >= -tol))
-        if self.nb:
-            ok = ok and bool(np.all(np.abs(self.bound_a @ u) <= self.bound_c * (1 + tol)))
-        return ok
-
-    def solve(self, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, kinds: list[str]) -> QPResult:
-        """Minimise |u - u_nom|^2 s.t. ``a @ u >= b`` (rows of kinds ``d``/``v``/``omega``) and
-        the bounds; ``nominal`` when u_nom is feasible, ``relaxed`` or ``failed`` otherwise."""
-        k = a.shape[0]
-        if k > self.m:
-            raise ValueError(f"{k} constraints exceed qp.max_constraints = {self.m}")
-        if self.feasible(a, b, u_nom, 0.0):
-            return QPResult(u_nom.copy(), "nominal", True)
-        norms = np.linalg.norm(a, axis=1)
-        scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-300), 1.0)
-        a, b = a * scale[:, None], b * scale
-        t0 = time.perf_counter()
-        self._a[:k] = a
-        self._a[k : self.m] = 0.0
-        self._l[:k] = b
-        self._l[k : self.m] = -np.inf
-        self.solver.update(q=-u_nom, l=self._l, u=self._u, Ax=self._a.T.ravel())
-        res = self.solver.solve(raise_error=False)
-        iters = res.info.iter
-        if res.info.status_val == 1 and res.x is not None:
-            u = np.asarray(res.x, dtype=float)
-            if np.all(np.isfinite(u)) and self.feasible(a, b, u, CHECK_TOL):
-                return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
-        return self._relaxed(u_nom, a, b, kinds, t0, iters)
-
-    def _relaxed(self, u_nom, a, b, kinds, t0: float, iters: int) -> QPResult:
-        """min |u - u_nom|^2 + sum w_r s_r^2, A u + s >= b, s >= 0, bounds hard (exact,
-        active set), as :meth:`cotransport_agent.qp.SafetyQP._solve_relaxed`."""
-        k, n = a.shape[0], self.n
-        w = np.array([self.config.slack_weights[kind] for kind in kinds])
-        hdiag = np.concatenate([np.ones(n), w])
-        g = np.concatenate([-u_nom, np.zeros(k)])
-        rows = [np.hstack([a, np.eye(k)]), np.hstack([np.zeros((k, n)), np.eye(k)])]
-        rhs = [b, np.zeros(k)]
-        if self.nb:
-            bound = np.hstack([self.bound_a, np.zeros((self.nb, k))])
-            rows += [bound, -bound]
-            rhs += [-self.bound_c, -self.bound_c]
-        x0 = np.concatenate([np.zeros(n), np.maximum(b, 0.0)])
-        x, ok, it = active_set_qp(hdiag, g, np.vstack(rows), np.concatenate(rhs), x0)
-        dt = time.perf_counter() - t0
-        u = x[:n]
-        none = np.zeros((0, n))
-        if ok and np.all(np.isfinite(u)) and self.feasible(none, np.zeros(0), u, CHECK_TOL):
-            residual = np.maximum(b - a @ u, 0.0)
-            safe = bool(np.all(residual <= CHECK_TOL))
-            return QPResult(u, "relaxed", safe, residual, dt, iters + it)
-        return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0), dt, iters + it)
 
 
 class CentralizedOracle:
@@ -181,7 +80,7 @@ class CentralizedOracle:
             for c in self.followers.values()
         ]
         self.perception = Perception(self.g.perception, self.protected)
-        self.qp = JointQP(
+        self.qp = SafetyQP(
             self.g.qp, [c.follower.max_point_force_n for c in self.followers.values()]
         )
         self.reset()
@@ -230,28 +129,7 @@ class CentralizedOracle:
 
     def rows(self, barriers: list[Barrier], u_nom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A u >= b of the joint QP; ECBF gains of a new h_d by pole placement (44)."""
-        live = {b.key for b in barriers}
-        self.gains = {k: v for k, v in self.gains.items() if k in live}
-        a = np.array([bar.lg for bar in barriers])
-        b = np.empty(len(barriers))
-        for i, bar in enumerate(barriers):
-            if bar.kind == "d":
-                gains = self.gains.get(bar.key)
-                if gains is None:
-                    gains = place_poles(
-                        bar.h,
-                        bar.lf,
-                        bar.top_derivative(u_nom),
-                        self.g.c1,
-                        self.g.c2,
-                        self.g.pole_limit,
-                        self.g.pole_rule,
-                    )
-                    self.gains[bar.key] = gains
-                b[i] = gains.bound(bar.h, bar.lf) - bar.lf2
-            else:
-                alpha = self.g.alpha_v if bar.kind == "v" else self.g.alpha_omega
-                b[i] = -alpha * bar.h - bar.lf
+        a, b, _ = constraint_rows(barriers, self.gains, self.g, u_nom)
         return a, b
 
     def hold_terms(

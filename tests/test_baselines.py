@@ -20,9 +20,9 @@ from cotransport_agent.observation import Observation
 from cotransport_agent.params import from_parameters, to_parameters
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import rotate
-from cotransport_agent.qp import octagon_rows
+from cotransport_agent.qp import SafetyQP, octagon_rows
 from cotransport_msgs_py.types import LoadState, Wrench
-from cotransport_sim.oracle import N_U, CentralizedOracle, JointQP
+from cotransport_sim.oracle import N_U, CentralizedOracle
 from cotransport_sim.recording import compute_metrics
 from cotransport_sim.run import run_scenario
 from cotransport_sim.safety import is_safe, safety_failures
@@ -168,7 +168,7 @@ def _slsqp(u_nom, a, b, bounds, start):
 
 def test_joint_qp_hand_worked_case() -> None:
     """One row, no bounds: the projection u_nom + (b - a.u_nom)/|a|^2 a."""
-    qp = JointQP(QPConfig(max_constraints=4), [None, None])
+    qp = SafetyQP(QPConfig(max_constraints=4), [None, None])
     u_nom = np.arange(8.0)
     a = np.zeros((1, 8))
     a[0, 1], a[0, 6] = 1.0, -2.0
@@ -187,7 +187,7 @@ def test_joint_qp_matches_slsqp(seed: int) -> None:
     """Random feasible instances over three followers (u in R^12), two of them bounded."""
     rng = np.random.default_rng(seed)
     limits = [None, 40.0, 25.0]
-    qp = JointQP(QPConfig(max_constraints=8), limits)
+    qp = SafetyQP(QPConfig(max_constraints=8), limits)
     n = N_U * len(limits)
     blocks = []
     for i, lim in ((1, 40.0), (2, 25.0)):
@@ -208,7 +208,7 @@ def test_joint_qp_matches_slsqp(seed: int) -> None:
 
 
 def test_joint_qp_relaxes_an_infeasible_problem_and_keeps_the_bounds() -> None:
-    qp = JointQP(QPConfig(max_constraints=4), [10.0, 10.0])
+    qp = SafetyQP(QPConfig(max_constraints=4), [10.0, 10.0])
     u_nom = np.zeros(8)
     a = np.zeros((2, 8))
     a[0, 0] = a[1, 0] = 1.0
