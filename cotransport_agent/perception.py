@@ -178,11 +178,11 @@ class Perception:
         self.config = config
         self.protected = np.asarray(protected_points, dtype=float)
         self.tracker = ObstacleTracker(config)
-        self._smoothed: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def reset(self) -> None:
         self.tracker.reset()
-        self._smoothed: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
         """Nearest obstacle points per (track, protected point), nearest tracks first, at most
@@ -212,7 +212,7 @@ class Perception:
         labels = cluster_labels(pts, self.config.cluster_tolerance_m)
         groups = range(int(labels.max()) + 1 if labels.size else 0)
         clusters = [pts[labels == k] for k in groups]
-        local = np.cumsum(np.ones_like(labels)) - 1
+        local = np.zeros_like(labels)
         for k in groups:
             local[labels == k] = np.arange(np.count_nonzero(labels == k))
         per_cluster = [
@@ -229,15 +229,14 @@ class Perception:
                 prot, t.points, t.segments if t.segments is not None else empty
             )
             if gain < 1.0:
-                for k in range(prot.shape[0]):
-                    old = self._smoothed.get((t.id, k))
-                    vel = np.zeros(2)
-                    if old is not None:
-                        predicted = old[0] + old[1]
-                        residual = nearest[k] - predicted
-                        nearest[k] = predicted + gain * residual
-                        vel = old[1] + vgain * residual
-                    smoothed[(t.id, k)] = (nearest[k].copy(), vel)
+                old = self._smoothed.get(t.id)
+                vel = np.zeros_like(nearest)
+                if old is not None:
+                    predicted = old[0] + old[1]
+                    residual = nearest - predicted
+                    nearest = predicted + gain * residual
+                    vel = old[1] + vgain * residual
+                smoothed[t.id] = (nearest, vel)
                 dist = np.sqrt(np.sum((prot - nearest) ** 2, axis=1))
             items = [
                 ObstaclePoint(t.id, k, nearest[k], float(dist[k])) for k in range(prot.shape[0])
