@@ -19,6 +19,7 @@ calling the solver (which also avoids OSQP 1.x's unconditional "Polishing not ne
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -48,6 +49,7 @@ class QPResult:
     iterations: int = 0
 
 
+@functools.lru_cache(maxsize=64)
 def octagon_rows(limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Rows C, c with -c <= C u <= c keeping each attachment force inside the regular octagon
     inscribed in the circle of radius ``limit`` (so |F_i,c| <= limit)."""
@@ -59,7 +61,9 @@ def octagon_rows(limit: float) -> tuple[np.ndarray, np.ndarray]:
             r[point], r[2 + point] = math.cos(a), math.sin(a)
             rows.append(r)
     c = np.full(len(rows), limit * math.cos(math.pi / 8))
-    return np.array(rows), c
+    c_mat = np.array(rows)
+    c_mat.flags.writeable = c.flags.writeable = False  # cached: shared by every caller
+    return c_mat, c
 
 
 def scale_into_octagon(u: np.ndarray, limit: float | None) -> tuple[np.ndarray, bool]:

@@ -120,9 +120,9 @@ def run_scenario(
     return episode.record(time.perf_counter() - t0)
 
 
-def default_out_dir() -> Path:
-    """A new folder ``runs/<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if that one exists)."""
-    base = Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+def default_out_dir(prefix: str = "") -> Path:
+    """A new folder ``runs/<prefix><YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if that one exists)."""
+    base = Path("runs") / (prefix + time.strftime("%Y%m%d-%H%M%S"))
     out, k = base, 1
     while out.exists():
         k += 1

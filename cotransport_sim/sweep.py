@@ -29,7 +29,6 @@ import re
 import signal
 import sys
 import threading
-import time
 import traceback
 import uuid
 from collections import deque
@@ -739,16 +738,6 @@ def default_jobs() -> int:
         return os.cpu_count() or 1
 
 
-def default_out_dir() -> Path:
-    """A new folder ``runs/sweep-<YYYYmmdd-HHMMSS>``."""
-    base = Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
-    out, k = base, 1
-    while out.exists():
-        k += 1
-        out = base.with_name(f"{base.name}-{k}")
-    return out
-
-
 def validate_points(
     config: Path, axes: Sequence[Axis], sets: Mapping[str, Any]
 ) -> dict[str, Scenario]:
@@ -930,12 +919,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from cotransport_sim.run import default_out_dir
+
     args = build_parser().parse_args(argv)
     try:
         seeds = None if args.seeds is None else parse_seeds(args.seeds)
         result = run_sweep(
             args.config,
-            out=Path(args.out) if args.out else default_out_dir(),
+            out=Path(args.out) if args.out else default_out_dir("sweep-"),
             grid=parse_grid(args.grid),
             sets=parse_sets(args.set),
             seeds=seeds,
