@@ -85,10 +85,6 @@ class ZerothOrderPredictor:
         self.estimator.reset()
         self.estimate: LoadEstimate | None = None
 
-    @property
-    def others(self) -> np.ndarray:
-        return self.estimate.others if self.estimate is not None else np.zeros(3)
-
     def update(self, stamp_ns: int, state: LoadState, own_previous: Wrench | None):
         """Advance to step k and return the :class:`PredictiveDynamics` there."""
         self.estimate = est = self.estimator.update(stamp_ns, state, own_previous)
