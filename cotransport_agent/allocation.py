@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -17,14 +18,33 @@ def wrench_matrix(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
 
 def wrench_of(u: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """Net force and moment ``[Fx, Fy, M]`` of input ``u`` (eqs. 6-8)."""
-    return wrench_matrix(r1, r2) @ u
+    return np.array(
+        [u[0] + u[1], u[2] + u[3], -r1[1] * u[0] - r2[1] * u[1] + r1[0] * u[2] + r2[0] * u[3]]
+    )
 
 
 def allocate(force: np.ndarray, moment: float, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     """Least-norm u with W u = [Fx, Fy, M], eq. (24): u = W^T (W W^T)^-1 w.
 
-    W W^T is invertible exactly when r1 != r2 (the paper's condition on the two points).
+    W W^T is invertible exactly when r1 != r2 (the paper's condition on the two points); it is
+    solved in closed form (Gaussian elimination of its 3x3 arrow structure).
     """
-    w = wrench_matrix(r1, r2)
-    rhs = np.array([force[0], force[1], moment])
-    return w.T @ np.linalg.solve(w @ w.T, rhs)
+    return _allocate(float(force[0]), float(force[1]), float(moment), r1[0], r1[1], r2[0], r2[1])
+
+
+@numba.njit(cache=True)
+def _allocate(fx, fy, m, r1x, r1y, r2x, r2y):
+    b0, b1, b2, b3 = -r1y, -r2y, r1x, r2x
+    sx, sy = b0 + b1, b2 + b3
+    bb = b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3
+    # W W^T = [[2, 0, sx], [0, 2, sy], [sx, sy, bb]]; eliminate the first two rows
+    schur = bb - 0.5 * (sx * sx + sy * sy)
+    lam = (m - 0.5 * (sx * fx + sy * fy)) / schur
+    l0 = 0.5 * (fx - sx * lam)
+    l1 = 0.5 * (fy - sy * lam)
+    out = np.empty(4)
+    out[0] = l0 + b0 * lam
+    out[1] = l0 + b1 * lam
+    out[2] = l1 + b2 * lam
+    out[3] = l1 + b3 * lam
+    return out

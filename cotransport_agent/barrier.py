@@ -13,8 +13,11 @@ With a = (F_others + B_F u)/m, alpha = (M_others + b_M u)/I the load acceleratio
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cotransport_agent.prediction import PredictiveDynamics
@@ -110,3 +113,166 @@ def distance_barriers(
         Barrier(k, "d", 2, float(h[i]), float(lf[i]), lg[i], float(lf2[i]))
         for i, k in enumerate(keys)
     ]
+
+
+@dataclass(frozen=True, slots=True)
+class BarrierSet:
+    """The barriers of one step as arrays (row i is barrier ``keys[i]``), so that the QP rows,
+    the margins and trust are computed for all of them at once. Iterating it gives
+    :class:`Barrier` views of the rows."""
+
+    keys: tuple[str, ...]
+    kinds: tuple[str, ...]
+    degree: np.ndarray
+    h: np.ndarray
+    lf: np.ndarray
+    lg: np.ndarray
+    lf2: np.ndarray
+
+    @classmethod
+    def from_barriers(cls, barriers: Sequence[Barrier]) -> BarrierSet:
+        return cls(
+            tuple(b.key for b in barriers),
+            tuple(b.kind for b in barriers),
+            np.array([b.degree for b in barriers], dtype=int),
+            np.array([b.h for b in barriers], dtype=float),
+            np.array([b.lf for b in barriers], dtype=float),
+            np.array([b.lg for b in barriers], dtype=float).reshape(
+                len(barriers), len(barriers[0].lg) if barriers else 4
+            ),
+            np.array([b.lf2 for b in barriers], dtype=float),
+        )
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i: int) -> Barrier:
+        return Barrier(
+            self.keys[i],
+            self.kinds[i],
+            int(self.degree[i]),
+            float(self.h[i]),
+            float(self.lf[i]),
+            self.lg[i],
+            float(self.lf2[i]),
+        )
+
+    def __iter__(self) -> Iterator[Barrier]:
+        return (self[i] for i in range(len(self)))
+
+    def subset(self, rows: np.ndarray) -> BarrierSet:
+        """The barriers of ``rows``, in that order."""
+        return BarrierSet(
+            tuple(self.keys[i] for i in rows),
+            tuple(self.kinds[i] for i in rows),
+            self.degree[rows],
+            self.h[rows],
+            self.lf[rows],
+            self.lg[rows],
+            self.lf2[rows],
+        )
+
+    def top_derivative(self, u: np.ndarray) -> np.ndarray:
+        """h_dot (degree 1) or h_ddot (degree 2) of every row for input u."""
+        return np.where(self.degree == 1, self.lf, self.lf2) + self.lg @ u
+
+    def predicted_next(self, u: np.ndarray, dt: float) -> np.ndarray:
+        """Eq. (46) or (47) for every row, by its relative degree."""
+        return _predicted_next(
+            self.degree, self.h, self.lf, self.lf2, self.lg, np.asarray(u, dtype=float), dt
+        )
+
+
+@numba.njit(cache=True)
+def _predicted_next(degree, h, lf, lf2, lg, u, dt):
+    out = np.empty(h.size)
+    for i in range(h.size):
+        lgu = 0.0
+        for j in range(u.size):
+            lgu += lg[i, j] * u[j]
+        if degree[i] == 1:
+            out[i] = h[i] + dt * (lf[i] + lgu)
+        else:
+            out[i] = h[i] + dt * lf[i] + 0.5 * dt * dt * (lf2[i] + lgu)
+    return out
+
+
+def as_barrier_set(barriers: BarrierSet | Sequence[Barrier]) -> BarrierSet:
+    return barriers if isinstance(barriers, BarrierSet) else BarrierSet.from_barriers(barriers)
+
+
+def step_barriers(
+    pd: PredictiveDynamics,
+    delta_v: float,
+    delta_omega: float,
+    points_body: np.ndarray,
+    obstacles: np.ndarray,
+    delta_p: float,
+    keys: list[str],
+) -> BarrierSet:
+    """h_v (28), h_omega (29), then h_d (27) for each (protected point, obstacle point) pair,
+    as one :class:`BarrierSet`: the numbers of the per-barrier functions above, in one compiled
+    pass (the controller's hot path)."""
+    n = len(keys)
+    h, lf, lg, lf2 = _step_arrays(
+        pd.z,
+        pd.others,
+        pd.b_moment,
+        pd.mass,
+        pd.inertia,
+        delta_v,
+        delta_omega,
+        np.ascontiguousarray(points_body, dtype=float).reshape(n, 2),
+        np.ascontiguousarray(obstacles, dtype=float).reshape(n, 2),
+        delta_p,
+    )
+    return BarrierSet(("v", "omega", *keys), _kinds(n), _degrees(n), h, lf, lg, lf2)
+
+
+@functools.lru_cache(maxsize=256)
+def _kinds(n: int) -> tuple[str, ...]:
+    return ("v", "omega", *(("d",) * n))
+
+
+@functools.lru_cache(maxsize=256)
+def _degrees(n: int) -> np.ndarray:
+    degree = np.full(2 + n, 2)
+    degree[:2] = 1
+    degree.flags.writeable = False  # cached: shared by every set of this size
+    return degree
+
+
+@numba.njit(cache=True)
+def _step_arrays(z, others, bm, mass, inertia, delta_v, delta_omega, points, obstacles, delta_p):
+    n = 2 + points.shape[0]
+    h, lf, lf2 = np.empty(n), np.empty(n), np.zeros(n)
+    lg = np.empty((n, 4))
+    vx, vy, w = z[1], z[3], z[5]
+    h[0] = delta_v**2 - (vx * vx + vy * vy)
+    lf[0] = -2.0 * (vx * others[0] + vy * others[1]) / mass
+    lg[0, 0] = lg[0, 1] = -2.0 / mass * vx
+    lg[0, 2] = lg[0, 3] = -2.0 / mass * vy
+    h[1] = delta_omega**2 - w * w
+    lf[1] = -2.0 * w * others[2] / inertia
+    for j in range(4):
+        lg[1, j] = -2.0 * w / inertia * bm[j]
+    c, s = np.cos(z[4]), np.sin(z[4])
+    afx, afy, alpha_f = others[0] / mass, others[1] / mass, others[2] / inertia
+    for p in range(points.shape[0]):
+        i = 2 + p
+        px, py = points[p, 0], points[p, 1]
+        rx, ry = px * c - py * s, px * s + py * c
+        jrx, jry = -ry, rx
+        dx, dy = z[0] + rx - obstacles[p, 0], z[2] + ry - obstacles[p, 1]
+        ddx, ddy = vx + w * jrx, vy + w * jry
+        accx = afx + alpha_f * jrx - w * w * rx
+        accy = afy + alpha_f * jry - w * w * ry
+        h[i] = dx * dx + dy * dy - delta_p**2
+        lf[i] = 2.0 * (dx * ddx + dy * ddy)
+        lf2[i] = 2.0 * (ddx * ddx + ddy * ddy) + 2.0 * (dx * accx + dy * accy)
+        d_jr = (dx * jrx + dy * jry) / inertia
+        lg[i, 0] = 2.0 * (dx / mass + d_jr * bm[0])
+        lg[i, 1] = 2.0 * (dx / mass + d_jr * bm[1])
+        lg[i, 2] = 2.0 * (dy / mass + d_jr * bm[2])
+        lg[i, 3] = 2.0 * (dy / mass + d_jr * bm[3])
+    return h, lf, lg, lf2

@@ -162,6 +162,12 @@ class TrustConfig(Strict):
     u_nom) / psi; ``increment``: the nominal share u_nom / psi as in (49), and 1/psi of the
     change of safety correction the QP (solved around that share) asks for this step, so the
     team converges to the QP solution instead of to u_bar / psi (see docs/method.md)."""
+    nominal_share: Literal["initial", "trust"] = "initial"
+    """Which trust divides the nominal assist under ``apply_to: increment``: ``initial``, the
+    fixed share u_nom / psi[0] (the team's assist k_a is split over the teammates the agent
+    expects, whatever barriers are engaged), or ``trust``, u_nom / psi as in (49), so that the
+    assist grows as trust falls (in a large team that multiplies the push along the motion by
+    up to n - 1; docs/method.md)."""
     update: Literal["smoothed", "paper"] = "smoothed"
     """``paper``: (48) at every step with the raw prediction error, and the aggregate (45) as
     is. ``smoothed``: the error is low-passed (``error_filter_s``), each step's factor is
@@ -191,8 +197,12 @@ class TrustConfig(Strict):
 
 
 class QPConfig(Strict):
-    """The safety QP (43) and its OSQP settings."""
+    """The safety QP (43): its solver and that solver's settings."""
 
+    solver: Literal["daqp", "osqp"] = "daqp"
+    """``daqp``: an exact dual active-set method (solves the small dense QP to machine
+    precision, about 15 times faster here); ``osqp``: the persistent ADMM problem with
+    polishing (``eps_abs``, ``eps_rel``, ``max_iter``, ``polish`` apply to it only)."""
     max_constraints: Annotated[int, Field(ge=2, le=512)] = 64
     eps_abs: PositiveFloat = 1e-9
     eps_rel: PositiveFloat = 1e-9

@@ -16,21 +16,16 @@ from typing import Protocol
 import numpy as np
 
 from cotransport_agent.allocation import allocate, wrench_of
-from cotransport_agent.barrier import Barrier, distance_barriers, omega_barrier, velocity_barrier
+from cotransport_agent.barrier import BarrierSet, step_barriers
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import follower_force, heading_error, leader_force, leader_moment
-from cotransport_agent.observation import BarrierReport, Command, Observation
+from cotransport_agent.observation import BarrierReports, Command, Observation
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import ZerothOrderPredictor, rotate
 from cotransport_agent.qp import SafetyQP, scale_into_octagon
-from cotransport_agent.robust import (
-    distance_sensitivity,
-    margins,
-    omega_sensitivity,
-    velocity_sensitivity,
-)
+from cotransport_agent.robust import row_margins
 from cotransport_agent.trajectory import make_trajectory
 from cotransport_agent.trust import TrustBank, apply_trust
 from cotransport_msgs_py.types import LoadState, Wrench
@@ -132,45 +127,52 @@ class FollowerController:
         self.trust.reset()
         self.gains: dict[str, EcbfGains] = {}
         self._correction = np.zeros(4)
+        self._key_names: dict[tuple[int, int], str] = {}
 
-    def _barriers(self, state: LoadState, scans, pd) -> tuple[list[Barrier], np.ndarray]:
+    def _barriers(self, state: LoadState, scans, pd) -> tuple[BarrierSet, np.ndarray]:
         """The barriers of this step: h_v, h_omega, then h_d per (track, protected point),
         the nearest ``qp.max_constraints - 2`` of them; and the h_d pairs' geometry (P, 2, 2):
         protected point (load frame), obstacle point (world)."""
-        out = [velocity_barrier(pd, self.g.delta_v), omega_barrier(pd, self.g.delta_omega)]
-        ops = self.perception.update(state, scans)
-        geometry = np.zeros((0, 2, 2))
-        if ops:
-            points = self.protected[[op.point for op in ops]]
-            obstacles = np.array([op.position for op in ops])
-            dist = distance_barriers(
-                pd, points, obstacles, self.g.delta_p, [f"d/{op.track}/{op.point}" for op in ops]
-            )
-            geometry = np.stack([points, obstacles], axis=1)
-            room = self.g.qp.max_constraints - 2
-            if len(dist) > room:
-                keep = np.argsort([b.h for b in dist], kind="stable")[:room]
-                dist, geometry = [dist[i] for i in keep], geometry[keep]
-            out += dist
-        return out, geometry
+        ops = self.perception.points(state, scans)
+        geometry = np.stack([self.protected[ops.point], ops.position], axis=1)
+        names = self._key_names
+        keys = [
+            names.get(tk) or names.setdefault(tk, f"d/{tk[0]}/{tk[1]}")
+            for tk in zip(ops.track.tolist(), ops.point.tolist(), strict=True)
+        ]
+        bs = step_barriers(
+            pd,
+            self.g.delta_v,
+            self.g.delta_omega,
+            geometry[:, 0],
+            geometry[:, 1],
+            self.g.delta_p,
+            keys,
+        )
+        room = self.g.qp.max_constraints - 2
+        if len(keys) > room:
+            keep = np.argsort(bs.h[2:], kind="stable")[:room]
+            bs, geometry = bs.subset(np.concatenate([[0, 1], 2 + keep])), geometry[keep]
+        return bs, geometry
 
-    def _rows(self, barriers: list[Barrier], geometry: np.ndarray, pd, u_nom: np.ndarray):
+    def _rows(self, barriers: BarrierSet, geometry: np.ndarray, pd, u_nom: np.ndarray):
         """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
         by its margin from the estimator's covariance (``robust``, cotransport_agent.robust)."""
         a, b, k = constraint_rows(barriers, self.gains, self.g, u_nom)
         est = self.predictor.estimate
         kappa = self.g.robust.kappa
         if kappa > 0.0 and est is not None and est.has_covariance:
-            sens = np.concatenate(
-                [
-                    velocity_sensitivity(pd, u_nom, self.g.alpha_v)[None],
-                    omega_sensitivity(pd, u_nom, self.g.alpha_omega)[None],
-                    distance_sensitivity(
-                        pd, geometry[:, 0], geometry[:, 1], u_nom, k[2:, 0], k[2:, 1]
-                    ),
-                ]
+            b += row_margins(
+                pd,
+                u_nom,
+                self.g.alpha_v,
+                self.g.alpha_omega,
+                geometry[:, 0],
+                geometry[:, 1],
+                k[2:],
+                est.cov,
+                kappa,
             )
-            b += margins(sens, est.cov, kappa)
         return a, b
 
     def step(self, obs: Observation) -> Command:
@@ -185,10 +187,12 @@ class FollowerController:
         barriers, geometry = self._barriers(s, obs.scans, pd)
         a, b = self._rows(barriers, geometry, pd, u_nom)
         engaged = a @ u_nom < b
-        psi, per_barrier = self.trust.aggregate(barriers, engaged)
+        psi, per_barrier = self.trust.aggregate_rows(barriers, engaged)
         increment = self.g.trust.apply_to == "increment"
-        share = u_nom / psi if increment else u_nom
-        res = self.qp.solve(share, a, b, [bar.kind for bar in barriers])
+        share = u_nom
+        if increment:
+            share = u_nom / (self.trust.initial if self.g.trust.nominal_share == "initial" else psi)
+        res = self.qp.solve(share, a, b, barriers.kinds)
         u, saturated = scale_into_octagon(
             apply_trust(res.u, share, psi, self.g.trust.apply_to, self._correction),
             self.g.max_point_force_n,
@@ -197,7 +201,7 @@ class FollowerController:
         u_pred = res.u if self.g.trust.predict_with == "qp_solution" else u
         self.trust.predict(barriers, u_pred, self.dt)
         fx, fy, mz = wrench_of(u, pd.r1, pd.r2)
-        d_values = [bar.h for bar in barriers if bar.kind == "d"]
+        h = barriers.h.tolist()
         diag = {
             "status": "ok",
             "qp_status": res.status,
@@ -207,14 +211,12 @@ class FollowerController:
             "step_time_s": time.perf_counter() - t0,
             "psi": psi,
             "saturated": saturated,
-            "h_v": barriers[0].h,
-            "h_omega": barriers[1].h,
-            "h_d_min": min(d_values) if d_values else math.inf,
+            "h_v": h[0],
+            "h_omega": h[1],
+            "h_d_min": min(h[2:]) if len(h) > 2 else math.inf,
             "n_constraints": len(barriers),
             "others": [float(v) for v in pd.others],
-            "barriers": [
-                BarrierReport(bar.key, bar.kind, bar.h, per_barrier[bar.key]) for bar in barriers
-            ],
+            "barriers": BarrierReports(barriers.keys, barriers.kinds, h, per_barrier.tolist()),
         }
         return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
 

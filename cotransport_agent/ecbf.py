@@ -26,9 +26,12 @@ guarantee (y_1(z_0) < 0) in exchange for bounded inputs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from cotransport_agent.barrier import as_barrier_set
 
 _TINY = 1e-12
 
@@ -37,10 +40,11 @@ _TINY = 1e-12
 class EcbfGains:
     lambda1: float
     lambda2: float
+    k: tuple[float, float] = field(init=False)
+    """K = [k0, k1] = [lambda1 lambda2, -(lambda1 + lambda2)]."""
 
-    @property
-    def k(self) -> tuple[float, float]:
-        return (self.lambda1 * self.lambda2, -(self.lambda1 + self.lambda2))
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "k", (self.lambda1 * self.lambda2, -(self.lambda1 + self.lambda2)))
 
     def bound(self, h: float, h_dot: float) -> float:
         """-K eta: the lower bound that h_ddot must meet."""
@@ -69,29 +73,47 @@ def place_poles(
 
 
 def constraint_rows(barriers, gains: dict[str, EcbfGains], g, u_nom):
-    """Rows A u >= b of the QP (43) for ``barriers`` (Lie derivatives from barrier.py):
-    h_v, h_omega by alpha (relative degree 1), h_d by the ECBF bound with poles placed by (44)
-    when the barrier first appears (``gains`` is the cache by barrier key: pruned to the live
-    barriers and extended in place). ``g`` holds c1, c2, pole_limit, pole_rule, alpha_v,
-    alpha_omega (FollowerGains). Also returns each row's ECBF gains (k0, k1), zero for
-    relative degree 1."""
-    live = {b.key for b in barriers}
-    for key in [k for k in gains if k not in live]:
-        del gains[key]
-    a = np.array([bar.lg for bar in barriers]).reshape(len(barriers), -1)
-    b = np.empty(len(barriers))
-    k = np.zeros((len(barriers), 2))
-    for i, bar in enumerate(barriers):
-        if bar.kind == "d":
-            gain = gains.get(bar.key)
-            if gain is None:
-                gain = place_poles(
-                    bar.h, bar.lf, bar.top_derivative(u_nom), g.c1, g.c2, g.pole_limit, g.pole_rule
+    """Rows A u >= b of the QP (43) for ``barriers`` (a :class:`~cotransport_agent.barrier.
+    BarrierSet` or a list of barriers, Lie derivatives from barrier.py): h_v, h_omega by alpha
+    (relative degree 1), h_d by the ECBF bound with poles placed by (44) when the barrier first
+    appears (``gains`` is the cache by barrier key: pruned to the live barriers and extended in
+    place). ``g`` holds c1, c2, pole_limit, pole_rule, alpha_v, alpha_omega (FollowerGains).
+    Also returns each row's ECBF gains (k0, k1), zero for relative degree 1."""
+    bs = as_barrier_set(barriers)
+    n = len(bs)
+    keys, kinds = bs.keys, bs.kinds
+    d_rows, is_d, alpha = _layout(kinds, g.alpha_v, g.alpha_omega)
+    got = [gains.get(keys[i]) for i in d_rows]
+    if len(gains) != len(d_rows) or any(gain is None for gain in got):
+        for key in gains.keys() - set(keys):
+            del gains[key]
+        top = bs.top_derivative(u_nom)
+        for j, i in enumerate(d_rows):
+            if got[j] is None:
+                got[j] = gains[keys[i]] = place_poles(
+                    float(bs.h[i]),
+                    float(bs.lf[i]),
+                    float(top[i]),
+                    g.c1,
+                    g.c2,
+                    g.pole_limit,
+                    g.pole_rule,
                 )
-                gains[bar.key] = gain
-            b[i] = gain.bound(bar.h, bar.lf) - bar.lf2
-            k[i] = gain.k
-        else:
-            alpha = g.alpha_v if bar.kind == "v" else g.alpha_omega
-            b[i] = -alpha * bar.h - bar.lf
-    return a, b, k
+    k = np.zeros((n, 2))
+    if got:
+        k[d_rows] = np.array([x for gain in got for x in gain.k]).reshape(-1, 2)
+    ecbf = -k[:, 0] * bs.h - k[:, 1] * bs.lf - bs.lf2
+    b = np.where(is_d, ecbf, -alpha * bs.h - bs.lf)
+    return bs.lg.copy(), b, k
+
+
+@functools.lru_cache(maxsize=256)
+def _layout(kinds: tuple[str, ...], alpha_v: float, alpha_omega: float):
+    """The rows of kind ``d``, as a list and as a mask, and each row's class-K gain alpha
+    (zero for h_d) for a barrier layout (cached: a step's layout repeats)."""
+    d_rows = [i for i, kind in enumerate(kinds) if kind == "d"]
+    is_d = np.zeros(len(kinds), dtype=bool)
+    is_d[d_rows] = True
+    alpha = np.array([{"v": alpha_v, "omega": alpha_omega}.get(kind, 0.0) for kind in kinds])
+    is_d.flags.writeable = alpha.flags.writeable = False
+    return d_rows, is_d, alpha

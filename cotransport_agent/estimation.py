@@ -23,6 +23,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -30,6 +31,9 @@ from cotransport_agent.config import EstimatorConfig
 from cotransport_msgs_py.types import LoadState, Wrench
 
 _H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+STEADY_RTOL = 1e-10
+"""Once a covariance update changes no entry by more than this fraction, the gain is frozen at
+its steady state (the recursion's fixed point, up to rounding) for as long as dt stays."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,10 +48,8 @@ class LoadEstimate:
     state: LoadState
     others: np.ndarray
     cov: np.ndarray
-
-    @property
-    def has_covariance(self) -> bool:
-        return bool(np.any(self.cov))
+    has_covariance: bool = True
+    """Whether ``cov`` is the estimator's (False: zeros, the estimator keeps none)."""
 
 
 def _wrap(a: float) -> float:
@@ -76,7 +78,7 @@ class FiniteDifferenceEstimator:
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
             self.others = self.scale * acc - own
         self._prev_v, self._prev_ns = v, stamp_ns
-        return LoadEstimate(state, self.others.copy(), np.zeros((3, 3, 3)))
+        return LoadEstimate(state, self.others.copy(), np.zeros((3, 3, 3)), False)
 
 
 def transition(dt: float, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,6 +167,7 @@ class KalmanEstimator:
         self.x: np.ndarray | None = None
         self.p = np.zeros((3, 3, 3))
         self._prev_ns: int | None = None
+        self._steady: tuple[float, np.ndarray] | None = None
 
     def _model(self, dt: float):
         if self._model_dt != dt:
@@ -181,22 +184,64 @@ class KalmanEstimator:
             self.p[:, :2, :2] = self.r
             self.p[:, 2, 2] = (self.config.initial_others_accel_std * self.scale) ** 2
         else:
-            a, b, q = self._model((stamp_ns - self._prev_ns) * 1e-9)
+            dt = (stamp_ns - self._prev_ns) * 1e-9
+            a, b, q = self._model(dt)
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
-            xp = np.einsum("aij,aj->ai", a, self.x) + b * own[:, None]
-            pp = a @ self.p @ a.transpose(0, 2, 1) + q
-            innov = y - xp[:, :2]
-            innov[2, 0] = _wrap(innov[2, 0])
-            s = pp[:, :2, :2] + self.r
-            k = pp[:, :, :2] @ np.linalg.inv(s)
-            self.x = xp + np.einsum("aij,aj->ai", k, innov)
-            ikh = np.eye(3) - k @ _H
-            # Joseph form: stays symmetric positive semi-definite
-            self.p = ikh @ pp @ ikh.transpose(0, 2, 1) + k @ self.r @ k.transpose(0, 2, 1)
+            if self._steady is not None and self._steady[0] == dt:
+                self.x = _predict_correct(self.x, y, a, b, own, self._steady[1])
+            else:
+                self.x, p, k = _kalman_full(self.x, self.p, y, a, b, own, q, self.r)
+                if np.all(np.abs(p - self.p) <= STEADY_RTOL * np.abs(p)):
+                    self._steady = (dt, k)  # the Riccati recursion has reached its fixed point
+                p.flags.writeable = False
+                self.p = p
         self._prev_ns = stamp_ns
         x = self.x
         est = LoadState(x[0, 0], x[1, 0], x[2, 0], x[0, 1], x[1, 1], x[2, 1])
-        return LoadEstimate(est, x[:, 2].copy(), self.p.copy())
+        return LoadEstimate(est, x[:, 2].copy(), self.p)
+
+
+@numba.njit(cache=True)
+def _predict_correct(x, y, a, b, own, k):
+    """x+ = A x + B u, then x+ += K (y - H x+) per axis (yaw innovation wrapped)."""
+    out = np.empty((3, 3))
+    for ax in range(3):
+        for i in range(3):
+            out[ax, i] = (
+                a[ax, i, 0] * x[ax, 0] + a[ax, i, 1] * x[ax, 1] + a[ax, i, 2] * x[ax, 2]
+            ) + b[ax, i] * own[ax]
+        e0 = y[ax, 0] - out[ax, 0]
+        if ax == 2:
+            e0 = (e0 + np.pi) % (2.0 * np.pi) - np.pi
+        e1 = y[ax, 1] - out[ax, 1]
+        for i in range(3):
+            out[ax, i] += k[ax, i, 0] * e0 + k[ax, i, 1] * e1
+    return out
+
+
+@numba.njit(cache=True)
+def _kalman_full(x, p, y, a, b, own, q, r):
+    """One Kalman step per axis: predict x and P, gain K = P_xy S^-1, update x, and P in Joseph
+    form (stays symmetric positive semi-definite). Returns x, P, K."""
+    k = np.zeros((3, 3, 2))
+    p_new = np.empty((3, 3, 3))
+    for ax in range(3):
+        pp = a[ax] @ p[ax] @ a[ax].T + q[ax]
+        s00, s01 = pp[0, 0] + r[ax, 0, 0], pp[0, 1] + r[ax, 0, 1]
+        s10, s11 = pp[1, 0] + r[ax, 1, 0], pp[1, 1] + r[ax, 1, 1]
+        det = s00 * s11 - s01 * s10
+        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        for i in range(3):
+            k[ax, i, 0] = pp[i, 0] * i00 + pp[i, 1] * i10
+            k[ax, i, 1] = pp[i, 0] * i01 + pp[i, 1] * i11
+        ikh = np.eye(3)
+        for i in range(3):
+            ikh[i, 0] -= k[ax, i, 0]
+            ikh[i, 1] -= k[ax, i, 1]
+        kk = np.ascontiguousarray(k[ax])
+        p_new[ax] = ikh @ pp @ ikh.T + kk @ r[ax] @ kk.T
+    x_new = _predict_correct(x, y, a, b, own, k)
+    return x_new, p_new, k
 
 
 @functools.lru_cache(maxsize=256)

@@ -128,6 +128,15 @@ class AgentNode(Node):
                 )
             )
         )
+        self.diagnostics_barriers = self._declare(
+            ParamSpec(
+                "diagnostics_barriers",
+                BOOL,
+                False,
+                "Also publish every active barrier (key, kind, h, trust) in each step's "
+                "diagnostics; off, a step's diagnostics carry the summary only.",
+            )
+        )
         values: dict[str, Any] = {}
         for spec in parameter_specs(values.get):
             values[spec.name] = self._declare(spec)
@@ -263,7 +272,8 @@ class AgentNode(Node):
         wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
         self._last_msg = wrench_to_msg(wrench)
         self.wrench_pub.publish(self._last_msg)
-        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, cmd.plain_diagnostics()))
+        diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
+        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, diag))
         self.previous = wrench
         self._last_stamp = stamp
 

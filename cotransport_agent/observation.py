@@ -7,6 +7,7 @@ no field for anything else: there is no way to hand a controller another agent's
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -59,6 +60,25 @@ class BarrierReport:
 
 
 @dataclass(frozen=True, slots=True)
+class BarrierReports(Sequence[BarrierReport]):
+    """Every active barrier of a step as parallel lists; :class:`BarrierReport` items are made
+    only when read (a controller reports them every step, most consumers never look)."""
+
+    keys: Sequence[str]
+    kinds: Sequence[str]
+    values: Sequence[float]
+    trust: Sequence[float]
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        return BarrierReport(self.keys[i], self.kinds[i], self.values[i], self.trust[i])
+
+
+@dataclass(frozen=True, slots=True)
 class Command:
     """A controller's output for one control period.
 
@@ -79,3 +99,7 @@ class Command:
                 for b in d["barriers"]
             ]
         return d
+
+    def summary_diagnostics(self) -> dict[str, Any]:
+        """The plain diagnostics without the per-barrier list (what a run's record keeps)."""
+        return {k: v for k, v in self.diagnostics.items() if k != "barriers"}

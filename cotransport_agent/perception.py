@@ -8,12 +8,57 @@ re-instantiated with fresh poles) -> for each track, its point nearest to each p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cotransport_agent.config import PerceptionConfig
 from cotransport_msgs_py.types import LoadState, Scan
+
+
+def _returns(scan: Scan, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame points of a scan's returns (:func:`scan_points`) and their beam indices."""
+    x, y, th = pose
+    mx, my, myaw = scan.mount
+    return _scan_returns(
+        scan.ranges,
+        float(scan.range_min),
+        float(scan.range_max),
+        float(scan.angle_min),
+        float(scan.angle_increment),
+        float(x),
+        float(y),
+        float(th),
+        float(mx),
+        float(my),
+        float(myaw),
+    )
+
+
+@numba.njit(cache=True)
+def _scan_returns(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw):
+    n = ranges.size
+    beam = np.empty(n, dtype=np.int64)
+    m = 0
+    for k in range(n):
+        r = np.float64(ranges[k])
+        if r == -np.inf or (np.isfinite(r) and range_min <= r <= range_max):
+            beam[m] = k
+            m += 1
+    pts = np.empty((m, 2))
+    c, s = np.cos(th), np.sin(th)
+    lx, ly = x + c * mx - s * my, y + s * mx + c * my
+    for i in range(m):
+        k = beam[i]
+        r = np.float64(ranges[k])
+        if r == -np.inf:
+            r = range_min
+        a = th + myaw + (angle_min + inc * k)
+        pts[i, 0] = lx + r * np.cos(a)
+        pts[i, 1] = ly + r * np.sin(a)
+    return pts, beam[:m]
 
 
 def scan_points(scan: Scan, pose: tuple[float, float, float]) -> np.ndarray:
@@ -23,19 +68,7 @@ def scan_points(scan: Scan, pose: tuple[float, float, float]) -> np.ndarray:
     dropped; ``-inf`` (something closer than range_min) is placed at range_min, the
     conservative reading.
     """
-    r = scan.ranges.astype(float)
-    close = np.isneginf(r)
-    keep = (np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)) | close
-    if not np.any(keep):
-        return np.zeros((0, 2))
-    r = np.where(close, scan.range_min, r)[keep]
-    ang = scan.angles[keep]
-    x, y, th = pose
-    mx, my, myaw = scan.mount
-    c, s = np.cos(th), np.sin(th)
-    lx, ly = x + c * mx - s * my, y + s * mx + c * my
-    a = th + myaw + ang
-    return np.stack([lx + r * np.cos(a), ly + r * np.sin(a)], axis=1)
+    return _returns(scan, pose)[0]
 
 
 def scan_surface(
@@ -44,41 +77,67 @@ def scan_surface(
     """A scan's returns (:func:`scan_points`) and the surface between them: index pairs
     (S, 2) of consecutive beams that both hit, no farther apart than ``max_gap``. The scanned
     surface is then the polyline through them, not only its sampled points."""
-    pts = scan_points(scan, pose)
-    if pts.shape[0] < 2:
-        return pts, np.zeros((0, 2), dtype=int)
-    r = scan.ranges.astype(float)
-    keep = (np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max)) | np.isneginf(r)
-    beam = np.flatnonzero(keep)
-    adjacent = np.diff(beam) == 1
-    close = np.sum(np.diff(pts, axis=0) ** 2, axis=1) <= max_gap * max_gap
-    i = np.flatnonzero(adjacent & close)
-    return pts, np.stack([i, i + 1], axis=1)
+    pts, beam = _returns(scan, pose)
+    return pts, _surface_links(pts, beam, float(max_gap))
+
+
+@numba.njit(cache=True)
+def _surface_links(pts, beam, max_gap):
+    n = pts.shape[0]
+    links = np.empty((max(n - 1, 0), 2), dtype=np.int64)
+    m = 0
+    g2 = max_gap * max_gap
+    for i in range(n - 1):
+        dx, dy = pts[i + 1, 0] - pts[i, 0], pts[i + 1, 1] - pts[i, 1]
+        if beam[i + 1] - beam[i] == 1 and dx * dx + dy * dy <= g2:
+            links[m, 0], links[m, 1] = i, i + 1
+            m += 1
+    return links[:m]
 
 
 def nearest_on_polyline(
     queries: np.ndarray, points: np.ndarray, segments: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """For each query (Q, 2): the nearest point of ``points`` (N, 2) and of the segments
-    between them (``segments``: index pairs), and its distance."""
-    diff = queries[:, None, :] - points[None, :, :]
-    d2 = np.sum(diff * diff, axis=-1)
-    k = np.argmin(d2, axis=1)
-    best = points[k].copy()
-    best_d2 = d2[np.arange(len(queries)), k]
-    if segments.shape[0]:
-        a, b = points[segments[:, 0]], points[segments[:, 1]]
-        ab = b - a
-        length2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
-        t = np.clip(np.einsum("qsj,sj->qs", queries[:, None, :] - a[None], ab) / length2, 0, 1)
-        proj = a[None] + t[..., None] * ab[None]
-        pd2 = np.sum((queries[:, None, :] - proj) ** 2, axis=-1)
-        j = np.argmin(pd2, axis=1)
-        rows = np.arange(len(queries))
-        better = pd2[rows, j] < best_d2
-        best[better] = proj[rows[better], j[better]]
-        best_d2 = np.where(better, pd2[rows, j], best_d2)
-    return best, np.sqrt(best_d2)
+    between them (``segments``: index pairs), and its distance. A segment's point replaces the
+    nearest return only when strictly nearer."""
+    return _nearest_on_polyline(
+        np.ascontiguousarray(queries, dtype=float),
+        np.ascontiguousarray(points, dtype=float),
+        np.ascontiguousarray(segments, dtype=np.int64).reshape(-1, 2),
+    )
+
+
+@numba.njit(cache=True)
+def _nearest_on_polyline(queries, points, segments):
+    nq = queries.shape[0]
+    best = np.empty((nq, 2))
+    dist = np.empty(nq)
+    for q in range(nq):
+        qx, qy = queries[q, 0], queries[q, 1]
+        bd2, bx, by = np.inf, 0.0, 0.0
+        for i in range(points.shape[0]):
+            ex, ey = qx - points[i, 0], qy - points[i, 1]
+            d2 = ex * ex + ey * ey
+            if d2 < bd2:
+                bd2, bx, by = d2, points[i, 0], points[i, 1]
+        sd2, sx, sy = np.inf, 0.0, 0.0
+        for j in range(segments.shape[0]):
+            ax, ay = points[segments[j, 0], 0], points[segments[j, 0], 1]
+            abx, aby = points[segments[j, 1], 0] - ax, points[segments[j, 1], 1] - ay
+            length2 = max(abx * abx + aby * aby, 1e-18)
+            t = ((qx - ax) * abx + (qy - ay) * aby) / length2
+            t = min(max(t, 0.0), 1.0)
+            px, py = ax + t * abx, ay + t * aby
+            ex, ey = qx - px, qy - py
+            d2 = ex * ex + ey * ey
+            if d2 < sd2:
+                sd2, sx, sy = d2, px, py
+        if sd2 < bd2:
+            bd2, bx, by = sd2, sx, sy
+        best[q, 0], best[q, 1] = bx, by
+        dist[q] = np.sqrt(bd2)
+    return best, dist
 
 
 def cluster(points: np.ndarray, tolerance: float) -> list[np.ndarray]:
@@ -88,26 +147,146 @@ def cluster(points: np.ndarray, tolerance: float) -> list[np.ndarray]:
 
 
 def cluster_labels(points: np.ndarray, tolerance: float) -> np.ndarray:
-    """The cluster index of each point (single linkage within ``tolerance``)."""
-    n = points.shape[0]
-    if n == 0:
+    """The cluster index of each point (single linkage within ``tolerance``), clusters
+    numbered in the order of their first point.
+
+    Consecutive points within ``tolerance`` are linked first (a scan's returns come in beam
+    order, so these runs are most of the links); runs are then merged where any two of their
+    points are within ``tolerance``, checked only for runs whose bounding boxes come that close.
+    The result is exact single linkage whatever the order of the points."""
+    if points.shape[0] == 0:
         return np.zeros(0, dtype=int)
-    d2 = np.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1)
-    adj = d2 <= tolerance * tolerance
-    labels = np.full(n, -1)
-    current = 0
-    for seed in range(n):
-        if labels[seed] >= 0:
-            continue
-        frontier = np.zeros(n, dtype=bool)
-        frontier[seed] = True
-        member = frontier.copy()
-        while frontier.any():
-            frontier = adj[frontier].any(axis=0) & ~member
-            member |= frontier
-        labels[member] = current
-        current += 1
+    return _cluster_labels(np.ascontiguousarray(points, dtype=float), float(tolerance))
+
+
+@numba.njit(cache=True)
+def _root(parent: np.ndarray, i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True)
+def _cluster_labels(points, tolerance):
+    n = points.shape[0]
+    t2 = tolerance * tolerance
+    run = np.zeros(n, dtype=np.int64)
+    for i in range(1, n):
+        dx, dy = points[i, 0] - points[i - 1, 0], points[i, 1] - points[i - 1, 1]
+        run[i] = run[i - 1] + (0 if dx * dx + dy * dy <= t2 else 1)
+    nr = run[n - 1] + 1
+    start = np.empty(nr + 1, dtype=np.int64)
+    lo = np.full((nr, 2), np.inf)
+    hi = np.full((nr, 2), -np.inf)
+    for i in range(n):
+        r = run[i]
+        if i == 0 or run[i - 1] != r:
+            start[r] = i
+        for c in range(2):
+            lo[r, c] = min(lo[r, c], points[i, c])
+            hi[r, c] = max(hi[r, c], points[i, c])
+    start[nr] = n
+    parent = np.arange(nr)
+    for i in range(nr):
+        for j in range(i + 1, nr):
+            gx = max(max(lo[i, 0] - hi[j, 0], lo[j, 0] - hi[i, 0]), 0.0)
+            gy = max(max(lo[i, 1] - hi[j, 1], lo[j, 1] - hi[i, 1]), 0.0)
+            if gx * gx + gy * gy > t2:
+                continue
+            ri, rj = _root(parent, i), _root(parent, j)
+            if ri == rj:
+                continue
+            linked = False
+            for p in range(start[i], start[i + 1]):
+                for q in range(start[j], start[j + 1]):
+                    dx, dy = points[p, 0] - points[q, 0], points[p, 1] - points[q, 1]
+                    if dx * dx + dy * dy <= t2:
+                        linked = True
+                        break
+                if linked:
+                    break
+            if linked:
+                parent[max(ri, rj)] = min(ri, rj)
+    label_of_root = np.full(nr, -1)
+    labels = np.empty(n, dtype=np.int64)
+    count = 0
+    for r in range(nr):
+        root = _root(parent, r)
+        if label_of_root[root] < 0:
+            label_of_root[root] = count
+            count += 1
+    for i in range(n):
+        labels[i] = label_of_root[_root(parent, run[i])]
     return labels
+
+
+@numba.njit(cache=True)
+def _group(labels, seg):
+    """Points grouped by cluster: the order that sorts them by label (stable), each cluster's
+    start in it, and the surface links as index pairs local to their cluster, grouped alike."""
+    n = labels.size
+    k = labels.max() + 1
+    count = np.zeros(k, dtype=np.int64)
+    for i in range(n):
+        count[labels[i]] += 1
+    starts = np.zeros(k + 1, dtype=np.int64)
+    for c in range(k):
+        starts[c + 1] = starts[c] + count[c]
+    fill = starts[:k].copy()
+    order = np.empty(n, dtype=np.int64)
+    local = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = labels[i]
+        order[fill[c]] = i
+        local[i] = fill[c] - starts[c]
+        fill[c] += 1
+    link_count = np.zeros(k, dtype=np.int64)
+    for j in range(seg.shape[0]):
+        link_count[labels[seg[j, 0]]] += 1
+    link_starts = np.zeros(k + 1, dtype=np.int64)
+    for c in range(k):
+        link_starts[c + 1] = link_starts[c] + link_count[c]
+    lfill = link_starts[:k].copy()
+    links = np.empty((seg.shape[0], 2), dtype=np.int64)
+    for j in range(seg.shape[0]):
+        c = labels[seg[j, 0]]
+        links[lfill[c], 0] = local[seg[j, 0]]
+        links[lfill[c], 1] = local[seg[j, 1]]
+        lfill[c] += 1
+    return order, starts, links, link_starts
+
+
+@numba.njit(cache=True)
+def _nearest_smoothed(prot, points, segments, old_pos, old_vel, has_old, gain, vgain):
+    """The nearest surface point of one track to each protected point, through its alpha-beta
+    filter (``Perception.points``): position, velocity per step, and distance."""
+    nearest, dist = _nearest_on_polyline(prot, points, segments)
+    vel = np.zeros_like(nearest)
+    if gain >= 1.0:
+        return nearest, vel, dist
+    if has_old:
+        for q in range(prot.shape[0]):
+            for c in range(2):
+                predicted = old_pos[q, c] + old_vel[q, c]
+                residual = nearest[q, c] - predicted
+                nearest[q, c] = predicted + gain * residual
+                vel[q, c] = old_vel[q, c] + vgain * residual
+    for q in range(prot.shape[0]):
+        dx, dy = prot[q, 0] - nearest[q, 0], prot[q, 1] - nearest[q, 1]
+        dist[q] = np.sqrt(dx * dx + dy * dy)
+    return nearest, vel, dist
+
+
+@numba.njit(cache=True)
+def _min_d2(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest squared distance between a point of ``a`` and one of ``b``."""
+    best = np.inf
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            dx, dy = a[i, 0] - b[j, 0], a[i, 1] - b[j, 1]
+            best = min(best, dx * dx + dy * dy)
+    return best
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,7 +317,7 @@ class ObstacleTracker:
         pairs = []
         for ci, c in enumerate(clusters):
             for tj, t in enumerate(self.tracks):
-                d2 = np.min(np.sum((c[:, None, :] - t.points[None, :, :]) ** 2, axis=-1))
+                d2 = _min_d2(c, t.points)
                 if d2 <= gate2:
                     pairs.append((d2, ci, tj))
         pairs.sort()
@@ -171,6 +350,33 @@ class ObstaclePoint:
     distance: float
 
 
+@dataclass(frozen=True, slots=True)
+class ObstaclePoints:
+    """:class:`ObstaclePoint` rows as arrays: ``track`` (K,), ``point`` (K,), ``position``
+    (K, 2) in the world frame, ``distance`` (K,)."""
+
+    track: np.ndarray
+    point: np.ndarray
+    position: np.ndarray
+    distance: np.ndarray
+
+    def __len__(self) -> int:
+        return self.track.size
+
+    def as_list(self) -> list[ObstaclePoint]:
+        return [
+            ObstaclePoint(int(t), int(k), self.position[i], float(d))
+            for i, (t, k, d) in enumerate(
+                zip(self.track.tolist(), self.point.tolist(), self.distance.tolist(), strict=True)
+            )
+        ]
+
+
+_NO_POINTS = ObstaclePoints(
+    np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
+)
+
+
 class Perception:
     """One agent's obstacle perception: its scans only, its own load-pose estimate."""
 
@@ -185,6 +391,10 @@ class Perception:
         self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
+        """:meth:`points` as a list of :class:`ObstaclePoint`."""
+        return self.points(state, scans).as_list()
+
+    def points(self, state: LoadState, scans: tuple[Scan, ...]) -> ObstaclePoints:
         """Nearest obstacle points per (track, protected point), nearest tracks first, at most
         ``max_obstacles`` tracks. With ``point_smoothing`` < 1 each (track, protected point)
         keeps an alpha-beta filter (constant velocity per step) of its obstacle point in the
@@ -199,9 +409,12 @@ class Perception:
             parts.append(pts)
             links.append(seg + offset)
             offset += pts.shape[0]
-        pts = np.concatenate(parts) if parts else np.zeros((0, 2))
-        seg = np.concatenate(links) if links else np.zeros((0, 2), dtype=int)
-        c, s = np.cos(state.theta), np.sin(state.theta)
+        if not parts:
+            pts, seg = np.zeros((0, 2)), np.zeros((0, 2), dtype=int)
+        else:
+            pts = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            seg = np.concatenate(links) if len(links) > 1 else links[0]
+        c, s = math.cos(state.theta), math.sin(state.theta)
         prot = self.protected @ np.array([[c, s], [-s, c]]) + np.array([state.x, state.y])
         if self.config.activation_range_m is not None and pts.shape[0]:
             dmin = np.sqrt(np.min(np.sum((pts[:, None] - prot[None]) ** 2, axis=-1), axis=1))
@@ -209,39 +422,47 @@ class Perception:
             index = np.cumsum(near) - 1
             seg = index[seg[near[seg].all(axis=1)]] if seg.size else seg
             pts = pts[near]
+        if pts.shape[0] == 0:
+            self.tracker.update([], [])
+            self._smoothed = {}
+            return _NO_POINTS
         labels = cluster_labels(pts, self.config.cluster_tolerance_m)
-        groups = range(int(labels.max()) + 1 if labels.size else 0)
-        clusters = [pts[labels == k] for k in groups]
-        local = np.zeros_like(labels)
-        for k in groups:
-            local[labels == k] = np.arange(np.count_nonzero(labels == k))
-        per_cluster = [
-            local[seg[labels[seg[:, 0]] == k]] if surface and seg.size else np.zeros((0, 2), int)
-            for k in groups
-        ]
+        if not (surface and seg.size):
+            seg = np.zeros((0, 2), dtype=np.int64)
+        order, starts, links, link_starts = _group(labels, np.ascontiguousarray(seg, np.int64))
+        ordered = pts[order]
+        bounds = starts.tolist()
+        link_bounds = link_starts.tolist()
+        clusters = [ordered[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
+        per_cluster = [links[link_bounds[i] : link_bounds[i + 1]] for i in range(len(bounds) - 1)]
         tracks = self.tracker.update(clusters, per_cluster)
-        per_track = []
         gain, vgain = self.config.point_smoothing, self.config.point_velocity_gain
         smoothed = {}
+        found = []
         for t in tracks:
-            empty = np.zeros((0, 2), dtype=int)
-            nearest, dist = nearest_on_polyline(
-                prot, t.points, t.segments if t.segments is not None else empty
+            old = self._smoothed.get(t.id) if gain < 1.0 else None
+            nearest, vel, dist = _nearest_smoothed(
+                prot,
+                t.points,
+                t.segments,
+                old[0] if old is not None else prot,
+                old[1] if old is not None else prot,
+                old is not None,
+                gain,
+                vgain,
             )
             if gain < 1.0:
-                old = self._smoothed.get(t.id)
-                vel = np.zeros_like(nearest)
-                if old is not None:
-                    predicted = old[0] + old[1]
-                    residual = nearest - predicted
-                    nearest = predicted + gain * residual
-                    vel = old[1] + vgain * residual
                 smoothed[t.id] = (nearest, vel)
-                dist = np.sqrt(np.sum((prot - nearest) ** 2, axis=1))
-            items = [
-                ObstaclePoint(t.id, k, nearest[k], float(dist[k])) for k in range(prot.shape[0])
-            ]
-            per_track.append((min(i.distance for i in items), items))
+            found.append((float(dist.min()), t.id, nearest, dist))
         self._smoothed = smoothed
-        per_track.sort(key=lambda x: x[0])
-        return [i for _, items in per_track[: self.config.max_obstacles] for i in items]
+        found.sort(key=lambda x: x[0])
+        kept = found[: self.config.max_obstacles]
+        if not kept:
+            return _NO_POINTS
+        n = self.protected.shape[0]
+        return ObstaclePoints(
+            np.repeat([t for _, t, _, _ in kept], n),
+            np.tile(np.arange(n), len(kept)),
+            np.concatenate([p for _, _, p, _ in kept]),
+            np.concatenate([d for _, _, _, d in kept]),
+        )

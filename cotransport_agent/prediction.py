@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from cotransport_agent.allocation import moment_row
@@ -12,7 +14,7 @@ from cotransport_msgs_py.types import LoadState, Wrench
 
 
 def rotate(theta: float, p: np.ndarray) -> np.ndarray:
-    c, s = np.cos(theta), np.sin(theta)
+    c, s = math.cos(theta), math.sin(theta)
     return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1]])
 
 
@@ -32,16 +34,22 @@ class PredictiveDynamics:
     r2: np.ndarray
     mass: float
     inertia: float
+    moment: np.ndarray | None = None
+    """The net moment row of u, if the caller has it (else made from r1, r2)."""
 
     @property
     def b_force(self) -> np.ndarray:
         """2x4: net force of u."""
-        return np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+        return _B_FORCE
 
     @property
     def b_moment(self) -> np.ndarray:
         """4: net moment row of u (bottom row of eq. 41)."""
-        return moment_row(self.r1, self.r2)
+        return self.moment if self.moment is not None else moment_row(self.r1, self.r2)
+
+
+_B_FORCE = np.array([[1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 1.0]])
+_B_FORCE.flags.writeable = False
 
 
 def state_vector(s: LoadState) -> np.ndarray:
@@ -89,7 +97,37 @@ class ZerothOrderPredictor:
         """Advance to step k and return the :class:`PredictiveDynamics` there."""
         self.estimate = est = self.estimator.update(stamp_ns, state, own_previous)
         s = est.state
-        g, r1, r2 = g_matrix(s.theta, self.a1, self.a2, self.mass, self.inertia)
-        z = state_vector(s)
-        f = f_vector(z, est.others, self.mass, self.inertia)
-        return PredictiveDynamics(z, f, g, est.others.copy(), r1, r2, self.mass, self.inertia)
+        z, f, g, r1, r2, moment = _model(
+            s.x,
+            s.y,
+            s.theta,
+            s.vx,
+            s.vy,
+            s.omega,
+            est.others,
+            self.a1,
+            self.a2,
+            self.mass,
+            self.inertia,
+        )
+        return PredictiveDynamics(
+            z, f, g, est.others.copy(), r1, r2, self.mass, self.inertia, moment
+        )
+
+
+@numba.njit(cache=True)
+def _model(x, y, theta, vx, vy, omega, others, a1, a2, mass, inertia):
+    """z (4), f_hat (40), g_hat (41) and the world-frame attachment points, in one pass (the
+    numbers of :func:`state_vector`, :func:`f_vector` and :func:`g_matrix`)."""
+    c, s = np.cos(theta), np.sin(theta)
+    r1 = np.array([c * a1[0] - s * a1[1], s * a1[0] + c * a1[1]])
+    r2 = np.array([c * a2[0] - s * a2[1], s * a2[0] + c * a2[1]])
+    moment = np.array([-r1[1], -r2[1], r1[0], r2[0]])
+    z = np.array([x, vx, y, vy, theta, omega])
+    f = np.array([vx, others[0] / mass, vy, others[1] / mass, omega, others[2] / inertia])
+    g = np.zeros((6, 4))
+    g[1, 0] = g[1, 1] = 1.0 / mass
+    g[3, 2] = g[3, 3] = 1.0 / mass
+    for j in range(4):
+        g[5, j] = moment[j] / inertia
+    return z, f, g, r1, r2, moment

@@ -1,13 +1,15 @@
-"""The minimally invasive safety QP (43), solved with OSQP as a persistent problem.
+"""The minimally invasive safety QP (43).
 
     minimize ||u - u_nom||^2  subject to  A u >= b  (one row per active barrier)
                                           [optional] |F_i,c| <= F_max   (beyond the paper)
 
-The OSQP problem is set up once with a fixed, padded sparsity pattern (unused rows are zero
-with bounds (-inf, inf)); each step only updates q, l and the values of A, and OSQP warm
-starts from the previous solution. Rows are normalised to unit length, so every tolerance and
-slack is in newtons. Every solution is checked against the constraints before it is used. If
-the exact QP is infeasible or not solved, the slack-relaxed QP
+``qp.solver: daqp`` (the default) solves it exactly with DAQP's dual active-set method on the
+dense rows. ``qp.solver: osqp`` keeps a persistent OSQP problem: it is set up once with a
+fixed, padded sparsity pattern (unused rows are zero with bounds (-inf, inf)); each step only
+updates q, l and the values of A, and OSQP warm starts from the previous solution. Rows are
+normalised to unit length, so every tolerance and slack is in newtons. Every solution is
+checked against the constraints before it is used. If the exact QP is infeasible or not
+solved, the slack-relaxed QP
     minimize ||u - u_nom||^2 + sum_r w_kind(r) s_r^2  s.t.  A u + s >= b, s >= 0, bounds
 is solved instead, exactly, by a dense active-set method (collision rows have the largest
 weight, so they are given up last) and the result says so. If that fails as well the agent
@@ -25,6 +27,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import daqp
+import numba
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -33,6 +37,8 @@ from cotransport_agent.config import QPConfig
 
 N_U = 4
 _INF = np.inf
+_DAQP_INF = 1e30
+"""DAQP's "no upper bound" (it takes finite bounds only)."""
 CHECK_TOL = 1e-7
 """Constraint violation accepted from the solver (N along a unit-normalised row)."""
 
@@ -71,19 +77,41 @@ def scale_into_octagon(u: np.ndarray, limit: float | None) -> tuple[np.ndarray, 
     :func:`octagon_rows` (direction kept); also say whether any point is at the bound."""
     if limit is None:
         return u, False
-    c_mat, c = octagon_rows(limit)
+    out, saturated = _scale_into_octagon(
+        np.ascontiguousarray(u, dtype=float), limit * math.cos(math.pi / 8), SATURATION_TOL
+    )
+    return out, bool(saturated)
+
+
+@numba.njit(cache=True)
+def _scale_into_octagon(u, c, tol):
     out = u.copy()
     saturated = False
-    for p in (0, 1):
-        worst = float(np.max(np.abs(c_mat[4 * p : 4 * p + 4] @ u) / c[:4]))
+    for p in range(2):
+        worst = 0.0
+        for m in range(4):
+            a = m * np.pi / 4
+            worst = max(worst, abs(np.cos(a) * u[p] + np.sin(a) * u[2 + p]) / c)
         if worst > 1.0:
-            out[[p, 2 + p]] /= worst
-        saturated = saturated or worst >= 1.0 - SATURATION_TOL
+            out[p] /= worst
+            out[2 + p] /= worst
+        saturated = saturated or worst >= 1.0 - tol
     return out, saturated
 
 
 SATURATION_TOL = 1e-6
 """An attachment force within this fraction of its bound counts as saturated."""
+
+
+@numba.njit(cache=True)
+def _feasible(a, b, u, bound_a, bound_c, tol):
+    for i in range(a.shape[0]):
+        if a[i] @ u - b[i] < -tol:
+            return False
+    for i in range(bound_a.shape[0]):
+        if abs(bound_a[i] @ u) > bound_c[i] * (1 + tol):
+            return False
+    return True
 
 
 def _dense_csc(rows: int, cols: int) -> sp.csc_matrix:
@@ -125,15 +153,14 @@ class SafetyQP:
         self.bound_a = np.vstack(rows) if rows else np.zeros((0, self.n))
         self.bound_c = np.concatenate(bounds) if bounds else np.zeros(0)
         self.nb = self.bound_a.shape[0]
-        settings = dict(
-            verbose=False,
-            eps_abs=config.eps_abs,
-            eps_rel=config.eps_rel,
-            max_iter=config.max_iter,
-            polishing=config.polish,
-            warm_starting=True,
-        )
-        # exact problem: rows = barriers (m) + bounds (nb)
+        self.use_daqp = config.solver == "daqp"
+        self._eye = np.eye(self.n)
+        self._sense = np.zeros(self.m + self.nb, dtype=np.int32)
+        if not self.use_daqp:
+            self._setup_osqp(config)
+
+    def _setup_osqp(self, config: QPConfig) -> None:
+        """The persistent OSQP problem: rows = barriers (m) + bounds (nb), padded."""
         self._a = np.zeros((self.m + self.nb, self.n))
         self._a[self.m :] = self.bound_a
         self._l = np.full(self.m + self.nb, -_INF)
@@ -148,15 +175,17 @@ class SafetyQP:
             pattern,
             self._l,
             self._u,
-            **settings,
+            verbose=False,
+            eps_abs=config.eps_abs,
+            eps_rel=config.eps_rel,
+            max_iter=config.max_iter,
+            polishing=config.polish,
+            warm_starting=True,
         )
 
     def feasible(self, a: np.ndarray, b: np.ndarray, u: np.ndarray, tol: float) -> bool:
         """``a u >= b - tol`` and every octagon bound within a relative ``tol``."""
-        ok = np.all(a @ u - b >= -tol)
-        if self.nb:
-            ok = ok and np.all(np.abs(self.bound_a @ u) <= self.bound_c * (1 + tol))
-        return bool(ok)
+        return bool(_feasible(a, b, u, self.bound_a, self.bound_c, tol))
 
     def solve(self, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, kinds: list[str]) -> QPResult:
         """Minimise |u - u_nom|^2 s.t. ``a @ u >= b`` (rows of kinds ``d``/``v``/``omega``)."""
@@ -170,18 +199,35 @@ class SafetyQP:
         scale = np.where(norms > 1e-12, 1.0 / np.maximum(norms, 1e-300), 1.0)
         a, b = a * scale[:, None], b * scale
         t0 = time.perf_counter()
+        if self.use_daqp:
+            ok, u, iters = self._solve_daqp(u_nom, a, b)
+        else:
+            ok, u, iters = self._solve_osqp(u_nom, a, b)
+        if ok:
+            if np.all(np.isfinite(u)) and self.feasible(a, b, u, CHECK_TOL):
+                return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
+        return self._solve_relaxed(u_nom, a, b, kinds, t0, iters)
+
+    def _solve_daqp(self, u_nom, a, b) -> tuple[bool, np.ndarray, int]:
+        k = a.shape[0]
+        amat = np.concatenate([a, self.bound_a]) if self.nb else a
+        upper = np.concatenate([np.full(k, _DAQP_INF), self.bound_c])
+        lower = np.concatenate([b, -self.bound_c])
+        x, _, flag, info = daqp.solve(
+            self._eye, -u_nom, amat, upper, lower, self._sense[: k + self.nb]
+        )
+        return flag == 1, np.asarray(x, dtype=float), int(info["iterations"])
+
+    def _solve_osqp(self, u_nom, a, b) -> tuple[bool, np.ndarray, int]:
+        k = a.shape[0]
         self._a[:k] = a
         self._a[k : self.m] = 0.0
         self._l[:k] = b
         self._l[k : self.m] = -_INF
         self.exact.update(q=-u_nom, l=self._l, u=self._u, Ax=self._a.T.ravel())
         res = self.exact.solve(raise_error=False)
-        iters = res.info.iter
-        if res.info.status_val == 1 and res.x is not None:
-            u = np.asarray(res.x, dtype=float)
-            if np.all(np.isfinite(u)) and self.feasible(a, b, u, CHECK_TOL):
-                return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
-        return self._solve_relaxed(u_nom, a, b, kinds, t0, iters)
+        ok = res.info.status_val == 1 and res.x is not None
+        return ok, (np.asarray(res.x, dtype=float) if ok else np.zeros(self.n)), res.info.iter
 
     def _solve_relaxed(self, u_nom, a, b, kinds, t0, iters) -> QPResult:
         """Slack-relaxed QP, solved exactly by a dense primal active-set method (a small,

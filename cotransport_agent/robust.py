@@ -15,6 +15,7 @@ of the measured offset and the team wrench enter.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from cotransport_agent.prediction import PredictiveDynamics
@@ -90,3 +91,102 @@ def margins(sensitivity: np.ndarray, cov: np.ndarray, kappa: float) -> np.ndarra
     """kappa sqrt(sum_axes S_a P_a S_a^T) per row; ``sensitivity`` (R, 3, 3), ``cov`` (3, 3, 3)."""
     var = np.einsum("rai,aij,raj->r", sensitivity, cov, sensitivity)
     return kappa * np.sqrt(np.maximum(var, 0.0))
+
+
+def row_margins(
+    pd: PredictiveDynamics,
+    u: np.ndarray,
+    alpha_v: float,
+    alpha_omega: float,
+    points_body: np.ndarray,
+    obstacles: np.ndarray,
+    k: np.ndarray,
+    cov: np.ndarray,
+    kappa: float,
+) -> np.ndarray:
+    """The margins of every row of a step, h_v, h_omega, then the h_d pairs with their ECBF
+    gains ``k`` (P, 2): the same numbers as :func:`margins` of the sensitivities above, in one
+    compiled pass (the controller's hot path)."""
+    return _row_margins(
+        pd.z,
+        pd.others,
+        np.asarray(u, dtype=float),
+        pd.b_moment,
+        pd.mass,
+        pd.inertia,
+        alpha_v,
+        alpha_omega,
+        np.ascontiguousarray(points_body, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(obstacles, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(k, dtype=float).reshape(-1, 2),
+        np.ascontiguousarray(cov, dtype=float),
+        kappa,
+    )
+
+
+@numba.njit(cache=True)
+def _quad(s: np.ndarray, cov: np.ndarray) -> float:
+    """sum_a S_a P_a S_a^T for one row's S (3, 3)."""
+    var = 0.0
+    for ax in range(3):
+        for i in range(3):
+            if s[ax, i] == 0.0:
+                continue
+            for j in range(3):
+                var += s[ax, i] * cov[ax, i, j] * s[ax, j]
+    return var
+
+
+@numba.njit(cache=True)
+def _row_margins(
+    z, others, u, moment, mass, inertia, alpha_v, alpha_omega, points, obstacles, k, cov, kappa
+):
+    f_u = (u[0] + u[1], u[2] + u[3])
+    m_u = moment[0] * u[0] + moment[1] * u[1] + moment[2] * u[2] + moment[3] * u[3]
+    n = points.shape[0]
+    out = np.empty(2 + n)
+    s = np.zeros((3, 3))
+    vx, vy, w = z[1], z[3], z[5]
+    ax_, ay_ = (others[0] + f_u[0]) / mass, (others[1] + f_u[1]) / mass
+    alpha = (others[2] + m_u) / inertia
+    # h_v
+    s[0, 1] = -2.0 * ax_ - 2.0 * alpha_v * vx
+    s[1, 1] = -2.0 * ay_ - 2.0 * alpha_v * vy
+    s[0, 2] = -2.0 * vx / mass
+    s[1, 2] = -2.0 * vy / mass
+    out[0] = kappa * np.sqrt(max(_quad(s, cov), 0.0))
+    s[:, :] = 0.0
+    # h_omega
+    s[2, 1] = -2.0 * alpha - 2.0 * alpha_omega * w
+    s[2, 2] = -2.0 * w / inertia
+    out[1] = kappa * np.sqrt(max(_quad(s, cov), 0.0))
+    c, sn = np.cos(z[4]), np.sin(z[4])
+    for p in range(n):
+        px, py = points[p, 0], points[p, 1]
+        rx, ry = px * c - py * sn, px * sn + py * c
+        jrx, jry = -ry, rx
+        dx, dy = z[0] + rx - obstacles[p, 0], z[2] + ry - obstacles[p, 1]
+        jdx, jdy = -dy, dx
+        ddx, ddy = vx + w * jrx, vy + w * jry
+        accx = ax_ + alpha * jrx - w * w * rx
+        accy = ay_ + alpha * jry - w * w * ry
+        k0, k1 = k[p, 0], k[p, 1]
+        dr = dx * rx + dy * ry
+        d_jr = dx * jrx + dy * jry
+        s[:, :] = 0.0
+        s[0, 1] = 4.0 * ddx + 2.0 * k1 * dx
+        s[1, 1] = 4.0 * ddy + 2.0 * k1 * dy
+        s[0, 2] = 2.0 * dx / mass
+        s[1, 2] = 2.0 * dy / mass
+        s[2, 0] = (
+            -4.0 * w * (ddx * rx + ddy * ry)
+            + 2.0 * (jdx * accx + jdy * accy)
+            - 2.0 * alpha * dr
+            - 2.0 * w * w * d_jr
+            + 2.0 * k1 * (jdx * vx + jdy * vy)
+        )
+        s[2, 1] = 4.0 * (ddx * jrx + ddy * jry) - 4.0 * w * dr + 2.0 * k1 * d_jr
+        s[2, 2] = 2.0 * d_jr / inertia
+        out[2 + p] = kappa * np.sqrt(max(_quad(s, cov), 0.0))
+        _ = k0
+    return out

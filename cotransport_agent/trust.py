@@ -28,9 +28,10 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 
+import numba
 import numpy as np
 
-from cotransport_agent.barrier import Barrier
+from cotransport_agent.barrier import Barrier, BarrierSet, as_barrier_set
 from cotransport_agent.config import TrustConfig
 
 
@@ -60,11 +61,32 @@ class TrustBank:
         self.reset()
 
     def reset(self) -> None:
-        self.psi: dict[str, float] = {}
-        self._predicted: dict[str, float] = {}
-        self._error: dict[str, float] = {}
-        self._idle: dict[str, int] = {}
+        self._keys: tuple[str, ...] = ()
+        self._index: dict[str, int] = {}
+        self._psi = np.zeros(0)
+        self._err = np.zeros(0)
+        self._idle = np.zeros(0, dtype=int)
+        self._predicted: np.ndarray | None = None
+        self._predicted_keys: tuple[str, ...] = ()
+        self._predicted_index: dict[str, int] = {}
         self._applied: float | None = None
+
+    @property
+    def psi(self) -> dict[str, float]:
+        """psi(h)[k+1] of every barrier present at the last step, by key."""
+        return dict(zip(self._keys, self._psi.tolist(), strict=True))
+
+    def set_trust(self, key: str, psi: float) -> None:
+        """Set barrier ``key``'s trust psi(h) (clamped) as if the last step had left it there;
+        a key the last step did not have is added."""
+        if key not in self._index:
+            self._index = {**self._index, key: len(self._keys)}
+            self._keys = (*self._keys, key)
+            self._psi = np.append(self._psi, 0.0)
+            self._err = np.append(self._err, 0.0)
+            self._idle = np.append(self._idle, self._release + 1)
+        self._psi = self._psi.copy()
+        self._psi[self._index[key]] = self._clamp(psi)
 
     def tau(self, error: float, kind: str) -> float:
         """tau(e): bounded by tau_max, zero at zero, sign per ``config.sign``."""
@@ -74,51 +96,132 @@ class TrustBank:
     def _clamp(self, psi: float) -> float:
         return min(max(psi, self.config.psi_min), self.psi_max)
 
-    def _factor(self, key: str, kind: str, error: float) -> float:
-        if not self.smoothed:
-            return 1.0 + self.tau(error, kind)
-        e = self._error.get(key, 0.0)
-        e += self._beta * (error - e)
-        self._error[key] = e
-        return 1.0 + min(max(self.tau(e, kind), -self._fall), self._rise)
-
     def aggregate(
-        self, barriers: Sequence[Barrier], engaged: Sequence[bool]
+        self, barriers: BarrierSet | Sequence[Barrier], engaged: Sequence[bool] | np.ndarray
     ) -> tuple[float, dict[str, float]]:
         """psi[k] (45) and each barrier's psi(h)[k]; then psi(h)[k+1] by (48) for the actively
         enforced barriers, from their prediction errors."""
+        bs = as_barrier_set(barriers)
+        agg, used = self.aggregate_rows(bs, engaged)
+        return agg, dict(zip(bs.keys, used.tolist(), strict=True))
+
+    def aggregate_rows(
+        self, bs: BarrierSet, engaged: Sequence[bool] | np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        """:meth:`aggregate` with psi(h)[k] as an array in the rows' order."""
         if not self.config.enabled:
-            return 1.0, {b.key: 1.0 for b in barriers}
-        present = {b.key for b in barriers}
-        self.psi = {k: v for k, v in self.psi.items() if k in present}
-        self._error = {k: v for k, v in self._error.items() if k in present}
-        used = {b.key: self.psi.get(b.key, self.initial) for b in barriers}
-        active = []
-        for b, on in zip(barriers, engaged, strict=True):
-            idle = 0 if on else self._idle.get(b.key, self._release + 1) + 1
-            self._idle[b.key] = idle
-            enforcing = idle <= self._release if self.smoothed else bool(on)
-            active.append(enforcing)
-            psi = used[b.key]
-            if enforcing and b.key in self._predicted:
-                err = self._predicted[b.key] - b.h
-                psi = self._clamp(self._factor(b.key, b.kind, err) * psi)
-            self.psi[b.key] = psi
-        self._idle = {k: v for k, v in self._idle.items() if k in present}
-        pool = [used[b.key] for b, on in zip(barriers, active, strict=True) if on]
-        if not pool:
-            pool = list(used.values())
-        agg = self._clamp(float(np.mean(pool)) if pool else self.initial)
+            return 1.0, np.ones(len(bs))
+        cfg = self.config
+        idx = _positions(self._index, bs.keys)
+        has_pred = self._predicted is not None
+        if not has_pred or self._predicted_keys is self._keys:
+            pidx = idx
+        else:
+            pidx = _positions(self._predicted_index, bs.keys)
+        scale = np.array([cfg.error_scale[k] for k in bs.kinds]) if has_pred else bs.h
+        psi, err, idle, used, mean = _trust_rows(
+            idx,
+            pidx,
+            self._psi,
+            self._err,
+            self._idle,
+            self._predicted if has_pred else self._psi,
+            bs.h,
+            scale,
+            np.asarray(engaged, dtype=np.bool_),
+            self.initial,
+            self._release,
+            self.smoothed,
+            has_pred,
+            self._beta,
+            self._sign * cfg.tau_max,
+            self._fall,
+            self._rise,
+            cfg.psi_min,
+            self.psi_max,
+        )
+        self._keys, self._index = bs.keys, {k: i for i, k in enumerate(bs.keys)}
+        self._psi, self._err, self._idle = psi, err, idle
+        agg = self._clamp(mean) if len(bs) else self._clamp(self.initial)
         if self.smoothed and self._applied is not None:
             lo, hi = self._applied * (1.0 - self._fall), self._applied * (1.0 + self._rise)
             agg = min(max(agg, lo), hi)
         self._applied = agg
         return agg, used
 
-    def predict(self, barriers: Iterable[Barrier], u_applied: np.ndarray, dt: float) -> None:
+    def predict(
+        self, barriers: BarrierSet | Iterable[Barrier], u_applied: np.ndarray, dt: float
+    ) -> None:
         """Store h_hat[k+1] by (46)/(47) from this step's barriers and applied input."""
         if self.config.enabled:
-            self._predicted = {b.key: b.predicted_next(u_applied, dt) for b in barriers}
+            bs = barriers if isinstance(barriers, BarrierSet) else as_barrier_set(list(barriers))
+            self._predicted = bs.predicted_next(u_applied, dt)
+            if bs.keys == self._keys:
+                self._predicted_keys, self._predicted_index = self._keys, self._index
+            else:
+                self._predicted_keys = bs.keys
+                self._predicted_index = {k: i for i, k in enumerate(bs.keys)}
+
+
+def _positions(index: dict[str, int], keys: tuple[str, ...]) -> np.ndarray:
+    """Each key's row in the last step (-1: new)."""
+    return np.fromiter((index.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+
+
+@numba.njit(cache=True)
+def _trust_rows(
+    idx,
+    pidx,
+    psi_prev,
+    err_prev,
+    idle_prev,
+    predicted,
+    h,
+    scale,
+    engaged,
+    initial,
+    release,
+    smoothed,
+    has_pred,
+    beta,
+    tau_max,
+    fall,
+    rise,
+    psi_min,
+    psi_max,
+):
+    """(45)/(48) over the rows (``TrustBank``): psi(h)[k+1], filtered errors, idle counts,
+    psi(h)[k], and the mean of psi(h)[k] over the actively enforced rows (all rows if none)."""
+    n = idx.size
+    psi, err, used = np.empty(n), np.empty(n), np.empty(n)
+    idle = np.empty(n, dtype=np.int64)
+    total, count, total_all = 0.0, 0, 0.0
+    for i in range(n):
+        j = idx[i]
+        u = psi_prev[j] if j >= 0 else initial
+        e_prev = err_prev[j] if j >= 0 else 0.0
+        if smoothed:
+            idle[i] = 0 if engaged[i] else (idle_prev[j] if j >= 0 else release + 1) + 1
+            active = idle[i] <= release
+        else:
+            idle[i] = 0
+            active = engaged[i]
+        p, e_new = u, e_prev
+        if has_pred and active and pidx[i] >= 0:
+            error = predicted[pidx[i]] - h[i]
+            if smoothed:
+                e_new = e_prev + beta * (error - e_prev)
+                factor = 1.0 + min(max(tau_max * np.tanh(e_new / scale[i]), -fall), rise)
+            else:
+                factor = 1.0 + tau_max * np.tanh(error / scale[i])
+            p = min(max(factor * u, psi_min), psi_max)
+        psi[i], err[i], used[i] = p, e_new, u
+        total_all += u
+        if active:
+            total += u
+            count += 1
+    mean = total / count if count else (total_all / n if n else 0.0)
+    return psi, err, idle, used, mean
 
 
 def apply_trust(

@@ -8,6 +8,9 @@ ranges are float32 already and travel bit-exactly (``+inf`` misses, ``-inf`` too
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 
 from cotransport_msgs_py.types import Scan
@@ -15,6 +18,12 @@ from cotransport_msgs_py.types import Scan
 
 def to_float32(value: float) -> float:
     """``value`` rounded to the nearest float32 (overflow -> ``±inf``), as a Python float."""
+    return _to_float32(value, math.copysign(1.0, value))
+
+
+@functools.lru_cache(maxsize=4096)
+def _to_float32(value: float, sign: float) -> float:
+    """Cached by value and sign (so that -0.0 is not served 0.0's entry)."""
     with np.errstate(over="ignore"):
         return float(np.float32(value))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,10 +28,12 @@ class LoadState:
 
     @classmethod
     def from_array(cls, a: np.ndarray) -> LoadState:
-        return cls(*(float(v) for v in a[:6]))
+        return cls(*np.asarray(a[:6], dtype=float).tolist())
 
     def is_finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.as_array())))
+        return all(
+            math.isfinite(v) for v in (self.x, self.y, self.theta, self.vx, self.vy, self.omega)
+        )
 
 
 @dataclass(frozen=True, slots=True, eq=False)

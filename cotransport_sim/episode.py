@@ -61,9 +61,11 @@ class Episode:
         return self.world.t_ns
 
     def note_diagnostics(self, agent: str, stamp_ns: int, diagnostics: dict[str, Any]) -> None:
-        """File ``agent``'s diagnostics of the command that answered sensor time ``stamp_ns``."""
+        """File ``agent``'s diagnostics of the command that answered sensor time ``stamp_ns``
+        (the per-barrier list is not kept: the record uses the summary values)."""
         if agent in self.missed:
-            self.diagnostics.setdefault(int(stamp_ns), {})[agent] = diagnostics
+            kept = {k: v for k, v in diagnostics.items() if k != "barriers"}
+            self.diagnostics.setdefault(int(stamp_ns), {})[agent] = kept
 
     def note_missed(self, agent: str) -> None:
         """``agent``'s command for the current step did not arrive (lockstep timeout)."""

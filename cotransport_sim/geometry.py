@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 _EPS = 1e-12
@@ -24,24 +25,112 @@ def cast_rays(
     """Distance along each unit ray to the first segment it hits, ``inf`` if none within
     ``max_range``. ``origin`` (2,) or (B, 2), ``directions`` (B, 2), ``segments`` (S, 2, 2).
 
-    All beams x all segments at once: ray o + t d meets segment a + s e where
-    t = (a - o) x e / (d x e), s = (a - o) x d / (d x e), 0 <= s <= 1, t > 0.
+    Ray o + t d meets segment a + s e where t = (a - o) x e / (d x e), s = (a - o) x d /
+    (d x e), 0 <= s <= 1, t > 0. Segments whose bounding box lies farther than ``max_range``
+    from the origin are skipped (none of them can be hit within range).
     """
-    b = directions.shape[0]
-    if segments.shape[0] == 0:
-        return np.full(b, np.inf)
-    o = np.broadcast_to(np.asarray(origin, dtype=float), (b, 2))[:, None, :]
-    d = directions[:, None, :]
-    a = segments[None, :, 0, :]
-    e = segments[None, :, 1, :] - segments[None, :, 0, :]
-    ao = a - o
-    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (ao[..., 0] * e[..., 1] - ao[..., 1] * e[..., 0]) / denom
-        s = (ao[..., 0] * d[..., 1] - ao[..., 1] * d[..., 0]) / denom
-    ok = (np.abs(denom) > _EPS) & (s >= 0.0) & (s <= 1.0) & (t > 1e-9) & (t <= max_range)
-    t = np.where(ok, t, np.inf)
-    return t.min(axis=1)
+    o = np.asarray(origin, dtype=float).reshape(-1, 2)
+    return _cast_rays(
+        np.ascontiguousarray(o),
+        np.ascontiguousarray(directions, dtype=float),
+        np.ascontiguousarray(segments, dtype=float).reshape(-1, 2, 2),
+        float(max_range),
+    )
+
+
+@numba.njit(cache=True)
+def _cast_rays(origins, directions, segments, max_range):
+    nb, ns = directions.shape[0], segments.shape[0]
+    out = np.full(nb, np.inf)
+    for j in range(ns):
+        ax, ay = segments[j, 0, 0], segments[j, 0, 1]
+        ex, ey = segments[j, 1, 0] - ax, segments[j, 1, 1] - ay
+        lox, hix = min(ax, ax + ex), max(ax, ax + ex)
+        loy, hiy = min(ay, ay + ey), max(ay, ay + ey)
+        for i in range(nb):
+            k = i if origins.shape[0] > 1 else 0
+            ox, oy = origins[k, 0], origins[k, 1]
+            if ox < lox - max_range or ox > hix + max_range:
+                continue
+            if oy < loy - max_range or oy > hiy + max_range:
+                continue
+            dx, dy = directions[i, 0], directions[i, 1]
+            denom = dx * ey - dy * ex
+            if abs(denom) <= _EPS:
+                continue
+            aox, aoy = ax - ox, ay - oy
+            t = (aox * ey - aoy * ex) / denom
+            s = (aox * dy - aoy * dx) / denom
+            if 0.0 <= s <= 1.0 and 1e-9 < t <= max_range and t < out[i]:
+                out[i] = t
+    return out
+
+
+def cast_fan(
+    origin: tuple[float, float],
+    heading: float,
+    angles: np.ndarray,
+    segments: np.ndarray,
+    max_range: float,
+) -> np.ndarray:
+    """:func:`cast_rays` for a laser's fan: beam k points along ``heading + angles[k]``, the
+    angles evenly spaced and increasing. Each segment is tested only against the beams within
+    its angular extent seen from the origin (one beam of slack on each side), and segments out
+    of range not at all; the exact test of :func:`cast_rays` decides every candidate."""
+    angles = np.ascontiguousarray(angles, dtype=float)
+    if angles.size < 2:
+        a = heading + angles
+        return cast_rays(
+            np.asarray(origin), np.stack([np.cos(a), np.sin(a)], 1), segments, max_range
+        )
+    return _cast_fan(
+        float(origin[0]),
+        float(origin[1]),
+        float(heading),
+        angles,
+        np.ascontiguousarray(segments, dtype=float).reshape(-1, 2, 2),
+        float(max_range),
+    )
+
+
+@numba.njit(cache=True)
+def _cast_fan(ox, oy, heading, angles, segments, max_range):
+    nb = angles.size
+    a0 = angles[0]
+    inc = (angles[nb - 1] - a0) / (nb - 1)
+    dx = np.cos(heading + angles)
+    dy = np.sin(heading + angles)
+    out = np.full(nb, np.inf)
+    two_pi = 2.0 * np.pi
+    for j in range(segments.shape[0]):
+        ax, ay = segments[j, 0, 0], segments[j, 0, 1]
+        ex, ey = segments[j, 1, 0] - ax, segments[j, 1, 1] - ay
+        if ox < min(ax, ax + ex) - max_range or ox > max(ax, ax + ex) + max_range:
+            continue
+        if oy < min(ay, ay + ey) - max_range or oy > max(ay, ay + ey) + max_range:
+            continue
+        aox, aoy = ax - ox, ay - oy
+        # angular extent of the segment from the origin, relative to beam 0's direction
+        t0 = np.arctan2(aoy, aox) - heading - a0
+        t1 = np.arctan2(aoy + ey, aox + ex) - heading - a0
+        span = (t1 - t0 + np.pi) % two_pi - np.pi
+        width = abs(span)
+        lo = min(t0, t0 + span) % two_pi
+        for base in (lo, lo - two_pi):
+            if width > np.pi - 1e-6 or inc <= 0.0:
+                k_lo, k_hi = 0, nb - 1  # the origin (nearly) on the segment: every beam
+            else:
+                k_lo = max(int(np.floor(base / inc)) - 1, 0)
+                k_hi = min(int(np.ceil((base + width) / inc)) + 1, nb - 1)
+            for k in range(k_lo, k_hi + 1):
+                denom = dx[k] * ey - dy[k] * ex
+                if abs(denom) <= _EPS:
+                    continue
+                t = (aox * ey - aoy * ex) / denom
+                s = (aox * dy[k] - aoy * dx[k]) / denom
+                if 0.0 <= s <= 1.0 and 1e-9 < t <= max_range and t < out[k]:
+                    out[k] = t
+    return out
 
 
 def point_segment_distance(p: np.ndarray, segments: np.ndarray) -> np.ndarray:
@@ -87,14 +176,67 @@ def polygon_edges(polygon: np.ndarray) -> np.ndarray:
 
 
 def polygon_segments_distance(polygon: np.ndarray, segments: np.ndarray) -> float:
-    """Smallest distance between a closed polygon (its area) and a set of segments."""
+    """Smallest distance between a closed polygon (its area) and a set of segments: 0 when a
+    segment crosses or touches an edge or lies inside."""
     if segments.shape[0] == 0:
         return float("inf")
-    edges = polygon_edges(polygon)
-    if np.any(segments_intersect(edges, segments)):
-        return 0.0
-    if np.any(points_in_polygon(segments[:, 0, :], polygon)):
-        return 0.0
-    d1 = point_segment_distance(polygon, segments).min()
-    d2 = point_segment_distance(segments.reshape(-1, 2), edges).min()
-    return float(min(d1, d2))
+    return float(
+        _polygon_segments_distance(
+            np.ascontiguousarray(polygon, dtype=float),
+            np.ascontiguousarray(segments, dtype=float).reshape(-1, 2, 2),
+        )
+    )
+
+
+@numba.njit(cache=True)
+def _point_segment_d2(px, py, ax, ay, bx, by):
+    ex, ey = bx - ax, by - ay
+    ee = max(ex * ex + ey * ey, _EPS)
+    s = min(max(((px - ax) * ex + (py - ay) * ey) / ee, 0.0), 1.0)
+    dx, dy = px - ax - s * ex, py - ay - s * ey
+    return dx * dx + dy * dy
+
+
+@numba.njit(cache=True)
+def _crosses(p0x, p0y, p1x, p1y, q0x, q0y, q1x, q1y):
+    rx, ry, sx, sy = p1x - p0x, p1y - p0y, q1x - q0x, q1y - q0y
+    denom = rx * sy - ry * sx
+    if abs(denom) <= _EPS:
+        return False
+    qpx, qpy = q0x - p0x, q0y - p0y
+    t = (qpx * sy - qpy * sx) / denom
+    u = (qpx * ry - qpy * rx) / denom
+    return 0.0 <= t <= 1.0 and 0.0 <= u <= 1.0
+
+
+@numba.njit(cache=True)
+def _inside(px, py, polygon):
+    inside = False
+    nv = polygon.shape[0]
+    for v in range(nv):
+        x0, y0 = polygon[v, 0], polygon[v, 1]
+        x1, y1 = polygon[(v + 1) % nv, 0], polygon[(v + 1) % nv, 1]
+        if (y0 > py) != (y1 > py):
+            xi = x0 + (py - y0) * (x1 - x0) / (y1 - y0)
+            if px < xi:
+                inside = not inside
+    return inside
+
+
+@numba.njit(cache=True)
+def _polygon_segments_distance(polygon, segments):
+    nv, ns = polygon.shape[0], segments.shape[0]
+    best = np.inf
+    for j in range(ns):
+        ax, ay, bx, by = segments[j, 0, 0], segments[j, 0, 1], segments[j, 1, 0], segments[j, 1, 1]
+        if _inside(ax, ay, polygon):
+            return 0.0
+        for v in range(nv):
+            x0, y0 = polygon[v, 0], polygon[v, 1]
+            x1, y1 = polygon[(v + 1) % nv, 0], polygon[(v + 1) % nv, 1]
+            if _crosses(x0, y0, x1, y1, ax, ay, bx, by):
+                return 0.0
+            best = min(best, _point_segment_d2(x0, y0, ax, ay, bx, by))
+            best = min(best, _point_segment_d2(ax, ay, x0, y0, x1, y1))
+            best = min(best, _point_segment_d2(bx, by, x0, y0, x1, y1))
+    return np.sqrt(best)

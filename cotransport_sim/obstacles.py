@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from cotransport_msgs_py.obstacle_wire import POLYGON, SEGMENT, ObstacleShape
@@ -43,6 +45,7 @@ class Trajectory2D:
         self.lens = np.linalg.norm(self.legs, axis=1)
         self.cum = np.concatenate([[0.0], np.cumsum(self.lens)])
         self.total = float(self.cum[-1])
+        self._cum = self.cum.tolist()
 
     def state(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Origin position and velocity at time ``t`` (s)."""
@@ -59,9 +62,16 @@ class Trajectory2D:
             s = s % (2.0 * self.total)
             if s > self.total:
                 s, direction = 2.0 * self.total - s, -1.0
-        k = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.lens) - 1))
+        k = min(max(bisect.bisect_right(self._cum, s) - 1, 0), len(self.lens) - 1)
         unit = self.legs[k] / self.lens[k]
         return self.points[k] + unit * (s - self.cum[k]), unit * (m.speed * direction * moving)
+
+
+def _max_speed(spec: MovingObstacle) -> float:
+    m = spec.motion
+    if isinstance(m, ConstantVelocity):
+        return float(np.hypot(*m.velocity))
+    return float(m.speed)
 
 
 class ObstacleField:
@@ -81,9 +91,18 @@ class ObstacleField:
         self.moving = list(world.moving_obstacles)
         self.moving_local = [shape_segments(m.shape) for m in self.moving]
         self.moving_motion = [Trajectory2D(m) for m in self.moving]
+        self.max_speed = max((_max_speed(m) for m in self.moving), default=0.0)
+        """The fastest any moving obstacle goes (m/s)."""
+        self._offsets_at: float | None = None
+        self._offsets: list[tuple[np.ndarray, np.ndarray]] = []
 
     def moving_offsets(self, t: float) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [mo.state(t) for mo in self.moving_motion]
+        """Origin position and velocity of each moving obstacle at ``t`` (the last time asked
+        is remembered: every consumer of one step asks for the same time)."""
+        if t != self._offsets_at:
+            self._offsets = [mo.state(t) for mo in self.moving_motion]
+            self._offsets_at = t
+        return self._offsets
 
     def segments(self, t: float) -> np.ndarray:
         """Every obstacle segment ``(S, 2, 2)`` in the world frame at time ``t``."""

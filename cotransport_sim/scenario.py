@@ -318,6 +318,9 @@ class SimOptions(Strict):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     lockstep_timeout_s: PositiveFloat = 5.0
     """Lockstep: how long the simulator waits for a missing wrench before holding zero."""
+    fast_free_flight: bool = True
+    """Integrate a control period in closed form at once while no contact can begin in it
+    (far from obstacles); ``false`` always takes the ``physics_hz`` substeps."""
 
 
 class RunOptions(Strict):

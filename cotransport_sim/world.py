@@ -6,6 +6,13 @@ is held (zero-order hold) while physics substeps at ``physics_hz``. Within a sub
 constant, so the load is integrated exactly (not by pymunk's explicit Euler): a constant wrench
 reproduces the analytic motion to rounding error. While the load touches an obstacle, pymunk's
 own update and contact solver take over.
+
+Far from every obstacle (``sim.fast_free_flight``, the default) a control period is integrated
+in closed form at once instead of in substeps: the substeps of that exact integration compose
+to the same motion (up to rounding), and no contact can begin within the period when the
+load's clearance exceeds the farthest any point of it or of a moving obstacle can travel in it
+(plus ``FREE_FLIGHT_MARGIN_M``). Near an obstacle the substeps and pymunk's contact solver run
+as before.
 """
 
 from __future__ import annotations
@@ -27,6 +34,8 @@ from cotransport_sim.scenario import Scenario
 
 LOAD_COLLISION = 1
 OBSTACLE_COLLISION = 2
+FREE_FLIGHT_MARGIN_M = 0.02
+"""Clearance kept beyond the worst-case travel of one period before it is integrated at once."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +112,7 @@ class World:
         self.mass = float(load.mass)
         self.inertia = float(load.moment())
         self.vertices = np.asarray(load.vertices(), dtype=float)
+        self._radius = float(np.max(np.hypot(self.vertices[:, 0], self.vertices[:, 1])))
         body = pymunk.Body(self.mass, self.inertia)
         ini = load.initial
         body.position = (ini.x, ini.y)
@@ -140,6 +150,9 @@ class World:
 
         self.collisions = 0
         self._contacts = 0
+        self._clearance_at: int | None = None
+        self._clearance = 0.0
+        self.free_flight_steps = 0
         self._segments_at: int | None = None
         self._segments = np.zeros((0, 2, 2))
 
@@ -223,6 +236,15 @@ class World:
         fx = sum(w.fx for w in self._applied.values())
         fy = sum(w.fy for w in self._applied.values())
         mz = sum(w.mz for w in self._applied.values())
+        if self.scenario.sim.fast_free_flight and self._free_flight(fx, fy, mz):
+            self._step_closed_form(fx, fy, mz)
+        else:
+            self._step_substeps(fx, fy, mz)
+        self.steps += 1
+        self.t_ns = self.steps * self.control_period_ns
+        return self.readings()
+
+    def _step_substeps(self, fx: float, fy: float, mz: float) -> None:
         t0 = self.t
         nxt = self.obstacles.moving_offsets(t0) if self.kinematic else []
         for k in range(self.substeps):
@@ -237,9 +259,51 @@ class World:
             self.body.force = (fx, fy)
             self.body.torque = mz
             self.space.step(self.dt)
-        self.steps += 1
-        self.t_ns = self.steps * self.control_period_ns
-        return self.readings()
+
+    def _free_flight(self, fx: float, fy: float, mz: float) -> bool:
+        """Whether no contact can begin during the coming period (see the module docstring)."""
+        if self._contacts:
+            return False
+        period = self.substeps * self.dt
+        b = self.body
+        v, w = b.velocity, b.angular_velocity
+        travel = (math.hypot(v.x, v.y) + 0.5 * math.hypot(fx, fy) / self.mass * period) * period
+        turn = (abs(w) + 0.5 * abs(mz) / self.inertia * period) * period
+        reach = travel + self._radius * min(turn, 2.0) + self.obstacles.max_speed * period
+        return self.clearance() > reach + FREE_FLIGHT_MARGIN_M
+
+    def _step_closed_form(self, fx: float, fy: float, mz: float) -> None:
+        """One whole period of the exact zero-order-hold motion (no contact can occur)."""
+        period = self.substeps * self.dt
+        b = self.body
+        v, w, p = b.velocity, b.angular_velocity, b.position
+        dx, vx = _drift(v.x, fx / self.mass, self._lin_c, period)
+        dy, vy = _drift(v.y, fy / self.mass, self._lin_c, period)
+        dth, w1 = _drift(w, mz / self.inertia, self._ang_c, period)
+        b.position = (p.x + dx, p.y + dy)
+        b.angle = b.angle + dth
+        b.velocity = (vx, vy)
+        b.angular_velocity = w1
+        if self.kinematic:
+            t_end = self.t + period
+            last = self.obstacles.moving_offsets(t_end - self.dt)
+            end = self.obstacles.moving_offsets(t_end)
+            for kb, (pos0, _), (pos1, _) in zip(self.kinematic, last, end, strict=True):
+                kb.position = (float(pos1[0]), float(pos1[1]))
+                kb.velocity = (
+                    float((pos1[0] - pos0[0]) / self.dt),
+                    float((pos1[1] - pos0[1]) / self.dt),
+                )
+        self.free_flight_steps += 1
+
+    def clearance(self) -> float:
+        """Distance between the load outline and the nearest obstacle now (once per step)."""
+        if self._clearance_at != self.t_ns:
+            self._clearance = polygon_segments_distance(
+                self.load_outline(), self.obstacle_segments()
+            )
+            self._clearance_at = self.t_ns
+        return self._clearance
 
     # -- observations and truth ----------------------------------------------------------------
     def state(self) -> LoadState:
@@ -294,7 +358,7 @@ class World:
             state=s,
             speed=math.hypot(s.vx, s.vy),
             omega=abs(s.omega),
-            min_clearance=polygon_segments_distance(self.load_outline(), self.obstacle_segments()),
+            min_clearance=self.clearance(),
             collisions=self.collisions,
             in_contact=self._contacts > 0,
         )

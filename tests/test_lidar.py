@@ -12,7 +12,7 @@ from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.config import LaserSpec
-from cotransport_sim.geometry import cast_rays
+from cotransport_sim.geometry import cast_fan, cast_rays
 from cotransport_sim.lidar import Laser
 from cotransport_sim.scenario import scenario_from_dict
 from cotransport_sim.world import World
@@ -325,3 +325,54 @@ def test_beam_angles(fov, beams):
         assert angles[0] == pytest.approx(-math.radians(fov) / 2)
         assert angles[-1] == pytest.approx(math.radians(fov) / 2)
     assert scan.ranges.shape == (beams,)
+
+
+# -- the fan caster against the brute-force caster and pymunk -------------------------------------
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    beams=st.integers(2, 400),
+    full_circle=st.booleans(),
+    segments=st.integers(0, 40),
+)
+def test_fan_caster_equals_brute_force(seed, beams, full_circle, segments):
+    """Culling segments by range and beams by angle changes no range: the fan caster gives
+    exactly what testing every beam against every segment gives (segments through or near the
+    origin included)."""
+    rng = np.random.default_rng(seed)
+    fov = 2 * math.pi if full_circle else rng.uniform(0.1, 2 * math.pi)
+    angles = (
+        -math.pi + fov / beams * np.arange(beams)
+        if full_circle
+        else -fov / 2 + fov / (beams - 1) * np.arange(beams)
+    )
+    c = rng.uniform(-4, 4, (segments, 2))
+    d = rng.normal(size=(segments, 2)) * rng.uniform(0.01, 3, (segments, 1))
+    segs = np.stack([c - d, c + d], 1)
+    if segments and rng.random() < 0.3:
+        segs[0] = [[-1.0, 0.0], [1.0, 0.0]]  # through the origin's neighbourhood
+    origin = (float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.1, 0.1)))
+    heading, reach = float(rng.uniform(-7, 7)), float(rng.uniform(0.5, 6))
+    a = heading + angles
+    brute = cast_rays(np.array(origin), np.stack([np.cos(a), np.sin(a)], 1), segs, reach)
+    np.testing.assert_array_equal(cast_fan(origin, heading, angles, segs, reach), brute)
+
+
+def test_fan_caster_matches_pymunk_segment_queries():
+    """An independent anchor: pymunk's own ray queries over the same beams."""
+    rng = np.random.default_rng(5)
+    c = rng.uniform(-5, 5, (32, 2))
+    d = rng.normal(size=(32, 2)) * 0.5
+    segs = np.stack([c - d, c + d], 1)
+    space = pymunk.Space()
+    for a, b in segs:
+        space.add(pymunk.Segment(space.static_body, tuple(a), tuple(b), 0.0))
+    angles = -math.pi + 2 * math.pi / 360 * np.arange(360)
+    ours = cast_fan((0.3, -0.2), 0.4, angles, segs, 4.0)
+    for k, ang in enumerate(angles):
+        end = (0.3 + 4.0 * math.cos(0.4 + ang), -0.2 + 4.0 * math.sin(0.4 + ang))
+        hit = space.segment_query_first((0.3, -0.2), end, 0.0, pymunk.ShapeFilter())
+        if hit is None:
+            assert math.isinf(ours[k])
+        else:
+            assert ours[k] == pytest.approx(hit.alpha * 4.0, abs=1e-9)

@@ -10,7 +10,13 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.config import LaserSpec, PerceptionConfig
-from cotransport_agent.perception import ObstacleTracker, Perception, cluster, scan_points
+from cotransport_agent.perception import (
+    ObstacleTracker,
+    Perception,
+    cluster,
+    cluster_labels,
+    scan_points,
+)
 from cotransport_msgs_py.types import LoadState, Scan
 from cotransport_sim.lidar import Laser
 
@@ -160,6 +166,41 @@ def test_clusters_separate_distant_groups(centers, seed):
     got = sorted(sorted(map(tuple, c.round(9))) for c in out)
     want = sorted(sorted(map(tuple, g.round(9))) for g in groups)
     assert got == want
+
+
+def brute_force_single_linkage(points: np.ndarray, tol: float) -> np.ndarray:
+    """Connected components of the graph |p_i - p_j| <= tol, numbered by first point."""
+    n = len(points)
+    adj = np.sum((points[:, None] - points[None]) ** 2, axis=-1) <= tol * tol
+    labels = np.full(n, -1)
+    for seed in range(n):
+        if labels[seed] < 0:
+            member = np.zeros(n, dtype=bool)
+            member[seed] = True
+            frontier = member.copy()
+            while frontier.any():
+                frontier = adj[frontier].any(axis=0) & ~member
+                member |= frontier
+            labels[member] = labels.max() + 1
+    return labels
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 60),
+    spread=st.floats(0.2, 5.0),
+    ordered=st.booleans(),
+)
+def test_cluster_labels_equal_brute_force_single_linkage(seed, n, spread, ordered):
+    """The run-then-merge clustering is exact single linkage, in scan order or any other."""
+    rng = np.random.default_rng(seed)
+    if ordered:  # a scan-like polyline with gaps, doubling back on itself
+        steps = rng.normal(0.0, 0.12, (n, 2)) * rng.choice([1.0, 4.0], (n, 1), p=[0.8, 0.2])
+        pts = np.cumsum(steps, axis=0) * spread
+    else:
+        pts = rng.uniform(-spread, spread, (n, 2))
+    np.testing.assert_array_equal(cluster_labels(pts, 0.3), brute_force_single_linkage(pts, 0.3))
 
 
 def test_cluster_is_single_linkage():

@@ -399,3 +399,53 @@ def test_static_and_boundary_segments_are_included():
     assert ((1.0, 1.0), (2.0, 1.0)) in as_set
     corners = {tuple(p) for s in segs[1:] for p in s}
     assert corners == {(-4.0, -3.0), (4.0, -3.0), (4.0, 3.0), (-4.0, 3.0)}
+
+
+# -- whole-period closed form far from obstacles -------------------------------------------------
+def _wall_scene(fast: bool) -> dict[str, Any]:
+    data = scenario_data(initial={"vx": 1.5, "omega": 0.7})
+    data["world"] = {
+        "obstacles": [{"type": "segment", "points": [[2.0, -3.0], [2.0, 3.0]]}],
+        "moving_obstacles": [
+            {
+                "shape": {"type": "segment", "points": [[0.0, 0.0], [0.2, 0.0]]},
+                "start": [-2.0, 3.0],
+                "motion": {"type": "constant_velocity", "velocity": [0.0, -0.5]},
+            }
+        ],
+    }
+    data["sim"] = {"fast_free_flight": fast}
+    return data
+
+
+def test_closed_form_period_equals_substeps_far_from_obstacles():
+    """Far from every obstacle a period is integrated at once; it matches the substeps of the
+    same exact integration to rounding, moving obstacles included."""
+    fast, slow = (
+        World(scenario_from_dict(_wall_scene(True))),
+        World(scenario_from_dict(_wall_scene(False))),
+    )
+    w = {"follower_1": Wrench(-3.0, 2.0, -0.4)}
+    for _ in range(30):
+        fast.step(w)
+        slow.step(w)
+        np.testing.assert_allclose(fast.state().as_array(), slow.state().as_array(), atol=1e-11)
+        for kf, ks in zip(fast.kinematic, slow.kinematic, strict=True):
+            assert kf.position.x == pytest.approx(ks.position.x, abs=1e-12)
+            assert kf.position.y == pytest.approx(ks.position.y, abs=1e-12)
+    assert fast.free_flight_steps == 30
+    assert slow.free_flight_steps == 0
+
+
+def test_closed_form_hands_over_to_substeps_before_contact():
+    """Driven into the wall, the fast world switches to substeps in time: the contact is
+    detected exactly as without the closed form, and the wall holds the load."""
+    worlds = [World(scenario_from_dict(_wall_scene(f))) for f in (True, False)]
+    for world in worlds:
+        for _ in range(300):
+            world.step({"follower_1": Wrench(20.0, 0.0, 0.0)})
+    fast, slow = worlds
+    assert fast.collisions == slow.collisions >= 1
+    assert 0 < fast.free_flight_steps < 300
+    assert fast.state().x < 2.0
+    np.testing.assert_allclose(fast.state().as_array(), slow.state().as_array(), atol=1e-9)

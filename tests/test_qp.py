@@ -62,9 +62,12 @@ def unit_rows(a, b):
     return a / n[:, None], b / n
 
 
-@pytest.fixture(scope="module")
-def qp() -> SafetyQP:
-    return SafetyQP(QPConfig(max_constraints=16))
+SOLVERS = ["daqp", "osqp"]
+
+
+@pytest.fixture(scope="module", params=SOLVERS)
+def qp(request) -> SafetyQP:
+    return SafetyQP(QPConfig(max_constraints=16, solver=request.param))
 
 
 @settings(max_examples=60, deadline=None)
@@ -83,8 +86,9 @@ def test_matches_independent_exact_solver(qp, seed, k):
         np.testing.assert_array_equal(res.u, u_nom)
 
 
-def test_repeated_solves_with_changing_data_stay_correct():
-    qp = SafetyQP(QPConfig(max_constraints=8))
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_repeated_solves_with_changing_data_stay_correct(solver):
+    qp = SafetyQP(QPConfig(max_constraints=8, solver=solver))
     rng = np.random.default_rng(2024)
     statuses = set()
     for _ in range(120):
@@ -160,10 +164,11 @@ def test_infeasible_qp_survives_the_coming_osqp_default(monkeypatch):
     b = np.array([1.0, 0.0])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        res = SafetyQP(QPConfig(max_constraints=4)).solve(np.zeros(N), a, b, ["d", "v"])
+        qp = SafetyQP(QPConfig(max_constraints=4, solver="osqp"))
+        res = qp.solve(np.zeros(N), a, b, ["d", "v"])
         assert res.status == "relaxed"
     monkeypatch.setattr(osqp.OSQP, "solve", future_solve)
-    res = SafetyQP(QPConfig(max_constraints=4)).solve(np.zeros(N), a, b, ["d", "v"])
+    res = SafetyQP(QPConfig(max_constraints=4, solver="osqp")).solve(np.zeros(N), a, b, ["d", "v"])
     assert res.status == "relaxed"
 
 
@@ -176,9 +181,9 @@ def point_forces(u: np.ndarray) -> tuple[float, float]:
 
 
 @settings(max_examples=40, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), k=st.integers(0, 6))
-def test_point_force_bound_holds(seed, k):
-    qp = SafetyQP(QPConfig(max_constraints=8), max_point_force=LIMIT)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(0, 6), solver=st.sampled_from(SOLVERS))
+def test_point_force_bound_holds(seed, k, solver):
+    qp = SafetyQP(QPConfig(max_constraints=8, solver=solver), max_point_force=LIMIT)
     rng = np.random.default_rng(seed)
     u_f = rng.uniform(-3.0, 3.0, N)  # well inside the bound
     a = rng.normal(0.0, 1.0, (k, N))
@@ -224,10 +229,11 @@ def _flush_c_stdio() -> None:
         pass
 
 
-def test_no_solver_console_output(capfd):
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_no_solver_console_output(capfd, solver):
     rng = np.random.default_rng(7)
-    qp = SafetyQP(QPConfig(max_constraints=16))
-    bounded = SafetyQP(QPConfig(max_constraints=16), max_point_force=LIMIT)
+    qp = SafetyQP(QPConfig(max_constraints=16, solver=solver))
+    bounded = SafetyQP(QPConfig(max_constraints=16, solver=solver), max_point_force=LIMIT)
     capfd.readouterr()
     statuses = set()
     for i in range(200):

@@ -296,7 +296,7 @@ def test_smoothed_aggregate_cannot_jump():
     bank = TrustBank(smoothed(rate_per_s=2.0, fall_rate_per_s=10.0, release_s=0.0), 4, dt=0.01)
     psi0, _ = step(bank, [barrier("v", 1.0)], [False])
     assert psi0 == 3.0
-    bank.psi["d/0/0"] = 1.0
+    bank.set_trust("d/0/0", 1.0)
     psi1, _ = step(bank, [barrier("v", 1.0), barrier("d/0/0", 1.0)], [False, True])
     assert psi1 == pytest.approx(3.0 * (1 - 0.1))
     psi2, _ = step(bank, [barrier("v", 1.0)], [False])  # the obstacle left view
