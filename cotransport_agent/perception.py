@@ -8,6 +8,7 @@ re-instantiated with fresh poles) -> for each track, its point nearest to each p
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -372,6 +373,14 @@ class ObstaclePoints:
         ]
 
 
+@functools.lru_cache(maxsize=256)
+def _point_indices(points: int, tracks: int) -> np.ndarray:
+    """0..points-1 once per track (cached, read-only)."""
+    out = np.tile(np.arange(points), tracks)
+    out.flags.writeable = False
+    return out
+
+
 _NO_POINTS = ObstaclePoints(
     np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
 )
@@ -462,7 +471,7 @@ class Perception:
         n = self.protected.shape[0]
         return ObstaclePoints(
             np.repeat([t for _, t, _, _ in kept], n),
-            np.tile(np.arange(n), len(kept)),
+            _point_indices(n, len(kept)),
             np.concatenate([p for _, _, p, _ in kept]),
             np.concatenate([d for _, _, _, d in kept]),
         )

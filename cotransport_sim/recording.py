@@ -114,9 +114,9 @@ def _longest_run(mask: np.ndarray) -> int:
 
 def force_total_variation(forces: np.ndarray, duration_s: float) -> float:
     """Mean of sum_k |F[k] - F[k-1]| per second (N/s) of an (K, >=2) force history."""
-    f = np.asarray(forces, dtype=float).reshape(len(forces), -1)[:, :2]
-    if len(f) < 2 or duration_s <= 0.0:
+    if len(forces) < 2 or duration_s <= 0.0:
         return 0.0
+    f = np.asarray(forces, dtype=float).reshape(len(forces), -1)[:, :2]
     steps = np.hypot(*np.diff(f, axis=0).T)
     return float(np.sum(steps[np.isfinite(steps)]) / duration_s)
 

@@ -11,8 +11,9 @@ import pytest
 import yaml
 from matplotlib.image import imread
 
-from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.recording import RunRecord, compute_metrics, write_outputs
 from cotransport_sim.report import DPI, FIGSIZE, plot_report
+from cotransport_sim.scenario import load_scenario
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario, scenario_from_dict
 
@@ -104,3 +105,13 @@ def test_followers_only_single_step(tmp_path: Path) -> None:
     out = tmp_path / "one_step.png"
     plot_report(rec, out)
     check_png(out, min_bytes=20_000)
+
+
+def test_metrics_of_a_run_aborted_before_its_first_step():
+    """A launch whose agents never connect has no step: its metrics still compute."""
+    rec = RunRecord(load_scenario("config/default.yaml", {}))
+    rec.status, rec.status_reason = "aborted", "agents never connected"
+    m = compute_metrics(rec)
+    assert (m["status"], m["steps"], m["collisions"]) == ("aborted", 0, 0)
+    assert m["peak_force_n"] == 0.0
+    assert all(a["force_tv_nps"] == 0.0 for a in m["agents"].values())

@@ -76,3 +76,16 @@ def test_generated_teams_of_2_and_16_are_safe_at_l2(followers):
     m = metrics({**L2, "team.followers": followers}, duration=6.0 if followers < 10 else 2.5)
     assert is_safe(m), safety_failures(m)
     assert m["qp_failures"] == 0
+
+
+def test_a_team_of_12_tracks_because_the_assist_is_not_divided_by_falling_trust():
+    """Around the obstacles trust falls to about half of n - 1 in a team of 12. Divided by
+    that trust (``nominal_share: trust``) the followers' assist doubles, pushes the load past
+    the course and tracking fails; split over the expected team (the default) it tracks."""
+    team = {"team.followers": 11}
+    m = metrics(team, duration=30.0)
+    assert is_safe(m), safety_failures(m)
+    assert m["tracking_rmse_m"] <= 1.0
+    by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 30.0)
+    assert by_trust["tracking_rmse_m"] > 1.3
+    assert by_trust["tracking_rmse_m"] > 2.0 * m["tracking_rmse_m"]
