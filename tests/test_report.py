@@ -13,7 +13,6 @@ from matplotlib.image import imread
 
 from cotransport_sim.recording import RunRecord, compute_metrics, write_outputs
 from cotransport_sim.report import DPI, FIGSIZE, plot_report
-from cotransport_sim.scenario import load_scenario
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario, scenario_from_dict
 
