@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -21,6 +23,26 @@ def wrench_of(u: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     return np.array(
         [u[0] + u[1], u[2] + u[3], -r1[1] * u[0] - r2[1] * u[1] + r1[0] * u[2] + r2[0] * u[3]]
     )
+
+
+def wrench_limits(attachments, max_point_force: float | None) -> tuple[float, float] | None:
+    """The largest net force and moment (N, N m) an agent can make with each of its two
+    attachment forces within ``max_point_force`` (``None``: unbounded)."""
+    if max_point_force is None:
+        return None
+    arms = sum(math.hypot(float(a[0]), float(a[1])) for a in attachments)
+    return 2.0 * max_point_force, arms * max_point_force
+
+
+def within_limits(w, limits: tuple[float, float] | None, rtol: float = 1e-6) -> bool:
+    """Whether wrench ``w`` is finite and within ``limits`` (:func:`wrench_limits`), allowing
+    ``rtol`` of rounding."""
+    if not w.is_finite():
+        return False
+    if limits is None:
+        return True
+    f_max, m_max = limits
+    return math.hypot(w.fx, w.fy) <= f_max * (1.0 + rtol) and abs(w.mz) <= m_max * (1.0 + rtol)
 
 
 def allocate(force: np.ndarray, moment: float, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from typing import Protocol
 
 import numpy as np
 
-from cotransport_agent.allocation import allocate, wrench_of
+from cotransport_agent.allocation import allocate, within_limits, wrench_limits, wrench_of
 from cotransport_agent.barrier import BarrierSet, step_barriers
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
@@ -119,7 +119,16 @@ class FollowerController:
         self.perception = Perception(self.g.perception, self.protected)
         self.qp = SafetyQP(self.g.qp, self.g.max_point_force_n)
         self.trust = TrustBank(self.g.trust, config.team_size, self.dt)
+        self._limit = wrench_limits(config.attachments, self.g.max_point_force_n)
         self.reset()
+
+    def _as_applied(self, previous: Wrench | None) -> Wrench | None:
+        """The agent's own last command as the simulator (or a robot's driver) applied it: a
+        command it cannot give (non-finite, or beyond its own actuator bound) is refused and
+        applies zero, so the prediction (38) takes zero for it."""
+        if previous is None or within_limits(previous, self._limit):
+            return previous
+        return Wrench(0.0, 0.0, 0.0, previous.stamp_ns)
 
     def reset(self) -> None:
         self.predictor.reset()
@@ -180,7 +189,7 @@ class FollowerController:
         s = obs.odom
         if not s.is_finite():
             return _idle(obs, "invalid_observation")
-        pd = self.predictor.update(obs.stamp_ns, s, obs.previous)
+        pd = self.predictor.update(obs.stamp_ns, s, self._as_applied(obs.previous))
         s = self.predictor.estimate.state
         vel = np.array([s.vx, s.vy])
         u_nom = allocate(follower_force(vel, self.g.k_a, self.g.v_smoothing), 0.0, pd.r1, pd.r2)

@@ -62,6 +62,7 @@ from cotransport_msgs_py.convert import (
     diagnostics_to_msg,
     laser_scan_to_scan,
     odometry_to_load_state,
+    time_ns,
     wrench_to_msg,
 )
 from cotransport_msgs_py.qos import DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
@@ -146,6 +147,8 @@ class AgentNode(Node):
         self.mounts = {
             f: tuple(las.mount) for f, las in zip(self.frames, self.config.lasers, strict=True)
         }
+        self.beams = {f: las.beams for f, las in zip(self.frames, self.config.lasers, strict=True)}
+        self.rejected_inputs = 0
 
         self._odom: dict[int, LoadState] = {}
         self._scans: dict[int, dict[str, Scan]] = {}
@@ -200,21 +203,46 @@ class AgentNode(Node):
     # -- sensors -------------------------------------------------------------------------------
     def _on_odom(self, msg: Odometry) -> None:
         state, stamp = odometry_to_load_state(msg)
+        if not state.is_finite():
+            self._reject_input(stamp, "odometry with a non-finite value")
+            return
         self._odom[stamp] = state
         self._arrived(stamp)
 
     def _on_scan(self, msg: LaserScan) -> None:
         frame = msg.header.frame_id
+        stamp = time_ns(msg.header.stamp)
         mount = self.mounts.get(frame)
         if mount is None:
-            self.get_logger().warning(
-                f"dropping a scan from frame {frame!r}: not one of {self.frames}",
-                throttle_duration_sec=5.0,
-            )
+            self._reject_input(stamp, f"a scan from frame {frame!r}, not one of {self.frames}")
+            return
+        beams = self.beams[frame]
+        if len(msg.ranges) != beams:
+            self._reject_input(stamp, f"a scan of {len(msg.ranges)} beams on {frame} ({beams})")
             return
         scan = laser_scan_to_scan(msg, mount)
         self._scans.setdefault(scan.stamp_ns, {})[frame] = scan
         self._arrived(scan.stamp_ns)
+
+    def _reject_input(self, stamp: int, what: str) -> None:
+        """A malformed sensor message: count it (``rejected_inputs`` in the diagnostics) and,
+        in lockstep, answer its step with zero, the safe command, instead of acting on it."""
+        self.rejected_inputs += 1
+        self.get_logger().warning(
+            f"rejected {what} (stamp {stamp * 1e-9:.3f} s): holding zero",
+            throttle_duration_sec=5.0,
+        )
+        if self.mode != "lockstep" or stamp == self._last_stamp:
+            return
+        self._odom.pop(stamp, None)
+        self._scans.pop(stamp, None)
+        zero = Wrench(0.0, 0.0, 0.0, stamp)
+        self._last_msg = wrench_to_msg(zero)
+        self.wrench_pub.publish(self._last_msg)
+        diag = {"status": "rejected_input", "rejected_inputs": self.rejected_inputs}
+        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, diag))
+        self.previous = zero
+        self._last_stamp = stamp
 
     def _complete(self, stamp: int) -> bool:
         return stamp in self._odom and len(self._scans.get(stamp, {})) == len(self.frames)
@@ -273,6 +301,7 @@ class AgentNode(Node):
         self._last_msg = wrench_to_msg(wrench)
         self.wrench_pub.publish(self._last_msg)
         diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
+        diag["rejected_inputs"] = self.rejected_inputs
         self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, diag))
         self.previous = wrench
         self._last_stamp = stamp

@@ -10,15 +10,16 @@ both shells build the same :class:`~cotransport_sim.recording.RunRecord` and the
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from cotransport_agent.allocation import within_limits
 from cotransport_agent.perception import scan_points
 from cotransport_msgs_py.types import Wrench
-from cotransport_sim.recording import RunRecord
+from cotransport_sim.recording import RunRecord, command_limits
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import SensorReading, Truth, World
 
@@ -43,6 +44,9 @@ class Episode:
         self.scenario = scenario
         self.mode = mode
         self.world = World()
+        self._limits = command_limits(scenario)
+        self.on_rejection: Callable[[str], None] | None = None
+        """Called with a message the first time each agent's command is rejected."""
         self.reset()
 
     def reset(self) -> dict[str, SensorReading]:
@@ -52,6 +56,8 @@ class Episode:
         self.diagnostics: dict[int, dict[str, dict[str, Any]]] = {}
         self.missed = dict.fromkeys(self.world.names, 0)
         self.late = dict.fromkeys(self.world.names, 0)
+        self.rejected = dict.fromkeys(self.world.names, 0)
+        self.first_rejection: dict[str, tuple[float, str]] = {}
         self.status, self.status_time_s, self.status_reason = "completed", None, ""
         self.done = False
         return self.readings
@@ -67,6 +73,42 @@ class Episode:
             kept = {k: v for k, v in diagnostics.items() if k != "barriers"}
             self.diagnostics.setdefault(int(stamp_ns), {})[agent] = kept
 
+    def screen(self, agent: str, wrench: Wrench) -> Wrench:
+        """``wrench`` if it is a command ``agent`` can give, else zero for its step, counted in
+        ``rejected_commands``: a non-finite value, or a force or moment beyond the agent's
+        actuator bound (two attachment points at ``max_point_force_n``). The physics never
+        sees a rejected command."""
+        reason = None
+        limit = self._limits.get(agent)
+        if not wrench.is_finite():
+            reason = "a non-finite wrench"
+        elif not within_limits(wrench, limit, BOUND_RTOL):
+            f_max, m_max = limit
+            reason = (
+                f"|F| = {math.hypot(wrench.fx, wrench.fy):.4g} N, |M| = {abs(wrench.mz):.4g} N m "
+                f"beyond its bound ({f_max:.4g} N, {m_max:.4g} N m)"
+            )
+        if reason is None:
+            return wrench
+        self.note_rejected(agent, reason)
+        return Wrench(0.0, 0.0, 0.0, wrench.stamp_ns)
+
+    def note_rejected(self, agent: str, reason: str) -> bool:
+        """Count a command of ``agent`` that was refused; True the first time for that agent
+        (the shells log once per agent)."""
+        if agent not in self.rejected:
+            return False
+        self.rejected[agent] += 1
+        if agent in self.first_rejection:
+            return False
+        self.first_rejection[agent] = (self.world.t, reason)
+        if self.on_rejection is not None:
+            self.on_rejection(
+                f"{agent}: command rejected at t={self.world.t:.3f} s ({reason}); it applies "
+                "zero for that step (counted in rejected_commands; logged once per agent)"
+            )
+        return True
+
     def note_missed(self, agent: str) -> None:
         """``agent``'s command for the current step did not arrive (lockstep timeout)."""
         self.missed[agent] += 1
@@ -77,6 +119,7 @@ class Episode:
             raise RuntimeError("the episode is over: reset() it")
         limits = self.scenario.run
         stamp = self.world.t_ns
+        wrenches = {name: self.screen(name, w) for name, w in wrenches.items()}
         bad = _divergence(wrenches, limits.divergence_force_n)
         self.readings = self.world.step(wrenches)
         for name, w in wrenches.items():
@@ -114,6 +157,7 @@ class Episode:
         for name, n in self.missed.items():
             rec.agents[name].missed_commands = n
             rec.agents[name].late_commands = self.late[name]
+            rec.agents[name].rejected_commands = self.rejected[name]
         rec.status, rec.status_time_s, rec.status_reason = (
             self.status,
             self.status_time_s,
@@ -123,6 +167,10 @@ class Episode:
             rec.status = "collision"
         rec.wall_time_s = wall_time_s
         return rec
+
+
+BOUND_RTOL = 1e-6
+"""Rounding allowed above an actuator bound before a command counts as beyond it."""
 
 
 def _divergence(wrenches: Mapping[str, Wrench], limit: float) -> str | None:

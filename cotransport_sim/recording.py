@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from cotransport_agent.allocation import wrench_limits
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import Truth
@@ -34,6 +35,11 @@ class AgentTrace:
     """Lockstep steps that timed out waiting for this agent's wrench (it applied zero)."""
     late_commands: int = 0
     """Steps that held a wrench answering an older sensor time (realtime: no answer yet)."""
+    rejected_commands: int = 0
+    """Commands refused (non-finite, beyond the actuator bound, or stamped with no step's
+    time): the agent applied zero for that step."""
+    rejected_inputs: int = 0
+    """Malformed sensor messages the agent refused (its own count, from its diagnostics)."""
     step_time_s: list[float] = field(default_factory=list)
 
 
@@ -85,6 +91,7 @@ class RunRecord:
             tr.forces.append((w.fx, w.fy, w.mz))
             d = diagnostics.get(name, {})
             tr.saturated_steps += bool(d.get("saturated", False))
+            tr.rejected_inputs = max(tr.rejected_inputs, int(d.get("rejected_inputs", 0)))
             if tr.role == "leader":
                 self.desired.append(tuple(d.get("p_d", (nan, nan))))
             else:
@@ -121,15 +128,20 @@ def force_total_variation(forces: np.ndarray, duration_s: float) -> float:
     return float(np.sum(steps[np.isfinite(steps)]) / duration_s)
 
 
+def command_limits(sc: Scenario) -> dict[str, tuple[float, float] | None]:
+    """Each agent's largest net force and moment (N, N m) with both attachment forces within
+    ``max_point_force_n`` (``None``: unbounded)."""
+    out: dict[str, tuple[float, float] | None] = {}
+    for name, cfg in sc.agent_configs().items():
+        gains = cfg.leader if cfg.role == "leader" else cfg.follower
+        out[name] = wrench_limits(cfg.attachments, gains.max_point_force_n)
+    return out
+
+
 def actuator_bounds(sc: Scenario) -> dict[str, float | None]:
     """Each agent's bound on its net force (N): two attachment points at
     ``max_point_force_n`` each; ``None`` where the agent has no bound."""
-    out: dict[str, float | None] = {}
-    for name, cfg in sc.agent_configs().items():
-        gains = cfg.leader if cfg.role == "leader" else cfg.follower
-        bound = gains.max_point_force_n
-        out[name] = None if bound is None else 2.0 * bound
-    return out
+    return {name: None if lim is None else lim[0] for name, lim in command_limits(sc).items()}
 
 
 def compute_metrics(rec: RunRecord) -> dict[str, Any]:
@@ -170,6 +182,8 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             "qp_relaxed": tr.qp_relaxed,
             "missed_commands": tr.missed_commands,
             "late_commands": tr.late_commands,
+            "rejected_commands": tr.rejected_commands,
+            "rejected_inputs": tr.rejected_inputs,
             "mean_step_time_s": float(np.mean(tr.step_time_s)) if tr.step_time_s else None,
         }
     h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]
@@ -214,6 +228,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "saturation_s": max((a["saturation_s"] for a in agents.values()), default=0.0),
         "tracking_rmse_m": track,
         "qp_failures": sum(a["qp_failures"] for a in agents.values()),
+        "rejected_commands": sum(a["rejected_commands"] for a in agents.values()),
         "agents": agents,
     }
 

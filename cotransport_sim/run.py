@@ -82,6 +82,7 @@ def run_scenario(
 ) -> RunRecord:
     """Run the closed loop for ``duration_s`` (default: the scenario's) and record it."""
     episode = Episode(scenario, seed)
+    episode.on_rejection = lambda message: print(f"warning: {message}", file=sys.stderr)
     oracle = None
     if scenario.controller.kind == "centralized_oracle":
         oracle = CentralizedOracle(episode.scenario)

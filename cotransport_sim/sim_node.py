@@ -16,6 +16,11 @@ wall-clock timer at ``control_hz`` and holds each agent's latest wrench. The ste
 :class:`~cotransport_sim.episode.Episode`, the same as the in-process runner's, so lockstep over
 ROS reproduces ``cotransport_sim.run`` exactly.
 
+Commands are screened, whoever publishes them: a wrench stamped with no step's time is
+refused; a non-finite one, or one beyond the agent's actuator bound, answers its step with zero.
+Both are counted per agent in ``rejected_commands`` and logged once per agent; the physics never
+sees them.
+
 At the end (duration reached, divergence, Ctrl-C/SIGTERM) the node writes the run's record to
 ``record_file`` (a pickled :class:`~cotransport_sim.recording.RunRecord`, which the launcher
 turns into ``metrics.json``, ``trajectory.csv`` and ``report.png``) and, if ``out_dir`` is set,
@@ -101,6 +106,7 @@ class SimNode(Node):
             raise ConfigError("mode", f"must be one of {', '.join(MODES)}")
         seed = None if p["seed"] < 0 else p["seed"]
         self.episode = Episode(scenario, seed, self.mode)
+        self.episode.on_rejection = self.get_logger().warning
         sc = self.episode.scenario
         self.names = sc.agent_names()
         self.has_lasers = {n: bool(a.lasers) for n, a in zip(self.names, sc.agents, strict=True)}
@@ -334,13 +340,21 @@ class SimNode(Node):
             self._publish_sensors([a for a in self.names if a not in self.pending])
 
     def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
+        """A command from ``/<agent>/wrench`` (from whichever publisher): one stamped with no
+        step's time is refused and counted; a non-finite one, or one beyond the agent's bound,
+        answers its step with zero (``Episode.screen``)."""
         w = msg_to_wrench(msg)
+        ep = self.episode
+        period = ep.world.control_period_ns
+        if w.stamp_ns < 0 or w.stamp_ns % period or w.stamp_ns > ep.t_ns:
+            ep.note_rejected(agent, f"stamped {w.stamp_ns * 1e-9:.9g} s, no step's time")
+            return
+        w = ep.screen(agent, w)
         if self.mode == "realtime":
-            if w.stamp_ns <= self.episode.t_ns:  # a later stamp was sent before a reset
-                self.latest[agent] = w
+            self.latest[agent] = w
             return
-        if not self.running or w.stamp_ns != self.episode.t_ns:
-            return
+        if not self.running or w.stamp_ns != ep.t_ns or agent in self.pending:
+            return  # a late duplicate of an earlier step's answer, or a second answer
         self.pending[agent] = w
         self._advance_if_answered()
 

@@ -169,7 +169,7 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
     rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
     local = np.column_stack([rec.t, rec.states])
     assert ros.shape == local.shape == (500, 7)
-    assert np.max(np.abs(ros - local)) <= 1e-6
+    np.testing.assert_array_equal(ros, local)  # bit for bit (trajectory.csv keeps every digit)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["mode"] == "lockstep" and m["status"] == "completed"
     assert all(a["missed_commands"] == a["late_commands"] == 0 for a in m["agents"].values())
@@ -178,6 +178,61 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
     for name, tr in rec.agents.items():
         if tr.role == "follower":
             assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
+
+
+def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
+    """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
+    during a lockstep launch: the run completes with a finite trajectory, and the simulator
+    counts the rejected commands."""
+    pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), LOCKSTEP_QOS)
+    sent: set[int] = set()
+
+    def inject(msg: Clock) -> None:
+        t = time_ns(msg.clock)
+        if t not in sent and t > 0:
+            sent.add(t)
+            pub.publish(wrench_to_msg(Wrench(math.nan, 0.0, math.nan, t)))
+
+    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
+    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
+    assert proc.returncode == 0, proc.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    assert m["agents"]["follower_1"]["rejected_commands"] > 0
+    assert m["rejected_commands"] == m["agents"]["follower_1"]["rejected_commands"]
+    assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
+
+
+def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, probe, tmp_path):
+    """An outside node publishes scans of the wrong beam count on /follower_1/scan: the agent
+    refuses them, answers those steps with zero and counts them; the run completes."""
+    from sensor_msgs.msg import LaserScan
+
+    from cotransport_msgs_py.qos import sensor_qos
+
+    pub = probe.node.create_publisher(LaserScan, "/follower_1/scan", sensor_qos("lockstep"))
+    sent: set[int] = set()
+
+    def inject(msg: Clock) -> None:
+        t = time_ns(msg.clock)
+        if t not in sent and t > 0 and len(sent) < 20:
+            sent.add(t)
+            scan = LaserScan()
+            scan.header.stamp = msg.clock
+            scan.header.frame_id = "follower_1/laser_0"
+            scan.ranges = [1.0] * 7
+            pub.publish(scan)
+
+    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
+    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
+    assert proc.returncode == 0, proc.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    assert 0 < m["agents"]["follower_1"]["rejected_inputs"] <= 20
+    assert m["agents"]["follower_2"]["rejected_inputs"] == 0
+    assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
 
 # -- realtime -----------------------------------------------------------------------------------
