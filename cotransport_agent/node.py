@@ -25,14 +25,17 @@ from __future__ import annotations
 
 import importlib
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     ParameterUninitializedException,
@@ -41,6 +44,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.config import AgentConfig
@@ -65,9 +69,10 @@ from cotransport_msgs_py.convert import (
     time_ns,
     wrench_to_msg,
 )
-from cotransport_msgs_py.qos import DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
+from cotransport_msgs_py.qos import CLOCK_QOS, DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
 from cotransport_msgs_py.topics import (
     AGENT_NODE,
+    CLOCK_TOPIC,
     check_agent_name,
     diagnostics_topic,
     laser_frame,
@@ -86,6 +91,9 @@ _TYPES = {
     DOUBLE_ARRAY: Parameter.Type.DOUBLE_ARRAY,
 }
 _KEEP_STAMPS = 8
+ORPHAN_S = 3.0
+"""An agent that has had no /clock this long (after a first one) exits."""
+ORPHAN_CHECK_S = 0.5
 
 
 def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
@@ -99,6 +107,28 @@ def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ParameterError("controller_factory", f"cannot load {spec!r} ({e})") from None
+
+
+def warm_up(controller: Controller, config: AgentConfig) -> None:
+    """Step ``controller`` once on a made-up observation, then reset it, so that its compiled
+    kernels are loaded before the first real step (loading them takes a few hundred ms, which
+    the first lockstep answer would otherwise pay)."""
+    scans = tuple(
+        Scan(
+            frame_id=laser_frame(config.name, k),
+            stamp_ns=0,
+            ranges=np.full(las.beams, np.inf, dtype=np.float32),
+            angle_min=las.angle_min,
+            angle_increment=las.angle_increment,
+            range_min=las.range_min,
+            range_max=las.range_max,
+            mount=tuple(las.mount),
+        )
+        for k, las in enumerate(config.lasers)
+    )
+    state = LoadState(0.0, 0.0, 0.0, 0.1, 0.0, 0.0)
+    controller.step(Observation(config.name, 0, state, scans))
+    controller.reset()
 
 
 class AgentNode(Node):
@@ -143,6 +173,8 @@ class AgentNode(Node):
             values[spec.name] = self._declare(spec)
         self.config = from_parameters(self.agent, values)
         self.controller = factory(self.config)
+        if factory is make_controller:  # a drop-in controller is stepped on real data only
+            warm_up(self.controller, self.config)
         self.frames = [laser_frame(self.agent, k) for k in range(len(self.config.lasers))]
         self.mounts = {
             f: tuple(las.mount) for f, las in zip(self.frames, self.config.lasers, strict=True)
@@ -159,7 +191,7 @@ class AgentNode(Node):
         self.period_ns = period_ns(self.config.control_hz)
 
         qos = sensor_qos(self.mode)
-        self.create_subscription(Odometry, "odom", self._on_odom, qos)
+        self.odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos)
         if self.frames:
             self.create_subscription(LaserScan, "scan", self._on_scan, qos)
         self.wrench_pub = self.create_publisher(WrenchStamped, "wrench", command_qos(self.mode))
@@ -167,6 +199,12 @@ class AgentNode(Node):
         self._check_names()
         if self.mode == "realtime":
             self.create_timer(1.0 / self.config.control_hz, self._on_timer)
+        self.orphaned = False
+        self._clock_at: float | None = None
+        self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        self.create_timer(
+            ORPHAN_CHECK_S, self._check_simulator, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self.get_logger().info(
             f"{self.config.role} {self.agent}: {len(self.frames)} laser(s), mode {self.mode}"
         )
@@ -276,6 +314,19 @@ class AgentNode(Node):
         else:
             self._due = True
 
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self._clock_at = time.monotonic()
+
+    def _check_simulator(self) -> None:
+        """Exit (``orphaned``) once no ``/clock`` has come for :data:`ORPHAN_S` after one did:
+        the simulator publishes it at least every :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S`
+        while it runs (paused or waiting included), so it is gone."""
+        if self._clock_at is not None and time.monotonic() - self._clock_at > ORPHAN_S:
+            self.get_logger().warning(
+                f"no /clock for {ORPHAN_S:g} s: the simulator is gone; exiting"
+            )
+            self.orphaned = True
+
     # -- control -------------------------------------------------------------------------------
     def _step(self, stamp: int) -> None:
         if self._last_stamp is not None and stamp == self._last_stamp:
@@ -322,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        while not stop.requested:
+        while not stop.requested and not node.orphaned:
             executor.spin_once(timeout_sec=0.1)
     finally:
         executor.shutdown()

@@ -84,3 +84,8 @@ def command_qos(mode: str) -> QoSProfile:
     """QoS of wrench topics: :data:`COMMAND_QOS` (reliable, depth 10) in both modes."""
     _check_mode(mode)
     return COMMAND_QOS
+
+
+CLOCK_KEEPALIVE_S = 0.5
+"""The simulator publishes /clock at least this often while it runs (paused and waiting
+included); an agent that hears none for a few of these periods knows the simulator is gone."""

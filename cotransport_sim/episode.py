@@ -57,6 +57,7 @@ class Episode:
         self.missed = dict.fromkeys(self.world.names, 0)
         self.late = dict.fromkeys(self.world.names, 0)
         self.rejected = dict.fromkeys(self.world.names, 0)
+        self.lost: dict[str, tuple[float, str]] = {}
         self.first_rejection: dict[str, tuple[float, str]] = {}
         self.status, self.status_time_s, self.status_reason = "completed", None, ""
         self.done = False
@@ -109,6 +110,15 @@ class Episode:
             )
         return True
 
+    def note_lost(self, agent: str, reason: str) -> None:
+        """``agent`` is lost from now on (its process exited, or it stopped answering): it
+        applies zero; with ``sim.on_agent_lost: abort`` the run ends here."""
+        if agent in self.lost or agent not in self.rejected:
+            return
+        self.lost[agent] = (self.world.t, reason)
+        if self.scenario.sim.on_agent_lost == "abort":
+            self.abort(f"agent {agent} lost at t={self.world.t:.3f} s: {reason}")
+
     def note_missed(self, agent: str) -> None:
         """``agent``'s command for the current step did not arrive (lockstep timeout)."""
         self.missed[agent] += 1
@@ -158,6 +168,9 @@ class Episode:
             rec.agents[name].missed_commands = n
             rec.agents[name].late_commands = self.late[name]
             rec.agents[name].rejected_commands = self.rejected[name]
+        rec.lost_agents = [
+            {"agent": name, "t_s": t, "reason": why} for name, (t, why) in self.lost.items()
+        ]
         rec.status, rec.status_time_s, rec.status_reason = (
             self.status,
             self.status_time_s,

@@ -270,6 +270,15 @@ def _run(
                     code = 1 if rc != 2 else 2
                 break
             dead = [(c.label, c.poll()) for c in agents if c.poll() is not None]
+            if dead and scenario.sim.on_agent_lost == "continue":
+                for label, rc in dead:
+                    print(
+                        f"launch: agent {label} exited with code {rc}; the run goes on with its "
+                        f"wrench at zero (its log: {out / 'logs' / (label + '.log')})",
+                        file=sys.stderr,
+                    )
+                    agents.remove(next(c for c in agents if c.label == label))
+                dead = []
             if dead:
                 for label, rc in dead:
                     print(
@@ -296,11 +305,19 @@ def main(argv: list[str] | None = None) -> int:
                    help="timing mode (default: the scenario's sim.mode)")  # fmt: skip
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for this run")
     p.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
+    p.add_argument(
+        "--on-agent-exit",
+        choices=("abort", "continue"),
+        default=None,
+        help="an agent that exits or stops answering ends the run (abort, the default) or "
+        "applies zero from then on (continue); sets sim.on_agent_lost",
+    )
     args = p.parse_args(argv)
     try:
-        scenario, duration = scenario_from_args(
-            args, {"sim.mode": args.mode} if args.mode is not None else None
-        )
+        extra = {"sim.mode": args.mode} if args.mode is not None else {}
+        if args.on_agent_exit is not None:
+            extra["sim.on_agent_lost"] = args.on_agent_exit
+        scenario, duration = scenario_from_args(args, extra)
         if args.domain_id is not None and not 0 <= args.domain_id <= 232:
             raise ConfigError("--domain-id", "must be between 0 and 232")
     except ConfigError as e:

@@ -318,6 +318,12 @@ class SimOptions(Strict):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     lockstep_timeout_s: PositiveFloat = 5.0
     """Lockstep: how long the simulator waits for a missing wrench before holding zero."""
+    on_agent_lost: Literal["abort", "continue"] = "abort"
+    """What a lost agent does to the run (its process exited, or it missed
+    ``lost_after_missed_steps`` lockstep steps in a row): ``abort`` ends the run, ``continue``
+    goes on with its wrench at zero; either way ``lost_agents`` in metrics.json says when."""
+    lost_after_missed_steps: Annotated[int, Field(ge=1)] = 10
+    """Lockstep: consecutive timed-out steps after which an agent is declared lost."""
     fast_free_flight: bool = True
     """Integrate a control period in closed form at once while no contact can begin in it
     (far from obstacles); ``false`` always takes the ``physics_hz`` substeps."""
@@ -443,9 +449,18 @@ class Scenario(Strict):
 
 
 def _deep_merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged onto ``base``, mapping by mapping. A tagged section (one with a ``type``)
+    whose type differs from the base's replaces it instead: its fields belong to another
+    shape, trajectory or motion."""
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+        old = out.get(k)
+        retyped = (
+            isinstance(old, dict)
+            and isinstance(v, Mapping)
+            and v.get("type", old.get("type")) != old.get("type")
+        )
+        if isinstance(v, Mapping) and isinstance(old, dict) and not retyped:
             out[k] = _deep_merge(out[k], v)
         else:
             out[k] = copy.deepcopy(v)

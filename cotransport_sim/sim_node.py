@@ -61,6 +61,7 @@ from cotransport_msgs_py.convert import (
     scan_to_laser_scan,
 )
 from cotransport_msgs_py.qos import (
+    CLOCK_KEEPALIVE_S,
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
@@ -86,6 +87,8 @@ from cotransport_sim.scenario import ConfigError, load_scenario
 MARKER_HZ = 10.0
 """Rate (simulation time) at which moving obstacles' markers are republished."""
 WATCHDOG_S = 0.02
+GRAPH_CHECK_S = 0.25
+"""How often the simulator checks that every agent still publishes its wrench."""
 SETTLE_S = 0.3
 """Wait after every agent is matched before the first step (discovery of the other side)."""
 DRAIN_S = 1.0
@@ -172,6 +175,9 @@ class SimNode(Node):
         self.drain_until: float | None = None
         self._reset_wait()
         self.latest: dict[str, Wrench] = {}
+        self.consecutive_missed: dict[str, int] = {}
+        self._graph_checked = 0.0
+        self._clock_sent_at = 0.0
         self.create_timer(WATCHDOG_S, self._watchdog, clock=self.steady)
         self._due = False
         self._due_gc = self.create_guard_condition(self._on_due)
@@ -220,8 +226,12 @@ class SimNode(Node):
         self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
         if ep.world.kinematic and self.steps % self.marker_every == 0:
             self._publish_obstacles()
-        self.clock_pub.publish(clock_msg(t))  # last: a realtime agent's timer fires on it
+        self._publish_clock(t)  # last: a realtime agent's timer fires on it
         self.sent_at = time.monotonic()
+
+    def _publish_clock(self, t_ns: int) -> None:
+        self.clock_pub.publish(clock_msg(t_ns))
+        self._clock_sent_at = time.monotonic()
 
     def _publish_sensors(self, agents: list[str]) -> None:
         for a in agents:
@@ -302,6 +312,8 @@ class SimNode(Node):
         now = time.monotonic()
         if self.finished:
             return
+        if self.started and now - self._clock_sent_at > CLOCK_KEEPALIVE_S:
+            self._publish_clock(self.episode.t_ns)  # the same time again: "still here"
         if self.drain_until is not None:
             if now > self.drain_until or self._diagnostics_complete():
                 self._finish()
@@ -320,21 +332,32 @@ class SimNode(Node):
             elif now - self.matched_at > SETTLE_S:
                 self._start()
             return
-        if self.mode != "lockstep" or len(self.pending) == len(self.names):
+        if now - self._graph_checked > GRAPH_CHECK_S:
+            self._graph_checked = now
+            for a in self._answering():
+                if self.wrench_subs[a].get_publisher_count() == 0:
+                    self._lose(a, f"nothing publishes {wrench_topic(a)} any more")
+            if self.over:
+                return
+        if self.mode != "lockstep" or all(a in self.pending for a in self._answering()):
             return
         if self.paused and self.step_budget <= 0:
             self.sent_at = now  # a pause is not a missing agent: the wait starts on resume
             return
         waited = now - self.sent_at
         if waited > self.timeout_s:
-            missing = [a for a in self.names if a not in self.pending]
+            missing = [a for a in self._answering() if a not in self.pending]
             self.get_logger().warning(
                 f"lockstep: no wrench for t={self.episode.t_ns * 1e-9:.3f} s from "
                 f"{', '.join(missing)} within {self.timeout_s:g} s: they apply zero"
             )
             for a in missing:
                 self.episode.note_missed(a)
-            self._advance()
+                self.consecutive_missed[a] = self.consecutive_missed.get(a, 0) + 1
+                if self.consecutive_missed[a] >= self.episode.scenario.sim.lost_after_missed_steps:
+                    self._lose(a, f"no wrench for {self.consecutive_missed[a]} steps in a row")
+            if not self.over:
+                self._advance()
         elif waited > 0.5 * self.timeout_s and not self.resent:
             self.resent = True
             self._publish_sensors([a for a in self.names if a not in self.pending])
@@ -345,6 +368,8 @@ class SimNode(Node):
         answers its step with zero (``Episode.screen``)."""
         w = msg_to_wrench(msg)
         ep = self.episode
+        if agent in ep.lost:
+            return  # a lost agent stays lost (zero) for the rest of the run
         period = ep.world.control_period_ns
         if w.stamp_ns < 0 or w.stamp_ns % period or w.stamp_ns > ep.t_ns:
             ep.note_rejected(agent, f"stamped {w.stamp_ns * 1e-9:.9g} s, no step's time")
@@ -356,11 +381,34 @@ class SimNode(Node):
         if not self.running or w.stamp_ns != ep.t_ns or agent in self.pending:
             return  # a late duplicate of an earlier step's answer, or a second answer
         self.pending[agent] = w
+        self.consecutive_missed[agent] = 0
         self._advance_if_answered()
+
+    def _answering(self) -> list[str]:
+        """The agents the run still waits for (not lost)."""
+        return [a for a in self.names if a not in self.episode.lost]
+
+    def _lose(self, agent: str, reason: str) -> None:
+        """Declare ``agent`` lost (``Episode.note_lost``): it applies zero from now on; with
+        ``sim.on_agent_lost: abort`` the run ends (exit code 1)."""
+        if agent in self.episode.lost:
+            return
+        self.episode.note_lost(agent, reason)
+        policy = self.episode.scenario.sim.on_agent_lost
+        self.get_logger().error(
+            f"agent {agent} lost at t={self.episode.t_ns * 1e-9:.3f} s: {reason}; "
+            + ("aborting the run" if policy == "abort" else "going on with its wrench at zero")
+        )
+        self.latest.pop(agent, None)
+        if policy == "abort":
+            self.exit_code = 1
+            self._end()
+        else:
+            self._advance_if_answered()
 
     def _advance_if_answered(self) -> None:
         """Lockstep: step once every agent has answered (and stepping is allowed)."""
-        answered = len(self.pending) == len(self.names)
+        answered = all(a in self.pending for a in self._answering())
         if self.mode == "lockstep" and self.running and answered and self._may_step():
             self._advance()
 
@@ -418,7 +466,7 @@ class SimNode(Node):
         self.pending = {}
         self.t_end = time.monotonic()
         self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
-        self.clock_pub.publish(clock_msg(ep.t_ns))
+        self._publish_clock(ep.t_ns)
         self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
 
     # -- diagnostics ---------------------------------------------------------------------------
@@ -432,7 +480,8 @@ class SimNode(Node):
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode
-        return all(len(ep.diagnostics.get(s.stamp_ns, {})) == len(self.names) for s in ep.steps)
+        expected = len(self.names) - len(ep.lost)
+        return all(len(ep.diagnostics.get(s.stamp_ns, {})) >= expected for s in ep.steps)
 
     # -- services --------------------------------------------------------------------------------
     def _srv_pause(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:

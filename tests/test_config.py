@@ -21,6 +21,7 @@ import pytest
 import yaml
 
 from cotransport_sim.scenario import (
+    CONFIG_DIR,
     DEFAULT_CONFIG,
     ConfigError,
     Scenario,
@@ -573,3 +574,39 @@ def test_bad_override_is_a_config_error(overrides, path, rule):
         scenario_from_dict(base(), overrides)
     assert info.value.path == path
     assert rule in info.value.rule
+
+
+# -- extends: a tagged section of another type replaces the base's -------------------------------
+def test_extends_can_change_a_tagged_sections_type(tmp_path):
+    """A file extending default.yaml may give the load another shape type and the leader another
+    trajectory type: the base's section is replaced, not merged (its fields belong to the other
+    type); a section of the same type still merges."""
+    (tmp_path / "polygon.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "extends": str(CONFIG_DIR / "default.yaml"),
+                "load": {
+                    "shape": {"type": "polygon", "points": [[0.6, -0.3], [0.0, 0.6], [-0.6, -0.3]]}
+                },
+                "controller": {
+                    "leader": {
+                        "trajectory": {"type": "waypoints", "points": [[0, 0, 0], [4, 2, 0]]},
+                        "kp": [10.0, 10.0],
+                    }
+                },
+            }
+        )
+    )
+    sc = load_scenario(tmp_path / "polygon.yaml")
+    assert sc.load.shape.type == "polygon" and len(sc.load.shape.points) == 3
+    assert sc.controller.leader.trajectory.type == "waypoints"
+    assert sc.controller.leader.kp == (10.0, 10.0)
+    assert (
+        sc.controller.leader.kd == load_scenario(CONFIG_DIR / "default.yaml").controller.leader.kd
+    )
+    (tmp_path / "radius.yaml").write_text(
+        "extends: " + str(CONFIG_DIR / "default.yaml") + "\n"
+        "controller: {leader: {trajectory: {type: circle, radius: 2.0}}}\n"
+    )
+    same = load_scenario(tmp_path / "radius.yaml").controller.leader.trajectory
+    assert same.radius == 2.0 and same.period_s == 30.0  # merged: the rest kept

@@ -6,6 +6,7 @@ and stops every process it started (the ``processes`` fixture).
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -290,6 +291,80 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "aborted"
     assert m["status_reason"] == "agent follower_2 exited with code -9"
+
+
+def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, probe, tmp_path):
+    """``--on-agent-exit continue``: kill -9 of follower_2 mid-run; the run completes with its
+    wrench at zero, the outputs are written, ``lost_agents`` names it, nothing is left."""
+    launcher = processes.start(
+        launch_args(tmp_path, "--duration", "4", "--on-agent-exit", "continue")
+    )
+    assert probe.until(lambda: probe.clock_ns > 1_000_000_000, 60), "the run did not start"
+    victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    os.kill(victim[0], signal.SIGKILL)
+    code = wait_exit(launcher, 60.0)
+    err = launcher.stderr.read()
+    assert code == 0, err
+    assert "agent follower_2 exited with code -9; the run goes on" in err
+    assert processes.running() == []
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed" and m["steps"] == 400
+    (lost,) = m["lost_agents"]
+    assert lost["agent"] == "follower_2" and 1.0 <= lost["t_s"] < 4.0
+    forces = [r for r in csv.DictReader((tmp_path / "trajectory.csv").open())]
+    after = [r for r in forces if float(r["t"]) > lost["t_s"] + 0.05]
+    assert after and all(float(r["Fx_follower_2"]) == 0.0 for r in after)
+
+
+def test_a_wedged_agent_is_declared_lost_after_missed_steps(processes, probe, tmp_path):
+    """An agent that is alive but never answers (SIGSTOP) is lost after
+    ``sim.lost_after_missed_steps`` timed-out steps; with ``continue`` the run then completes
+    at full speed instead of paying the timeout on every step."""
+    sets = ["--set", "sim.lockstep_timeout_s=0.5", "--set", "sim.lost_after_missed_steps=3"]
+    launcher = processes.start(
+        launch_args(tmp_path, "--duration", "3", "--on-agent-exit", "continue", *sets)
+    )
+    assert probe.until(lambda: probe.clock_ns > 500_000_000, 60), "the run did not start"
+    victim = [p for p in processes.running() if "__ns:=/follower_3" in cmdline(p)]
+    os.kill(victim[0], signal.SIGSTOP)
+    try:
+        code = wait_exit(launcher, 60.0)
+    finally:
+        for pid in victim:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+    assert code == 0, launcher.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed" and m["steps"] == 300
+    (lost,) = m["lost_agents"]
+    assert lost["agent"] == "follower_3" and "3 steps in a row" in lost["reason"]
+    assert m["agents"]["follower_3"]["missed_commands"] == 3
+    assert processes.running() == []
+
+
+def test_agents_exit_by_themselves_when_the_simulator_dies(processes, probe, tmp_path):
+    """kill -9 of the simulator node: with no launcher to stop them, the agent nodes notice
+    that nothing publishes their odometry any more and exit within a few seconds."""
+    from cotransport_sim.launch import write_params
+
+    files = write_params(load_scenario(DEFAULT_CONFIG), tmp_path, "lockstep", 60.0)
+    sim = None
+    agents = []
+    for label, path in files.items():
+        if label == SIM_NODE:
+            cmd = ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(path)]
+            sim = processes.start(cmd)
+        else:
+            cmd = ["-m", "cotransport_agent.node", "--ros-args", "-r", f"__ns:=/{label}",
+                   "--params-file", str(path)]  # fmt: skip
+            agents.append(processes.start(cmd))
+    assert probe.until(lambda: probe.clock_ns > 300_000_000, 60), "the run did not start"
+    sim.kill()
+    t0 = time.monotonic()
+    for a in agents:
+        assert wait_exit(a, 10.0) == 0
+    assert time.monotonic() - t0 < 8.0
+    assert processes.running() == []
 
 
 def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
