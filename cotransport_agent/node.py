@@ -255,7 +255,7 @@ class AgentNode(Node):
             self._reject_input(stamp, f"a scan from frame {frame!r}, not one of {self.frames}")
             return
         beams = self.beams[frame]
-        if len(msg.ranges) != beams:
+        if len(msg.ranges) not in (beams, 0):  # an empty scan is a dropout: no data this time
             self._reject_input(stamp, f"a scan of {len(msg.ranges)} beams on {frame} ({beams})")
             return
         scan = laser_scan_to_scan(msg, mount)

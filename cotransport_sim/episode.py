@@ -58,6 +58,8 @@ class Episode:
         self.late = dict.fromkeys(self.world.names, 0)
         self.rejected = dict.fromkeys(self.world.names, 0)
         self.lost: dict[str, tuple[float, str]] = {}
+        self._frozen: dict[str, Wrench] = {}
+        self.failed_steps = dict.fromkeys(self.world.names, 0)
         self.first_rejection: dict[str, tuple[float, str]] = {}
         self.status, self.status_time_s, self.status_reason = "completed", None, ""
         self.done = False
@@ -130,6 +132,7 @@ class Episode:
         limits = self.scenario.run
         stamp = self.world.t_ns
         wrenches = {name: self.screen(name, w) for name, w in wrenches.items()}
+        wrenches = self._agent_failures(wrenches, stamp)
         bad = _divergence(wrenches, limits.divergence_force_n)
         self.readings = self.world.step(wrenches)
         for name, w in wrenches.items():
@@ -151,12 +154,46 @@ class Episode:
             self.done = True
         return self.readings
 
+    def _agent_failures(self, wrenches: Mapping[str, Wrench], stamp: int) -> dict[str, Wrench]:
+        """``faults.agent_failures``: from its ``at_s`` a silent agent applies zero and a
+        frozen one its last command from before (counted in ``failed_steps``)."""
+        out = dict(wrenches)
+        t = stamp * 1e-9
+        for fail in self.scenario.faults.agent_failures:
+            name = fail.agent
+            if t + 1e-12 < fail.at_s:
+                if name in out:
+                    self._frozen[name] = out[name]
+                continue
+            self.failed_steps[name] += 1
+            if fail.mode == "silent":
+                out[name] = Wrench(0.0, 0.0, 0.0, stamp)
+            else:
+                held = self._frozen.get(name, Wrench(0.0, 0.0, 0.0, stamp))
+                out[name] = Wrench(held.fx, held.fy, held.mz, stamp)
+        return out
+
     def abort(self, reason: str) -> None:
         """End the episode early (interrupted, a crashed agent...)."""
         if self.status == "completed":
             t = self.steps[-1].truth.t_ns * 1e-9 if self.steps else 0.0
             self.status, self.status_time_s, self.status_reason = "aborted", t, reason
         self.done = True
+
+    def fault_report(self) -> dict[str, Any]:
+        """What ``faults`` did in this run (empty without faults)."""
+        f = self.scenario.faults
+        if not f.any:
+            return {}
+        return {
+            "scan_dropout_probability": f.scan_dropout_probability,
+            "dropped_scans": dict(self.world.dropped_scans),
+            "sensor_delay_steps": f.sensor_delay_steps,
+            "laser_failures": [lf.model_dump() for lf in f.laser_failures],
+            "odom_bias": [b.model_dump() for b in f.odom_bias],
+            "agent_failures": [a.model_dump() for a in f.agent_failures],
+            "failed_steps": {n: k for n, k in self.failed_steps.items() if k},
+        }
 
     def record(self, wall_time_s: float = 0.0) -> RunRecord:
         """The :class:`RunRecord` of everything stepped so far."""
@@ -168,6 +205,7 @@ class Episode:
             rec.agents[name].missed_commands = n
             rec.agents[name].late_commands = self.late[name]
             rec.agents[name].rejected_commands = self.rejected[name]
+        rec.faults = self.fault_report()
         rec.lost_agents = [
             {"agent": name, "t_s": t, "reason": why} for name, (t, why) in self.lost.items()
         ]

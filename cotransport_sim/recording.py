@@ -61,6 +61,8 @@ class RunRecord:
     agents: dict[str, AgentTrace] = field(default_factory=dict)
     first_intervention_s: float | None = None
     """First time a follower's safety QP changed its nominal input."""
+    faults: dict[str, Any] = field(default_factory=dict)
+    """What the injected faults did (``Episode.fault_report``)."""
     lost_agents: list[dict[str, Any]] = field(default_factory=list)
     """Agents lost during the run: ``agent``, ``t_s`` and ``reason``."""
     status: str = "completed"
@@ -232,6 +234,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "qp_failures": sum(a["qp_failures"] for a in agents.values()),
         "rejected_commands": sum(a["rejected_commands"] for a in agents.values()),
         "lost_agents": [dict(x) for x in rec.lost_agents],
+        "faults": dict(rec.faults),
         "agents": agents,
     }
 

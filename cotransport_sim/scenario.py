@@ -379,6 +379,57 @@ class TeamSpec(Strict):
     laser: TeamLaser = TeamLaser()
 
 
+class LaserFailure(Strict):
+    """From ``at_s`` on, laser ``laser`` of ``agent`` delivers empty scans (no beams)."""
+
+    agent: str
+    laser: Annotated[int, Field(ge=0)] = 0
+    at_s: NonNegFloat = 0.0
+
+
+class OdomBias(Strict):
+    """A constant error added to the odometry of ``agent`` (every agent when ``None``)."""
+
+    agent: str | None = None
+    position: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    yaw: FiniteFloat = 0.0
+    velocity: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    omega: FiniteFloat = 0.0
+
+
+class AgentFailure(Strict):
+    """From ``at_s`` on, ``agent``'s commands are lost (``silent``: it applies zero) or
+    ``frozen`` (its last command before ``at_s`` stays applied). Emulated where the simulator
+    applies the wrenches, so the in-process and the ROS runs fail the same way."""
+
+    agent: str
+    at_s: NonNegFloat = 0.0
+    mode: Literal["silent", "frozen"] = "silent"
+
+
+class Faults(Strict):
+    """Faults injected by the simulator (seeded; in-process and over ROS alike), each counted
+    in metrics.json under ``faults``."""
+
+    scan_dropout_probability: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    """Each scan, independently: delivered empty (no beams) with this probability."""
+    sensor_delay_steps: Annotated[int, Field(ge=0, le=100)] = 0
+    """Every agent's readings are this many control steps old (stamped with the current step)."""
+    laser_failures: list[LaserFailure] = []
+    odom_bias: list[OdomBias] = []
+    agent_failures: list[AgentFailure] = []
+
+    @property
+    def any(self) -> bool:
+        return bool(
+            self.scan_dropout_probability
+            or self.sensor_delay_steps
+            or self.laser_failures
+            or self.odom_bias
+            or self.agent_failures
+        )
+
+
 class Scenario(Strict):
     """A validated scenario: world, load, team, timing, noise, controllers."""
 
@@ -389,6 +440,7 @@ class Scenario(Strict):
     load: Load
     agents: Annotated[list[AgentSpec], Field(min_length=1)]
     noise: Noise = Noise()
+    faults: Faults = Faults()
     controller: ControllerSection = ControllerSection()
     sim: SimOptions = SimOptions()
     run: RunOptions = RunOptions()
@@ -425,6 +477,27 @@ class Scenario(Strict):
                     raise ConfigError(
                         f"agents[{i}].controller.{key}", f"a {a.role} takes only {a.role} settings"
                     )
+
+    def check_faults(self) -> None:
+        """Faults name agents and lasers that exist."""
+        names = self.agent_names()
+        f = self.faults
+        for key, items in (
+            ("laser_failures", f.laser_failures),
+            ("odom_bias", f.odom_bias),
+            ("agent_failures", f.agent_failures),
+        ):
+            for i, item in enumerate(items):
+                if item.agent is not None and item.agent not in names:
+                    raise ConfigError(
+                        f"faults.{key}[{i}].agent", f"no agent {item.agent!r} (agents: {names})"
+                    )
+        for i, lf in enumerate(f.laser_failures):
+            lasers = len(self.agents[names.index(lf.agent)].lasers)
+            if lf.laser >= lasers:
+                raise ConfigError(
+                    f"faults.laser_failures[{i}].laser", f"{lf.agent} has {lasers} laser(s)"
+                )
 
     def agent_names(self) -> list[str]:
         names, k = [], 0
@@ -652,6 +725,7 @@ def scenario_from_dict(data: Any, overrides: Mapping[str, Any] | None = None) ->
     except ValidationError as e:
         raise ConfigError(*_first_error(e)) from None
     sc.check_team()
+    sc.check_faults()
     sc.agent_configs()
     return sc
 

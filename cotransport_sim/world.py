@@ -17,6 +17,7 @@ as before.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -32,6 +33,8 @@ from cotransport_sim.lidar import Laser
 from cotransport_sim.obstacles import ObstacleField
 from cotransport_sim.scenario import Scenario
 
+_FAULT_STREAM = 0xFA17
+"""Extra entropy of the faults' random streams (kept apart from the noise streams)."""
 LOAD_COLLISION = 1
 OBSTACLE_COLLISION = 2
 FREE_FLIGHT_MARGIN_M = 0.02
@@ -174,6 +177,7 @@ class World:
         shape.elasticity = 1.0
 
     def _build_sensors(self, sc: Scenario) -> None:
+        self._build_faults(sc)
         root = np.random.SeedSequence(self.seed)
         agent_seqs = root.spawn(len(self.names))
         self.lasers: dict[str, list[Laser]] = {}
@@ -190,6 +194,54 @@ class World:
                 )
                 for k, las in enumerate(spec.lasers)
             ]
+
+    def _build_faults(self, sc: Scenario) -> None:
+        """Sensor faults of ``sc.faults``, with random streams of their own (so that turning
+        them on does not change the noise draws)."""
+        f = sc.faults
+        self.faults = f
+        stream = np.random.SeedSequence([self.seed, _FAULT_STREAM]).spawn(len(self.names))
+        self._dropout_rng = {
+            n: np.random.default_rng(q) for n, q in zip(self.names, stream, strict=True)
+        }
+        self._bias = {n: np.zeros(6) for n in self.names}
+        for b in f.odom_bias:
+            v = np.array(
+                [b.position[0], b.position[1], b.yaw, b.velocity[0], b.velocity[1], b.omega]
+            )
+            for n in self.names if b.agent is None else [b.agent]:
+                self._bias[n] = self._bias[n] + v
+        self._failed = {(lf.agent, lf.laser): lf.at_s for lf in f.laser_failures}
+        self._history: dict[str, list[SensorReading]] = {n: [] for n in self.names}
+        self.dropped_scans = dict.fromkeys(self.names, 0)
+
+    def _faulty(self, name: str, reading: SensorReading) -> SensorReading:
+        """``reading`` through the sensor faults: bias, dropouts and failed lasers, delay."""
+        f = self.faults
+        odom = reading.odom
+        if np.any(self._bias[name]):
+            odom = LoadState.from_array(odom.as_array() + self._bias[name])
+        scans = list(reading.scans)
+        rng = self._dropout_rng[name]
+        for k, scan in enumerate(scans):
+            failed_at = self._failed.get((name, k))
+            dropped = f.scan_dropout_probability > 0.0 and rng.random() < f.scan_dropout_probability
+            if dropped or (failed_at is not None and self.t >= failed_at):
+                scans[k] = dataclasses.replace(scan, ranges=np.zeros(0, dtype=np.float32))
+                self.dropped_scans[name] += 1
+        out = SensorReading(reading.stamp_ns, odom, tuple(scans))
+        k = f.sensor_delay_steps
+        if k == 0:
+            return out
+        hist = self._history[name]
+        hist.append(out)
+        del hist[: max(0, len(hist) - (k + 1))]
+        old = hist[0]
+        return SensorReading(
+            reading.stamp_ns,
+            old.odom,
+            tuple(dataclasses.replace(sc, stamp_ns=reading.stamp_ns) for sc in old.scans),
+        )
 
     # -- exact zero-order-hold integration (replaces pymunk's Euler update) -------------------
     def _integrate_position(self, body: pymunk.Body, dt: float) -> None:
@@ -341,6 +393,8 @@ class World:
         for name in self.names:
             scans = tuple(las.scan(pose, segs, self.t_ns) for las in self.lasers[name])
             out[name] = SensorReading(self.t_ns, self.sensed_state(name), scans)
+            if self.faults.any:
+                out[name] = self._faulty(name, out[name])
         return out
 
     def applied(self) -> dict[str, Wrench]:

@@ -88,3 +88,85 @@ def test_command_limits_hand_worked():
     unbounded = load_scenario(DEFAULT_CONFIG, {"controller.follower.max_point_force_n": None})
     assert command_limits(unbounded)["follower_1"] is None
     assert np.isfinite(list(limits["leader"])).all()
+
+
+# -- injected faults (faults:) -------------------------------------------------------------------
+def world_readings(overrides: dict, steps: int):
+    from cotransport_sim.world import World
+
+    w = World()
+    out = [w.reset(load_scenario(DEFAULT_CONFIG, overrides))]
+    for _ in range(steps):
+        out.append(w.step({}))
+    return w, out
+
+
+def test_sensor_delay_hands_out_readings_k_steps_old_stamped_now():
+    _, clean = world_readings({}, 12)
+    _, late = world_readings({"faults.sensor_delay_steps": 3}, 12)
+    for k in range(3, 13):
+        for name in clean[k]:
+            assert late[k][name].stamp_ns == clean[k][name].stamp_ns
+            assert late[k][name].odom == clean[k - 3][name].odom
+            for a, b in zip(late[k][name].scans, clean[k - 3][name].scans, strict=True):
+                np.testing.assert_array_equal(a.ranges, b.ranges)
+                assert a.stamp_ns == clean[k][name].stamp_ns
+
+
+def test_scan_dropouts_are_seeded_counted_and_leave_the_noise_alone():
+    w1, a = world_readings({"faults.scan_dropout_probability": 0.3}, 200)
+    w2, _ = world_readings({"faults.scan_dropout_probability": 0.3}, 200)
+    _, clean = world_readings({}, 200)
+    empty = sum(len(s.ranges) == 0 for r in a for x in r.values() for s in x.scans)
+    assert empty == sum(w1.dropped_scans.values()) == sum(w2.dropped_scans.values())
+    assert 0.2 < empty / (201 * 3) < 0.4  # three lasers
+    for ra, rc in zip(a, clean, strict=True):
+        for name in ra:
+            assert ra[name].odom == rc[name].odom  # the odometry noise draws are unchanged
+            for sa, sc in zip(ra[name].scans, rc[name].scans, strict=True):
+                if len(sa.ranges):
+                    np.testing.assert_array_equal(sa.ranges, sc.ranges)
+
+
+def test_a_failed_laser_delivers_empty_scans_from_its_time_on():
+    failure = {"faults.laser_failures": [{"agent": "follower_2", "at_s": 0.5}]}
+    _, r = world_readings(failure, 100)
+    for k, step in enumerate(r):
+        (scan,) = step["follower_2"].scans
+        assert (len(scan.ranges) == 0) == (k >= 50)
+        assert all(len(s.ranges) > 0 for s in step["follower_1"].scans)
+
+
+def test_odometry_bias_is_added_to_that_agent_only():
+    bias = {"faults.odom_bias": [{"agent": "follower_1", "position": [0.1, -0.2], "omega": 0.3}]}
+    _, r = world_readings(bias, 5)
+    _, clean = world_readings({}, 5)
+    for rb, rc in zip(r, clean, strict=True):
+        d = rb["follower_1"].odom.as_array() - rc["follower_1"].odom.as_array()
+        np.testing.assert_allclose(d, [0.1, -0.2, 0.0, 0.0, 0.0, 0.3], atol=1e-12)
+        assert rb["follower_2"].odom == rc["follower_2"].odom
+
+
+@pytest.mark.parametrize("mode", ["silent", "frozen"])
+def test_a_failed_agent_is_silent_or_frozen_from_its_time_on(mode):
+    fail = {"faults.agent_failures": [{"agent": "follower_2", "at_s": 1.0, "mode": mode}]}
+    sc = load_scenario(DEFAULT_CONFIG, fail)
+    rec = run_scenario(sc, duration_s=2.0)
+    f = np.array(rec.agents["follower_2"].forces)
+    before, after = f[:100], f[100:]
+    if mode == "silent":
+        assert np.all(after == 0.0) and np.any(before != 0.0)
+    else:
+        assert np.all(after == before[-1])
+    m = compute_metrics(rec)
+    assert m["faults"]["failed_steps"] == {"follower_2": 100}
+    assert m["faults"]["agent_failures"][0]["mode"] == mode
+
+
+def test_faults_name_agents_and_lasers_that_exist():
+    from cotransport_sim.scenario import ConfigError
+
+    with pytest.raises(ConfigError, match=r"faults.agent_failures\[0\].agent"):
+        load_scenario(DEFAULT_CONFIG, {"faults.agent_failures": [{"agent": "nobody"}]})
+    with pytest.raises(ConfigError, match=r"faults.laser_failures\[0\].laser"):
+        load_scenario(DEFAULT_CONFIG, {"faults.laser_failures": [{"agent": "leader"}]})

@@ -181,6 +181,30 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
             assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
 
 
+FAULTS = {
+    "faults.scan_dropout_probability": 0.2,
+    "faults.sensor_delay_steps": 1,
+    "faults.odom_bias": [{"agent": "follower_1", "position": [0.02, 0.0]}],
+    "faults.agent_failures": [{"agent": "follower_3", "at_s": 1.5, "mode": "frozen"}],
+}
+
+
+def test_faults_act_over_ros_exactly_as_in_process(processes, tmp_path):
+    """The injected faults (dropouts delivered as empty scans, delay, bias, a frozen agent)
+    live in the simulator's core: lockstep over DDS still equals the in-process run."""
+    sets = [x for k, v in FAULTS.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep", *sets))
+    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG, FAULTS), duration_s=3.0)
+    np.testing.assert_array_equal(
+        read_trajectory(tmp_path / "trajectory.csv"), np.column_stack([rec.t, rec.states])
+    )
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert sum(m["faults"]["dropped_scans"].values()) > 0
+    assert m["faults"]["failed_steps"] == {"follower_3": 150}
+    assert all(a["missed_commands"] == 0 for a in m["agents"].values())
+
+
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
