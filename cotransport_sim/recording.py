@@ -192,7 +192,8 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         }
     h_d = [v for tr in rec.agents.values() for v in tr.h_d_min if math.isfinite(v)]
     traces = [np.asarray(tr.h_d_min, dtype=float) for tr in rec.agents.values() if tr.h_d_min]
-    worst_h_d = np.min(np.vstack(traces), axis=0) if traces else np.zeros(0)
+    # fmin: a step where some agent reported nothing (NaN) still counts the others' h_d
+    worst_h_d = np.fmin.reduce(np.vstack(traces), axis=0) if traces else np.zeros(0)
     track = math.nan
     if rec.desired and st.size:
         n = min(len(rec.desired), st.shape[0])

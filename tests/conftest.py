@@ -11,6 +11,20 @@ from tests.ros_harness import Processes, claim_domain_id
 _LOCK = None
 
 
+def _ros_extra_installed() -> bool:
+    """Whether the ``ros`` extra (rclpy from the Jazzy wheels) is installed."""
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    try:
+        distribution("ros-jazzy-rclpy")
+    except PackageNotFoundError:
+        return False
+    return True
+
+
+_REQUIRE_ROS = _ros_extra_installed() or os.environ.get("COTRANSPORT_REQUIRE_ROS") == "1"
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Give this session its own ROS domain (held by a lock) and localhost-only discovery,
     before any test initialises rclpy or starts a process."""
@@ -19,6 +33,17 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)
+    if _REQUIRE_ROS:
+        import importlib
+
+        for module in ("rclpy", "geometry_msgs.msg", "nav_msgs.msg", "sensor_msgs.msg"):
+            try:
+                importlib.import_module(module)
+            except ImportError as e:
+                raise pytest.UsageError(
+                    f"the ros extra is installed but {module} does not import ({e}): the ROS "
+                    "tests would all be skipped"
+                ) from None
 
 
 @pytest.fixture
@@ -39,3 +64,14 @@ def rclpy_context():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.shutdown(context=ctx)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
+    """With the ``ros`` extra installed (CI) a skipped ROS test is a failure: the ROS layer
+    must not silently drop out of the suite."""
+    outcome = yield
+    report = outcome.get_result()
+    if _REQUIRE_ROS and report.skipped and item.get_closest_marker("ros") is not None:
+        report.outcome = "failed"
+        report.longrepr = f"ROS test skipped although the ros extra is installed: {report.longrepr}"

@@ -170,3 +170,51 @@ def test_faults_name_agents_and_lasers_that_exist():
         load_scenario(DEFAULT_CONFIG, {"faults.agent_failures": [{"agent": "nobody"}]})
     with pytest.raises(ConfigError, match=r"faults.laser_failures\[0\].laser"):
         load_scenario(DEFAULT_CONFIG, {"faults.laser_failures": [{"agent": "leader"}]})
+
+
+# -- run limits --------------------------------------------------------------------------------
+def pusher_run(run_options: dict, steps: int = 300):
+    """One agent pushing a 1 x 0.5 m load at 20 N towards a wall 1 m ahead."""
+    from cotransport_sim.scenario import scenario_from_dict
+
+    data = {
+        "timing": {"control_hz": 100, "physics_hz": 1000},
+        "world": {"obstacles": [{"type": "segment", "points": [[1.5, -3.0], [1.5, 3.0]]}]},
+        "load": {"shape": {"type": "rectangle", "width": 1.0, "height": 0.5}, "mass": 4.0},
+        "agents": [{"name": "pusher", "role": "leader", "attachments": [[0.5, 0.1], [0.5, -0.1]]}],
+        "controller": {
+            "leader": {"trajectory": {"type": "circle", "radius": 1.0, "period_s": 10.0}}
+        },
+        "run": run_options,
+    }
+
+    class Push:
+        name = "pusher"
+
+        def __init__(self, cfg) -> None: ...
+
+        def reset(self) -> None: ...
+
+        def step(self, obs):
+            return Command(np.zeros(4), Wrench(20.0, 0.0, 0.0, obs.stamp_ns), {})
+
+    rec = run_scenario(scenario_from_dict(data), duration_s=steps / 100, factory=Push)
+    return compute_metrics(rec)
+
+
+def test_a_collision_sets_the_status_and_stop_on_collision_ends_the_run():
+    # 1 m to go at 5 m/s^2: contact after about 0.63 s
+    m = pusher_run({})
+    assert m["status"] == "collision" and m["collisions"] >= 1 and m["steps"] == 300
+    ms = pusher_run({"stop_on_collision": True})
+    assert ms["status"] == "collision" and ms["collisions"] == 1
+    assert 60 <= ms["steps"] <= 66 < 300
+
+
+def test_divergence_speed_ends_the_run_as_diverged():
+    # 5 m/s^2 from rest: 0.75 m/s after 0.15 s, 0.8 m/s after 0.16 s
+    m = pusher_run({"divergence_speed_mps": 0.78})
+    assert m["status"] == "diverged"
+    assert "beyond run.divergence_speed_mps" in m["status_reason"]
+    assert m["status_time_s"] == pytest.approx(0.16)
+    assert m["steps"] == 16

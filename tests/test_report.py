@@ -114,3 +114,41 @@ def test_metrics_of_a_run_aborted_before_its_first_step():
     assert (m["status"], m["steps"], m["collisions"]) == ("aborted", 0, 0)
     assert m["peak_force_n"] == 0.0
     assert all(a["force_tv_nps"] == 0.0 for a in m["agents"].values())
+
+
+def test_metrics_of_a_hand_built_record_have_the_hand_worked_values():
+    """Ten steps at 100 Hz with known states, h_d, trust and forces."""
+    from cotransport_msgs_py.types import LoadState, Wrench
+    from cotransport_sim.world import Truth
+
+    sc = load_scenario(DEFAULT_CONFIG)  # delta_v 1.0 m/s, delta_omega 0.6 rad/s
+    rec = RunRecord(sc)
+    speed = [0.5, 0.5, 1.5, 1.5, 1.5, 0.5, 0.5, 1.5, 0.5, 0.5]
+    omega = [0.0, 0.0, 0.0, 0.0, 0.0, 0.7, 0.0, 0.0, 0.0, 0.0]
+    h_d = [1.0, 1.0, -0.1, -0.1, -0.1, 1.0, -0.2, 1.0, 1.0, 1.0]
+    psi = [3.0, 3.0, 2.0, 1.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0]
+    fx = [0.0, 10.0, 10.0, 40.0, 40.0, 40.0, 0.0, 0.0, 0.0, 0.0]
+    for k in range(10):
+        state = LoadState(0.1 * k, 0.0, 0.0, speed[k], 0.0, omega[k])
+        truth = Truth((k + 1) * 10_000_000, state, speed[k], omega[k], 0.5 - 0.01 * k, 0, False)
+        applied = {"follower_1": Wrench(fx[k], 0.0, 0.0)}
+        diag = {
+            "leader": {"p_d": [0.1 * k, 0.3]},
+            "follower_1": {"psi": psi[k], "h_v": 0.5, "h_omega": 0.3, "h_d_min": h_d[k]},
+        }
+        rec.add(truth, applied, diag)
+    m = compute_metrics(rec)
+    assert m["steps"] == 10 and m["sim_time_s"] == pytest.approx(0.1)
+    assert m["speed_violation_s"] == pytest.approx(0.04)
+    assert m["omega_violation_s"] == pytest.approx(0.01)
+    assert m["max_speed_mps"] == 1.5 and m["max_omega_radps"] == 0.7
+    assert m["h_d_violation_s"] == pytest.approx(0.04)
+    assert m["h_d_longest_violation_s"] == pytest.approx(0.03)
+    assert m["min_h_d"] == -0.2
+    assert m["tracking_rmse_m"] == pytest.approx(0.3)
+    assert m["min_clearance_m"] == pytest.approx(0.41)
+    f1 = m["agents"]["follower_1"]
+    assert f1["mean_trust"] == pytest.approx(2.4) and f1["min_trust"] == 1.0
+    assert f1["peak_force_n"] == 40.0
+    # total variation: |10 - 0| + |30| + |40| over 0.1 s
+    assert f1["force_tv_nps"] == pytest.approx(800.0)
