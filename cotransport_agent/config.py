@@ -239,6 +239,10 @@ class PerceptionConfig(Strict):
     activation_range_m: PositiveFloat | None = None
     """Only obstacle points within this distance of the load's protected points raise a
     barrier; ``None`` uses every detection."""
+    dropout_hold_steps: Annotated[int, Field(ge=0)] = 10
+    """A scan that arrives empty (a dropout: no data, not "nothing there") is replaced by that
+    laser's last non-empty scan, in the world frame, for up to this many steps in a row; 0
+    takes an empty scan as no obstacles."""
 
 
 class FollowerGains(Strict):

@@ -393,11 +393,12 @@ class Perception:
         self.config = config
         self.protected = np.asarray(protected_points, dtype=float)
         self.tracker = ObstacleTracker(config)
-        self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
         self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._held: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
         """:meth:`points` as a list of :class:`ObstaclePoint`."""
@@ -414,7 +415,18 @@ class Perception:
         surface = self.config.nearest == "surface"
         parts, links, offset = [], [], 0
         for scan in scans:
-            pts, seg = scan_surface(scan, pose, self.config.cluster_tolerance_m)
+            held = self._held.get(scan.frame_id)
+            if (
+                scan.ranges.size == 0
+                and held is not None
+                and held[2] < self.config.dropout_hold_steps
+            ):
+                pts, seg = held[0], held[1]
+                self._held[scan.frame_id] = (pts, seg, held[2] + 1)
+            else:
+                pts, seg = scan_surface(scan, pose, self.config.cluster_tolerance_m)
+                if scan.ranges.size:
+                    self._held[scan.frame_id] = (pts, seg, 0)
             parts.append(pts)
             links.append(seg + offset)
             offset += pts.shape[0]

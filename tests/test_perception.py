@@ -397,3 +397,23 @@ def test_point_smoothing_low_passes_a_fixed_feature():
     assert moved[0].track == first[0].track
     assert moved[0].position[0] == pytest.approx(x0 + 0.25 * 0.1, abs=1e-4)
     assert moved[0].distance == pytest.approx(np.hypot(*moved[0].position))
+
+
+@pytest.mark.parametrize("hold", [0, 3])
+def test_an_empty_scan_is_a_dropout_held_for_dropout_hold_steps(hold):
+    """An empty scan (no beams: a dropout) keeps that laser's last scan, in the world frame, for
+    ``dropout_hold_steps`` steps; then, or with 0, it means no obstacles."""
+    import dataclasses
+
+    las = laser()
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    scan = las.scan((0, 0, 0), square(2.0, 0.0), 0)
+    empty = dataclasses.replace(scan, ranges=np.zeros(0, dtype=np.float32))
+    per = Perception(PerceptionConfig(dropout_hold_steps=hold, point_smoothing=1.0), PROTECTED)
+    first = per.update(state, (scan,))
+    assert first
+    for _ in range(hold):
+        held = per.update(state, (empty,))
+        assert [(o.track, o.point) for o in held] == [(o.track, o.point) for o in first]
+        np.testing.assert_array_equal([o.position for o in held], [o.position for o in first])
+    assert per.update(state, (empty,)) == []
