@@ -610,3 +610,18 @@ def test_extends_can_change_a_tagged_sections_type(tmp_path):
     )
     same = load_scenario(tmp_path / "radius.yaml").controller.leader.trajectory
     assert same.radius == 2.0 and same.period_s == 30.0  # merged: the rest kept
+
+
+def test_protected_points_along_the_edges_hand_worked():
+    """default.yaml's 1.0 x 0.8 m rectangle at most 0.25 m apart: 4 points per edge from each
+    corner, counter-clockwise from (-0.5, -0.4)."""
+    pts = load_scenario(DEFAULT_CONFIG).load.protected()
+    expected = (
+        [(x, -0.4) for x in (-0.5, -0.25, 0.0, 0.25)]
+        + [(0.5, y) for y in (-0.4, -0.2, 0.0, 0.2)]
+        + [(x, 0.4) for x in (0.5, 0.25, 0.0, -0.25)]
+        + [(-0.5, y) for y in (0.4, 0.2, 0.0, -0.2)]
+    )
+    assert len(pts) == 16
+    for (x, y), (ex, ey) in zip(pts, expected, strict=True):
+        assert x == pytest.approx(ex, abs=1e-12) and y == pytest.approx(ey, abs=1e-12)

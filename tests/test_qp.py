@@ -249,3 +249,48 @@ def test_no_solver_console_output(capfd, solver):
     assert out == ""
     assert err == ""
     assert {"nominal", "optimal", "relaxed"} <= statuses
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), k=st.integers(1, 6), solver=st.sampled_from(SOLVERS))
+def test_bounded_qp_is_optimal_against_quadprog(seed, k, solver):
+    """With the octagon bound active, the solution equals an independent exact solver's
+    (quadprog on the same rows and bounds), not only feasible."""
+    quadprog = pytest.importorskip("quadprog")
+    qp = SafetyQP(QPConfig(max_constraints=8, solver=solver), max_point_force=LIMIT)
+    rng = np.random.default_rng(seed)
+    u_f = rng.uniform(-3.0, 3.0, N)
+    a = rng.normal(0.0, 1.0, (k, N))
+    b = a @ u_f - rng.uniform(0.0, 1.0, k)
+    u_nom = rng.normal(0.0, 20.0, N)  # often beyond the bound: the octagon is active
+    res = qp.solve(u_nom, a, b, ["d"] * k)
+    an, bn = unit_rows(a, b)
+    c = np.vstack([an, qp.bound_a, -qp.bound_a]).T
+    d = np.concatenate([bn, -qp.bound_c, -qp.bound_c])
+    ref = quadprog.solve_qp(np.eye(N), u_nom, c, d)[0]
+    np.testing.assert_allclose(res.u, ref, atol=1e-6)
+
+
+def test_relaxed_qp_is_optimal_against_quadprog_on_the_slack_problem():
+    """Infeasible rows: the slack-relaxed fallback minimises |u - u_nom|^2 + sum w s^2 exactly
+    (quadprog on the same slack problem)."""
+    quadprog = pytest.importorskip("quadprog")
+    cfg = QPConfig(max_constraints=4)
+    qp = SafetyQP(cfg, max_point_force=LIMIT)
+    a = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 1.0, 0.0]])
+    b = np.array([2.0, 0.0, 3.0 * LIMIT])  # x0 >= 2 and x0 <= 0 contradict; the last overshoots
+    kinds = ["d", "v", "omega"]
+    u_nom = np.array([0.5, -1.0, 2.0, 0.3])
+    res = qp.solve(u_nom, a, b, kinds)
+    assert res.status == "relaxed"
+    an, bn = unit_rows(a, b)
+    w = np.array([cfg.slack_weights[kk] for kk in kinds])
+    n, m = N, len(kinds)
+    h = np.diag(np.concatenate([np.ones(n), w]))
+    g = np.concatenate([u_nom, np.zeros(m)])
+    rows = [np.hstack([an, np.eye(m)]), np.hstack([np.zeros((m, n)), np.eye(m)])]
+    bound = np.hstack([qp.bound_a, np.zeros((qp.nb, m))])
+    c = np.vstack([*rows, bound, -bound]).T
+    d = np.concatenate([bn, np.zeros(m), -qp.bound_c, -qp.bound_c])
+    ref = quadprog.solve_qp(h, g, c, d)[0]
+    np.testing.assert_allclose(res.u, ref[:n], atol=1e-6)

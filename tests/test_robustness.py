@@ -89,3 +89,44 @@ def test_a_team_of_12_tracks_because_the_assist_is_not_divided_by_falling_trust(
     by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 30.0)
     assert by_trust["tracking_rmse_m"] > 1.3
     assert by_trust["tracking_rmse_m"] > 2.0 * m["tracking_rmse_m"]
+
+
+@pytest.mark.parametrize(
+    "option",
+    [
+        {"controller.follower.trust.apply_to": "correction"},
+        {"controller.follower.trust.predict_with": "applied"},
+        {"controller.follower.trust.nominal_share": "trust"},
+        {"controller.follower.qp.solver": "osqp"},
+        {"controller.follower.qp.max_constraints": 8},
+    ],
+    ids=["apply_to_correction", "predict_with_applied", "share_by_trust", "osqp", "cut_to_8"],
+)
+def test_each_trust_and_qp_option_runs_past_the_first_wall_safely(option):
+    """The options beside the defaults run in closed loop past the wall at (3, 3): safe, and
+    with ``qp.max_constraints: 8`` never more than 8 rows."""
+    from cotransport_agent.controller import make_controller
+
+    rows: list[int] = []
+
+    def factory(cfg):
+        ctrl = make_controller(cfg)
+        if cfg.role == "follower":
+            step = ctrl.step
+
+            def counted(obs):
+                cmd = step(obs)
+                rows.append(cmd.diagnostics["n_constraints"])
+                return cmd
+
+            ctrl.step = counted
+        return ctrl
+
+    sc = load_scenario(DEFAULT_CONFIG, option)
+    rec = run_scenario(sc, duration_s=9.0, seed=1, factory=factory)
+    m = compute_metrics(rec)
+    assert is_safe(m), safety_failures(m)
+    if "controller.follower.qp.max_constraints" in option:
+        assert max(rows) == 8  # the nearest 6 h_d pairs kept, beside h_v and h_omega
+    else:
+        assert max(rows) > 8
