@@ -76,7 +76,9 @@ def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
     )
 
 
-def write_params(scenario: Scenario, out: Path, mode: str, duration_s: float) -> dict[str, Path]:
+def write_params(
+    scenario: Scenario, out: Path, mode: str, duration_s: float, bag: Path | None = None
+) -> dict[str, Path]:
     """The resolved scenario and one params file per node; returns ``{node label: file}``."""
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
@@ -95,6 +97,7 @@ def write_params(scenario: Scenario, out: Path, mode: str, duration_s: float) ->
             "mode": mode,
             "record_file": str((out / RECORD_FILE).resolve()),
             "out_dir": "",
+            "bag_dir": str(bag.resolve()) if bag is not None else "",
         },
     )
     files[SIM_NODE] = sim
@@ -200,6 +203,7 @@ def launch(
     domain_id: int | None = None,
     report: bool = True,
     echo: IO[str] | None = sys.stderr,
+    bag: Path | None = None,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded).
     Raises :class:`ConfigError` for a controller kind that runs in-process only."""
@@ -207,7 +211,7 @@ def launch(
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals().install(follow_parent=False)
     try:
-        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop)
+        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop, bag)
         rec_path = out / RECORD_FILE
         if not rec_path.exists():
             return code or 1, None
@@ -232,9 +236,10 @@ def _run(
     domain_id: int | None,
     echo: IO[str] | None,
     stop: StopSignals,
+    bag: Path | None = None,
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
-    files = write_params(scenario, out, mode, duration_s)
+    files = write_params(scenario, out, mode, duration_s, bag)
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     py = sys.executable
@@ -320,6 +325,10 @@ def main(argv: list[str] | None = None) -> int:
         scenario, duration = scenario_from_args(args, extra)
         if args.domain_id is not None and not 0 <= args.domain_id <= 232:
             raise ConfigError("--domain-id", "must be between 0 and 232")
+        if args.record is not None and Path(args.record).exists():
+            raise ConfigError(
+                "--record", f"{args.record} exists already: a bag goes into a new folder"
+            )
     except ConfigError as e:
         exit_config_error(e)
     if scenario.controller.kind in IN_PROCESS_ONLY:
@@ -335,6 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         domain_id=args.domain_id,
         report=not args.no_report,
         echo=None if args.quiet else sys.stderr,
+        bag=Path(args.record) if args.record is not None else None,
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

@@ -79,9 +79,13 @@ def run_scenario(
     seed: int | None = None,
     factory: ControllerFactory = make_controller,
     progress: bool | None = False,
+    bag: str | Path | None = None,
 ) -> RunRecord:
-    """Run the closed loop for ``duration_s`` (default: the scenario's) and record it."""
+    """Run the closed loop for ``duration_s`` (default: the scenario's) and record it; with
+    ``bag``, also write every topic the ROS system would carry into a new rosbag2 folder
+    (:mod:`cotransport_sim.bag`; raises :class:`ConfigError` if it cannot)."""
     episode = Episode(scenario, seed)
+    recorder = _InProcessBag(episode, bag) if bag is not None else None
     episode.on_rejection = lambda message: print(f"warning: {message}", file=sys.stderr)
     oracle = None
     if scenario.controller.kind == "centralized_oracle":
@@ -99,11 +103,15 @@ def run_scenario(
     try:
         for _ in range(steps):
             readings = episode.readings
+            if recorder is not None:
+                recorder.step_start()
             wrenches = {}
             for n, c in controllers.items():
                 cmd = c.step(observation_for(n, readings[n], previous[n]))
                 episode.note_diagnostics(n, readings[n].stamp_ns, cmd.summary_diagnostics())
                 wrenches[n] = cmd.wrench
+                if recorder is not None:
+                    recorder.command(n, cmd, readings[n].stamp_ns)
             if oracle is not None:
                 truth = episode.world.state()
                 for n, cmd in oracle.step(truth, episode.t_ns, readings, dict(wrenches)).items():
@@ -118,7 +126,41 @@ def run_scenario(
         episode.abort("interrupted")
     finally:
         bar.close()
+        if recorder is not None:
+            recorder.close()
     return episode.record(time.perf_counter() - t0)
+
+
+class _InProcessBag:
+    """The in-process run's bag: the messages the ROS system would carry, step by step."""
+
+    def __init__(self, episode: Episode, path: str | Path) -> None:
+        from cotransport_sim.bag import StepMessages, open_bag
+
+        self.episode = episode
+        self.messages = StepMessages(episode)
+        self.bag = open_bag(path, "--record")
+        self.names = episode.scenario.agent_names()
+        if not episode.world.kinematic:
+            self.bag.write_all([self.messages.obstacles()], 0)
+
+    def step_start(self) -> None:
+        self.bag.write_all(self.messages.step(self.names), self.episode.t_ns)
+
+    def command(self, agent: str, cmd, stamp_ns: int) -> None:
+        from cotransport_msgs_py.convert import diagnostics_to_msg, wrench_to_msg
+        from cotransport_msgs_py.topics import diagnostics_topic, wrench_topic
+
+        w = cmd.wrench
+        msg = wrench_to_msg(Wrench(w.fx, w.fy, w.mz, stamp_ns))
+        self.bag.write(wrench_topic(agent), msg, stamp_ns)
+        diag = diagnostics_to_msg(agent, stamp_ns, cmd.summary_diagnostics())
+        self.bag.write(diagnostics_topic(agent), diag, stamp_ns)
+
+    def close(self) -> None:
+        ep = self.episode
+        self.bag.write_all([self.messages.truth(), self.messages.clock()], ep.t_ns)
+        self.bag.close()
 
 
 def default_out_dir(prefix: str = "") -> Path:
@@ -158,6 +200,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         help="override a config value, e.g. --set controller.follower.c1=3",
     )
     p.add_argument("--no-report", action="store_true", help="skip report.png")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        help="also write a rosbag2 (MCAP) bag of every topic into DIR (a new folder)",
+    )
 
 
 def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None = None):
@@ -193,7 +241,10 @@ def main(argv: list[str] | None = None) -> int:
         scenario, duration = scenario_from_args(args)
     except ConfigError as e:
         exit_config_error(e)
-    rec = run_scenario(scenario, duration_s=duration, progress=None)
+    try:
+        rec = run_scenario(scenario, duration_s=duration, progress=None, bag=args.record)
+    except ConfigError as e:
+        exit_config_error(e)
     out = Path(args.out) if args.out else default_out_dir()
     print(summary(write_outputs(rec, out, report=not args.no_report), out))
     return 0

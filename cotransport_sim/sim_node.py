@@ -54,11 +54,8 @@ from visualization_msgs.msg import MarkerArray
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
-    load_state_to_odometry,
     msg_to_diagnostics,
     msg_to_wrench,
-    obstacles_to_markers,
-    scan_to_laser_scan,
 )
 from cotransport_msgs_py.qos import (
     CLOCK_KEEPALIVE_S,
@@ -80,12 +77,11 @@ from cotransport_msgs_py.topics import (
     wrench_topic,
 )
 from cotransport_msgs_py.types import Wrench
+from cotransport_sim.bag import BagRecorder, StepMessages, open_bag
 from cotransport_sim.episode import Episode
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import ConfigError, load_scenario
 
-MARKER_HZ = 10.0
-"""Rate (simulation time) at which moving obstacles' markers are republished."""
 WATCHDOG_S = 0.02
 GRAPH_CHECK_S = 0.25
 """How often the simulator checks that every agent still publishes its wrench."""
@@ -120,11 +116,11 @@ class SimNode(Node):
         self.record_file = p["record_file"]
         self.out_dir = p["out_dir"]
         self.report = p["report"]
-        self.scan_time = self.period_s = 1.0 / sc.timing.control_hz
-        self.marker_every = max(1, round(sc.timing.control_hz / MARKER_HZ))
-        n = sc.noise.odom
-        self.pose_var = [n.position_std**2, n.position_std**2, 0.0, 0.0, 0.0, n.yaw_std**2]
-        self.twist_var = [n.velocity_std**2, n.velocity_std**2, 0.0, 0.0, 0.0, n.omega_std**2]
+        self.period_s = 1.0 / sc.timing.control_hz
+        self.messages = StepMessages(self.episode)
+        self.bag: BagRecorder | None = None
+        if p["bag_dir"]:
+            self.bag = open_bag(p["bag_dir"])
 
         sq = sensor_qos(self.mode)
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
@@ -135,6 +131,13 @@ class SimNode(Node):
             a: self.create_publisher(LaserScan, scan_topic(a), sq)
             for a in self.names
             if self.has_lasers[a]
+        }
+        self.publishers_by_topic = {
+            CLOCK_TOPIC: self.clock_pub,
+            LOAD_ODOM_TOPIC: self.truth_pub,
+            OBSTACLES_TOPIC: self.obstacles_pub,
+            **{odom_topic(a): pub for a, pub in self.odom_pubs.items()},
+            **{scan_topic(a): pub for a, pub in self.scan_pubs.items()},
         }
         self.wrench_subs = {
             a: self.create_subscription(
@@ -200,6 +203,11 @@ class SimNode(Node):
             "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere."),
             "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here."),
             "report": (True, "With out_dir: also render report.png."),
+            "bag_dir": (
+                "",
+                "Record every topic, one message per step, into this new rosbag2 "
+                "(MCAP) folder; empty: no bag.",
+            ),
         }
         out = {}
         for name, (default, text) in specs.items():
@@ -219,37 +227,31 @@ class SimNode(Node):
     # -- publishing one step -------------------------------------------------------------------
     def _publish_step(self) -> None:
         """Step k: every agent's own sensor readings, ground truth, markers (while obstacles
-        move) and the clock."""
-        ep = self.episode
-        t = ep.t_ns
-        self._publish_sensors(self.names)
-        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), t))
-        if ep.world.kinematic and self.steps % self.marker_every == 0:
-            self._publish_obstacles()
-        self._publish_clock(t)  # last: a realtime agent's timer fires on it
-        self.sent_at = time.monotonic()
+        move) and the clock, last (a realtime agent's timer fires on it); recorded once."""
+        messages = self.messages.step(self.names)
+        for topic, msg in messages:
+            self.publishers_by_topic[topic].publish(msg)
+        self._clock_sent_at = self.sent_at = time.monotonic()
+        self._record(messages, self.episode.t_ns)
 
     def _publish_clock(self, t_ns: int) -> None:
         self.clock_pub.publish(clock_msg(t_ns))
         self._clock_sent_at = time.monotonic()
 
     def _publish_sensors(self, agents: list[str]) -> None:
+        """Re-send ``agents``' sensors of this step (not recorded again)."""
         for a in agents:
-            r = self.episode.readings[a]
-            self.odom_pubs[a].publish(
-                load_state_to_odometry(
-                    r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
-                )
-            )
-            if a in self.scan_pubs:
-                for s in r.scans:
-                    self.scan_pubs[a].publish(scan_to_laser_scan(s, self.scan_time))
+            for topic, msg in self.messages.sensors(a):
+                self.publishers_by_topic[topic].publish(msg)
 
     def _publish_obstacles(self) -> None:
-        ep = self.episode
-        self.obstacles_pub.publish(
-            obstacles_to_markers(ep.world.obstacles.shapes(ep.world.t), ep.t_ns)
-        )
+        topic, msg = self.messages.obstacles()
+        self.obstacles_pub.publish(msg)
+        self._record([(topic, msg)], self.episode.t_ns)
+
+    def _record(self, messages, t_ns: int) -> None:
+        if self.bag is not None:
+            self.bag.write_all(messages, t_ns)
 
     @property
     def steps(self) -> int:
@@ -377,11 +379,13 @@ class SimNode(Node):
         w = ep.screen(agent, w)
         if self.mode == "realtime":
             self.latest[agent] = w
+            self._record([(wrench_topic(agent), msg)], w.stamp_ns)
             return
         if not self.running or w.stamp_ns != ep.t_ns or agent in self.pending:
             return  # a late duplicate of an earlier step's answer, or a second answer
         self.pending[agent] = w
         self.consecutive_missed[agent] = 0
+        self._record([(wrench_topic(agent), msg)], w.stamp_ns)
         self._advance_if_answered()
 
     def _answering(self) -> list[str]:
@@ -465,8 +469,10 @@ class SimNode(Node):
         ep = self.episode
         self.pending = {}
         self.t_end = time.monotonic()
-        self.truth_pub.publish(load_state_to_odometry(ep.world.state(), ep.t_ns))
+        last = [self.messages.truth(), self.messages.clock()]
+        self.truth_pub.publish(last[0][1])
         self._publish_clock(ep.t_ns)
+        self._record(last, ep.t_ns)
         self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
 
     # -- diagnostics ---------------------------------------------------------------------------
@@ -477,6 +483,7 @@ class SimNode(Node):
             return
         if agent == topic_agent:
             self.episode.note_diagnostics(agent, stamp, diag)
+            self._record([(diagnostics_topic(agent), msg)], stamp)
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode
@@ -537,6 +544,8 @@ class SimNode(Node):
         """Write the record (and outputs, if asked) once."""
         if self._saved:
             return
+        if self.bag is not None:
+            self.bag.close()
         rec = self.record()
         if self.record_file:
             path = Path(self.record_file)

@@ -205,6 +205,40 @@ def test_faults_act_over_ros_exactly_as_in_process(processes, tmp_path):
     assert all(a["missed_commands"] == 0 for a in m["agents"].values())
 
 
+def test_a_recorded_lockstep_launch_has_one_message_per_step(processes, tmp_path):
+    """``--record``: the simulator writes a rosbag2 (MCAP) bag of every topic, one message per
+    step on each sensor, wrench and diagnostics topic; its ground truth equals trajectory.csv."""
+    from tests.test_bag import check_counts, read_bag
+    from tests.test_bag import read_trajectory as read_xy
+
+    bag = tmp_path / "bag"
+    proc = processes.start(launch_args(tmp_path / "out", "--duration", "3", "--record", str(bag)))
+    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    counts, truth = read_bag(bag)
+    check_counts(counts, 300)
+    np.testing.assert_array_equal(truth[1:], read_xy(tmp_path / "out" / "trajectory.csv"))
+
+
+def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, probe, tmp_path):
+    """SIGINT to the launcher mid-run: the bag is closed properly and holds every step taken
+    (the sensors of the step that was waiting for its answers included)."""
+    from tests.test_bag import read_bag
+
+    bag = tmp_path / "bag"
+    proc = processes.start(launch_args(tmp_path / "out", "--duration", "60", "--record", str(bag)))
+    assert probe.until(lambda: probe.clock_ns > 1_000_000_000, 60), "the run did not start"
+    proc.send_signal(signal.SIGINT)
+    assert wait_exit(proc, 15) == 128 + signal.SIGINT
+    counts, truth = read_bag(bag)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    steps = m["steps"]
+    assert m["status"] == "aborted" and steps > 100
+    for a in AGENTS:
+        assert counts[f"/{a}/odom"] == steps + 1  # step `steps` was published, not answered
+        assert counts[f"/{a}/wrench"] in (steps, steps + 1)
+    assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
+
+
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator

@@ -1,0 +1,150 @@
+"""The messages of a control step, and a rosbag2 (MCAP) record of them.
+
+:class:`StepMessages` builds, from the episode, every message the simulator node publishes in a
+step (each agent's ``odom`` and ``scan``, ``/load/odom``, ``/obstacles`` while obstacles move,
+``/clock``) with the wire contract's converters; the node publishes them and the in-process
+runner records the very same messages. :class:`BagRecorder` writes a rosbag2 bag with MCAP
+storage and the message definitions of ROS 2 Jazzy (``rosbags``), so that ``ros2 bag info``,
+``ros2 bag play`` and Foxglove read it. A bag holds one message per step on each sensor,
+wrench and diagnostics topic (re-sent sensors and second answers are not recorded), stamped
+with the simulation time.
+
+Needs the ``ros`` extra (the message classes) and ``rosbags`` (the ``record`` extra).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from cotransport_msgs_py.convert import (
+    clock_msg,
+    load_state_to_odometry,
+    obstacles_to_markers,
+    scan_to_laser_scan,
+)
+from cotransport_msgs_py.topics import (
+    CLOCK_TOPIC,
+    LOAD_ODOM_TOPIC,
+    OBSTACLES_TOPIC,
+    odom_topic,
+    scan_topic,
+)
+from cotransport_sim.episode import Episode
+from cotransport_sim.scenario import ConfigError
+
+MARKER_HZ = 10.0
+"""How often ``/obstacles`` is re-published while obstacles move."""
+
+
+class StepMessages:
+    """The messages of each step of ``episode``, as ``(topic, message)`` pairs."""
+
+    def __init__(self, episode: Episode) -> None:
+        self.episode = episode
+        sc = episode.scenario
+        n = sc.noise.odom
+        self.pose_var = [n.position_std**2, n.position_std**2, 0.0, 0.0, 0.0, n.yaw_std**2]
+        self.twist_var = [n.velocity_std**2, n.velocity_std**2, 0.0, 0.0, 0.0, n.omega_std**2]
+        self.scan_time = 1.0 / sc.timing.control_hz
+        self.marker_every = max(1, round(sc.timing.control_hz / MARKER_HZ))
+        self.has_lasers = {
+            name: bool(a.lasers) for name, a in zip(sc.agent_names(), sc.agents, strict=True)
+        }
+
+    def sensors(self, agent: str) -> list[tuple[str, Any]]:
+        """``agent``'s own odometry and scans of the current step."""
+        r = self.episode.readings[agent]
+        out: list[tuple[str, Any]] = [
+            (
+                odom_topic(agent),
+                load_state_to_odometry(
+                    r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
+                ),
+            )
+        ]
+        if self.has_lasers[agent]:
+            out += [(scan_topic(agent), scan_to_laser_scan(s, self.scan_time)) for s in r.scans]
+        return out
+
+    def truth(self) -> tuple[str, Any]:
+        ep = self.episode
+        return LOAD_ODOM_TOPIC, load_state_to_odometry(ep.world.state(), ep.t_ns)
+
+    def obstacles(self) -> tuple[str, Any]:
+        ep = self.episode
+        return OBSTACLES_TOPIC, obstacles_to_markers(ep.world.obstacles.shapes(ep.world.t), ep.t_ns)
+
+    def obstacles_due(self) -> bool:
+        """Moving obstacles are re-published every ``marker_every`` steps."""
+        ep = self.episode
+        return bool(ep.world.kinematic) and len(ep.steps) % self.marker_every == 0
+
+    def clock(self) -> tuple[str, Any]:
+        return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
+
+    def step(self, agents: list[str]) -> list[tuple[str, Any]]:
+        """Everything published at the start of the current step, ``/clock`` last."""
+        out = [m for a in agents for m in self.sensors(a)]
+        out.append(self.truth())
+        if self.obstacles_due():
+            out.append(self.obstacles())
+        out.append(self.clock())
+        return out
+
+
+def _type_name(msg: Any) -> str:
+    """``pkg/msg/Type`` of a rclpy message instance."""
+    package = type(msg).__module__.split(".")[0]
+    return f"{package}/msg/{type(msg).__name__}"
+
+
+class BagRecorder:
+    """A rosbag2 bag (MCAP storage, message definitions included) being written at ``path``
+    (a folder that must not exist yet)."""
+
+    def __init__(self, path: str | Path) -> None:
+        from rclpy.serialization import serialize_message
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.typesys import Stores, get_typestore
+
+        self.path = Path(path)
+        self._serialize = serialize_message
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._connections: dict[str, Any] = {}
+        self.counts: Counter[str] = Counter()
+        self.closed = False
+
+    def write(self, topic: str, msg: Any, t_ns: int) -> None:
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, _type_name(msg), typestore=self._typestore)
+            self._connections[topic] = conn
+        self._writer.write(conn, int(t_ns), self._serialize(msg))
+        self.counts[topic] += 1
+
+    def write_all(self, messages: list[tuple[str, Any]], t_ns: int) -> None:
+        for topic, msg in messages:
+            self.write(topic, msg, t_ns)
+
+    def close(self) -> None:
+        """Finish the bag (its metadata); once."""
+        if not self.closed:
+            self._writer.close()
+            self.closed = True
+
+
+def open_bag(path: str | Path, key: str = "bag_dir") -> BagRecorder:
+    """A :class:`BagRecorder` at ``path``, or a :class:`ConfigError` naming ``key`` (the folder
+    exists, or ``rosbags`` / the ROS message classes are not installed)."""
+    if Path(path).exists():
+        raise ConfigError(key, f"{path} exists already: a bag goes into a new folder")
+    try:
+        return BagRecorder(path)
+    except ImportError as e:
+        raise ConfigError(
+            key, f"recording needs the ros and record extras ({e.name} is missing)"
+        ) from None

@@ -1,0 +1,80 @@
+"""rosbag2 (MCAP) records: one message per step on every sensor, wrench and diagnostics topic,
+and the recorded ground truth equal to trajectory.csv."""
+
+from __future__ import annotations
+
+import collections
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cotransport_sim.recording import write_outputs
+from cotransport_sim.run import main as run_main
+from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import DEFAULT_CONFIG, ConfigError, load_scenario
+
+pytest.importorskip("rclpy")
+rosbag2 = pytest.importorskip("rosbags.rosbag2")
+typesys = pytest.importorskip("rosbags.typesys")
+
+AGENTS = load_scenario(DEFAULT_CONFIG).agent_names()
+FOLLOWERS = [a for a in AGENTS if a != "leader"]
+
+
+def read_bag(path: Path):
+    """Per-topic message counts, and the /load/odom messages as (t, x, y) rows (the twist is in
+    the body frame, REP-105, so it is not compared here)."""
+    store = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
+    counts: collections.Counter[str] = collections.Counter()
+    truth = []
+    meta = (path / "metadata.yaml").read_text()
+    assert "storage_identifier: mcap" in meta
+    with rosbag2.Reader(path) as reader:
+        # message definitions are in the bag (ros2 bag and Foxglove decode without the types)
+        assert all(c.msgdef.data for c in reader.connections)
+        for conn, t, raw in reader.messages():
+            counts[conn.topic] += 1
+            if conn.topic == "/load/odom":
+                m = store.deserialize_cdr(raw, conn.msgtype)
+                p = m.pose.pose.position
+                truth.append((t * 1e-9, p.x, p.y))
+    return counts, np.array(truth)
+
+
+def per_step_topics() -> list[str]:
+    topics = [f"/{a}/{kind}" for a in AGENTS for kind in ("odom", "wrench", "diagnostics")]
+    return topics + [f"/{a}/scan" for a in FOLLOWERS]
+
+
+def check_counts(counts, steps: int) -> None:
+    for topic in per_step_topics():
+        assert counts[topic] == steps, topic
+    assert counts["/load/odom"] == counts["/clock"] == steps + 1  # and the end of the last step
+
+
+def read_trajectory(path: Path) -> np.ndarray:
+    with path.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return np.array([[float(r[k]) for k in ("t", "x", "y")] for r in rows])
+
+
+def test_an_in_process_bag_has_one_message_per_step_and_the_trajectory(tmp_path):
+    bag = tmp_path / "bag"
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=1.0, bag=bag)
+    write_outputs(rec, tmp_path / "out", report=False)
+    counts, truth = read_bag(bag)
+    check_counts(counts, 100)
+    assert counts["/obstacles"] == 10  # a moving obstacle: re-published at 10 Hz
+    np.testing.assert_array_equal(truth[1:], read_trajectory(tmp_path / "out" / "trajectory.csv"))
+
+
+def test_recording_into_an_existing_folder_is_a_one_line_error(tmp_path, capsys):
+    with pytest.raises(ConfigError, match="exists already"):
+        run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=0.1, bag=tmp_path)
+    with pytest.raises(SystemExit) as e:
+        run_main(["--duration", "0.1", "--record", str(tmp_path), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("config error: --record:")
