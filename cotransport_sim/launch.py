@@ -22,12 +22,17 @@ Exit code: 0 when the run went through (whatever its safety status), 1 when a no
 
 from __future__ import annotations
 
+import signal
+import sys
+
+if __name__ == "__main__":  # a signal while the modules below load: exit quietly, no traceback
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, lambda signum, frame: sys.exit(128 + signum))
+
 import argparse
 import os
 import pickle
-import signal
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -205,7 +210,8 @@ def launch(
     echo: IO[str] | None = sys.stderr,
     bag: Path | None = None,
 ) -> tuple[int, dict[str, Any] | None]:
-    """Run the system; returns (exit code, metrics or ``None`` when nothing was recorded).
+    """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
+    or failed before its first step) the outputs say so: ``status: aborted`` with no step.
     Raises :class:`ConfigError` for a controller kind that runs in-process only."""
     if scenario.controller.kind in IN_PROCESS_ONLY:
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
@@ -214,7 +220,13 @@ def launch(
         code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop, bag)
         rec_path = out / RECORD_FILE
         if not rec_path.exists():
-            return code or 1, None
+            rec = RunRecord(scenario, mode=mode)
+            rec.status, rec.status_time_s = "aborted", 0.0
+            if stop.signum is not None:
+                rec.status_reason = f"{signal.Signals(stop.signum).name} before the first step"
+            else:
+                rec.status_reason = failure or "the simulator left no record"
+            return code or 1, write_outputs(rec, out, report=False)
         with rec_path.open("rb") as fh:
             rec: RunRecord = pickle.load(fh)
         if failure and rec.status == "aborted":

@@ -7,6 +7,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -271,13 +273,24 @@ def write_trajectory(rec: RunRecord, path: Path) -> None:
 
 
 def write_outputs(rec: RunRecord, out: Path, report: bool = True) -> dict[str, Any]:
-    """Write metrics.json, trajectory.csv and (optionally) report.png into ``out``."""
+    """Write trajectory.csv, (optionally) report.png and metrics.json into ``out``. Each file
+    is written under a temporary name and renamed into place, so that none is ever seen half
+    written; metrics.json comes last, so its presence means the outputs are complete."""
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(rec)
-    write_metrics(metrics, out / "metrics.json")
-    write_trajectory(rec, out / "trajectory.csv")
+    _atomic(out / "trajectory.csv", lambda tmp: write_trajectory(rec, tmp))
     if report:
         from cotransport_sim.report import plot_report
 
-        plot_report(rec, out / "report.png")
+        _atomic(out / "report.png", lambda tmp: plot_report(rec, tmp))
+    _atomic(out / "metrics.json", lambda tmp: write_metrics(metrics, tmp))
     return metrics
+
+
+def _atomic(path: Path, write: Callable[[Path], None]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -425,6 +425,47 @@ def test_agents_exit_by_themselves_when_the_simulator_dies(processes, probe, tmp
     assert processes.running() == []
 
 
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(processes, tmp_path):
+    """SIGINT or SIGTERM to the launcher at 20 random moments of a short run (while it loads,
+    starts the nodes, runs, writes its outputs, or after): every child is down within 5 s, no
+    traceback, and the outputs are complete (status completed) or marked partial (status
+    aborted), never half written."""
+    rng = np.random.default_rng(2026)
+    moments = np.sort(rng.uniform(0.0, 8.0, 20))
+    for k, at in enumerate(moments):
+        out = tmp_path / f"run{k}"
+        sig = signal.SIGINT if k % 2 == 0 else signal.SIGTERM
+        args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration", "1.5"]
+        proc = processes.start(args)  # with report.png: signals may land while it is drawn
+        time.sleep(float(at))
+        sent = time.monotonic()
+        if proc.poll() is None:
+            proc.send_signal(sig)
+        rc = wait_exit(proc, 15.0)
+        while processes.running() and time.monotonic() - sent < 6.0:
+            time.sleep(0.05)
+        assert processes.running() == [], f"children alive 6 s after {sig.name} at {at:.2f} s"
+        err = proc.stderr.read()
+        assert "Traceback" not in err, f"{sig.name} at {at:.2f} s:\n{err}"
+        assert rc in (0, 128 + sig), f"{sig.name} at {at:.2f} s: exit code {rc}\n{err}"
+        if out.exists():
+            assert not list(out.glob(".*.tmp")), "a temporary file was left"
+        metrics = out / "metrics.json"
+        if not metrics.exists():
+            assert rc == 128 + sig  # stopped before it could write anything
+            continue
+        m = json.loads(metrics.read_text())
+        assert m["status"] == ("completed" if rc == 0 else m["status"])
+        assert m["status"] in ("completed", "aborted")
+        rows = (out / "trajectory.csv").read_text().strip().splitlines()
+        assert len(rows) == 1 + m["steps"]
+        if (out / "report.png").exists():
+            assert (out / "report.png").read_bytes()[:8] == PNG_MAGIC
+
+
 def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
     launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--mode", "realtime"))
     assert probe.until(lambda: probe.clock_ns > 200_000_000, 40), "the run did not start"
