@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import itertools
+import math
 import warnings
 
 import numpy as np
@@ -294,3 +295,25 @@ def test_relaxed_qp_is_optimal_against_quadprog_on_the_slack_problem():
     d = np.concatenate([bn, np.zeros(m), -qp.bound_c, -qp.bound_c])
     ref = quadprog.solve_qp(h, g, c, d)[0]
     np.testing.assert_allclose(res.u, ref[:n], atol=1e-6)
+
+
+def test_scale_into_octagon_hand_worked():
+    """Each attachment force is scaled into its octagon (inscribed in the circle of the
+    bound), direction kept; a force inside is left alone; saturation is reported."""
+    from cotransport_agent.qp import scale_into_octagon
+
+    inner = LIMIT * math.cos(math.pi / 8)  # the octagon's inner radius (its flat sides)
+    u = np.array([3.0 * LIMIT, 0.1, 0.0, 0.2])  # point 1 along +x, far out; point 2 inside
+    out, saturated = scale_into_octagon(u, LIMIT)
+    assert saturated
+    np.testing.assert_allclose(out[[0, 2]], [inner, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(out[[1, 3]], u[[1, 3]])
+    # along a vertex direction (22.5 deg) the octagon reaches the full bound
+    a = math.pi / 8
+    v = np.array([2 * LIMIT * math.cos(a), 0.0, 2 * LIMIT * math.sin(a), 0.0])
+    out, _ = scale_into_octagon(v, LIMIT)
+    assert math.hypot(out[0], out[2]) == pytest.approx(LIMIT, rel=1e-12)
+    assert math.atan2(out[2], out[0]) == pytest.approx(a)
+    inside, sat = scale_into_octagon(np.array([1.0, -1.0, 2.0, 0.5]), LIMIT)
+    assert not sat and inside.tolist() == [1.0, -1.0, 2.0, 0.5]
+    assert scale_into_octagon(u, None) == (u, False)

@@ -212,10 +212,10 @@ def test_a_recorded_lockstep_launch_has_one_message_per_step(processes, tmp_path
     from tests.test_bag import read_trajectory as read_xy
 
     bag = tmp_path / "bag"
-    proc = processes.start(launch_args(tmp_path / "out", "--duration", "3", "--record", str(bag)))
+    proc = processes.start(launch_args(tmp_path / "out", "--duration", "5", "--record", str(bag)))
     assert wait_exit(proc, 90) == 0, proc.stderr.read()
     counts, truth = read_bag(bag)
-    check_counts(counts, 300)
+    check_counts(counts, 500)
     np.testing.assert_array_equal(truth[1:], read_xy(tmp_path / "out" / "trajectory.csv"))
 
 
