@@ -24,6 +24,7 @@ taking the :class:`~cotransport_agent.config.AgentConfig` and returning a Contro
 from __future__ import annotations
 
 import importlib
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -66,13 +67,16 @@ from cotransport_msgs_py.convert import (
     diagnostics_to_msg,
     laser_scan_to_scan,
     odometry_to_load_state,
+    safety_summary_msg,
     time_ns,
     wrench_to_msg,
 )
+from cotransport_msgs_py.diagnostics_wire import level_of
 from cotransport_msgs_py.qos import CLOCK_QOS, DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
 from cotransport_msgs_py.topics import (
     AGENT_NODE,
     CLOCK_TOPIC,
+    DIAGNOSTICS_BUS,
     check_agent_name,
     diagnostics_topic,
     laser_frame,
@@ -94,6 +98,8 @@ _KEEP_STAMPS = 8
 ORPHAN_S = 3.0
 """An agent that has had no /clock this long (after a first one) exits."""
 ORPHAN_CHECK_S = 0.5
+BUS_PERIOD_S = 1.0
+"""Period (wall clock) of the summary on ``/diagnostics``."""
 
 
 def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
@@ -196,6 +202,11 @@ class AgentNode(Node):
             self.create_subscription(LaserScan, "scan", self._on_scan, qos)
         self.wrench_pub = self.create_publisher(WrenchStamped, "wrench", command_qos(self.mode))
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
+        self.bus_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_BUS, 10)
+        self._new_window()
+        self.create_timer(
+            BUS_PERIOD_S, self._publish_summary, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self._check_names()
         if self.mode == "realtime":
             self.create_timer(1.0 / self.config.control_hz, self._on_timer)
@@ -317,6 +328,37 @@ class AgentNode(Node):
     def _on_clock(self, msg: ClockMsg) -> None:
         self._clock_at = time.monotonic()
 
+    def _new_window(self) -> None:
+        self._window: dict[str, Any] = {
+            "steps": 0, "level": 0, "message": "no step yet", "psi": None, "min_h_d": None,
+            "worst_barrier": "", "relaxed": 0, "failed": 0,
+        }  # fmt: skip
+
+    def _note_step(self, cmd: Any) -> None:
+        """Fold one step's diagnostics into this second's summary."""
+        d, w = cmd.diagnostics, self._window
+        level, message = level_of(d)
+        w["steps"] += 1
+        if level >= w["level"]:
+            w["level"], w["message"] = level, message
+        w["psi"] = d.get("psi")
+        w["relaxed"] += d.get("qp_status") == "relaxed"
+        w["failed"] += d.get("qp_status") == "failed"
+        h = d.get("h_d_min")
+        if h is not None and math.isfinite(h) and (w["min_h_d"] is None or h < w["min_h_d"]):
+            w["min_h_d"] = h
+            reports = d.get("barriers") or ()
+            worst = min(reports, key=lambda b: b.value if b.kind == "d" else math.inf, default=None)
+            w["worst_barrier"] = worst.key if worst is not None else ""
+
+    def _publish_summary(self) -> None:
+        """About 1 Hz: this agent's safety summary on the standard ``/diagnostics`` bus."""
+        w = self._window
+        w["rejected_inputs"] = self.rejected_inputs
+        stamp = self._last_stamp if self._last_stamp is not None else 0
+        self.bus_pub.publish(safety_summary_msg(self.agent, stamp, w))
+        self._new_window()
+
     def _check_simulator(self) -> None:
         """Exit (``orphaned``) once no ``/clock`` has come for :data:`ORPHAN_S` after one did:
         the simulator publishes it at least every :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S`
@@ -348,6 +390,7 @@ class AgentNode(Node):
         )
         self._drop(lambda s: s < stamp)
         cmd = self.controller.step(obs)
+        self._note_step(cmd)
         wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
         self._last_msg = wrench_to_msg(wrench)
         self.wrench_pub.publish(self._last_msg)

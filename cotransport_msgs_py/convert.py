@@ -32,7 +32,7 @@ from cotransport_msgs_py.obstacle_wire import (
 )
 from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twist
 from cotransport_msgs_py.scan_wire import angle_max, to_float32
-from cotransport_msgs_py.topics import LOAD_FRAME, WORLD_FRAME
+from cotransport_msgs_py.topics import LOAD_ALIGNED_FRAME, LOAD_FRAME, WORLD_FRAME
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
 from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns
 
@@ -145,8 +145,9 @@ def laser_scan_to_scan(msg: LaserScan, mount: tuple[float, float, float]) -> Sca
     )
 
 
-def wrench_to_msg(w: Wrench, frame_id: str = WORLD_FRAME) -> WrenchStamped:
-    """``geometry_msgs/WrenchStamped`` of a planar wrench (force.x, force.y, torque.z)."""
+def wrench_to_msg(w: Wrench, frame_id: str = LOAD_ALIGNED_FRAME) -> WrenchStamped:
+    """``geometry_msgs/WrenchStamped`` of a planar wrench (force.x, force.y, torque.z), in
+    ``load_aligned`` (world axes, torque about the COM) unless told otherwise."""
     msg = WrenchStamped(header=_header(w.stamp_ns, frame_id))
     msg.wrench.force.x = float(w.fx)
     msg.wrench.force.y = float(w.fy)
@@ -210,6 +211,40 @@ def diagnostics_to_msg(
         values=[KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)],
     )
     return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
+
+
+def safety_summary_msg(agent: str, stamp_ns: int, window: Mapping[str, Any]) -> DiagnosticArray:
+    """The 1 Hz ``/diagnostics`` summary of ``agent``'s last second of steps: one status named
+    ``<agent>/controller: safety`` with plain-text values (the convention of the diagnostics
+    tools). ``window`` holds ``steps``, ``level`` (the worst of the second), ``message``,
+    ``psi``, ``min_h_d`` with its ``worst_barrier``, and the counts ``relaxed``, ``failed``,
+    ``rejected_inputs``."""
+    values = [
+        KeyValue(key=k, value=_plain(window.get(k)))
+        for k in (
+            "steps",
+            "psi",
+            "min_h_d",
+            "worst_barrier",
+            "relaxed",
+            "failed",
+            "rejected_inputs",
+        )
+    ]
+    status = DiagnosticStatus(
+        level=bytes([int(window.get("level", 0))]),
+        name=f"{agent}/controller: safety",
+        hardware_id=agent,
+        message=str(window.get("message", "")),
+        values=values,
+    )
+    return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
+
+
+def _plain(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return "" if v is None else str(v)
 
 
 def msg_to_diagnostics(msg: DiagnosticArray) -> tuple[str, int, dict[str, Any]]:

@@ -47,7 +47,8 @@ CLOCK_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
-"""``/clock``: reliable, keep-last 10, volatile (the rosgraph_msgs/Clock convention)."""
+"""``/clock`` as the simulator publishes it: reliable, keep-last 10, volatile. rclpy's own
+time source subscribes best effort, depth 1, which a reliable publisher serves."""
 
 COMMAND_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
@@ -76,8 +77,16 @@ def _check_mode(mode: str) -> str:
 
 
 def sensor_qos(mode: str) -> QoSProfile:
-    """QoS of odom and scan topics: :data:`LOCKSTEP_QOS` or :data:`SENSOR_QOS`."""
+    """QoS of an agent's *subscriptions* to its odom and scan: :data:`LOCKSTEP_QOS` (nothing
+    may be lost) or, in realtime, :data:`SENSOR_QOS` (best effort: the newest sample)."""
     return LOCKSTEP_QOS if _check_mode(mode) == "lockstep" else SENSOR_QOS
+
+
+SENSOR_PUBLISHER_QOS = LOCKSTEP_QOS
+"""QoS of the simulator's sensor *publishers* (odom, scan, ``/load/odom``) in both modes:
+reliable, keep-last 10 (REP-2003: publish sensor data reliable, let subscribers choose). A
+reliable publisher serves reliable subscribers (RViz's default) and best-effort ones alike;
+a best-effort publisher would serve no reliable subscriber at all."""
 
 
 def command_qos(mode: str) -> QoSProfile:

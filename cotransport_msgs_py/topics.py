@@ -6,12 +6,19 @@ import re
 
 WORLD_FRAME = "world"
 LOAD_FRAME = "load"
+LOAD_ALIGNED_FRAME = "load_aligned"
+"""The frame of every wrench: axes of ``world``, origin at the load's centre of mass. A
+WrenchStamped's frame fixes both its axes and the point its torque is taken about, and the
+agents' torques are about the COM (eqs. 6-8)."""
 SIM_NODE = "cotransport_sim"
 """The simulator node (global namespace): ``/cotransport_sim``."""
 AGENT_NODE = "controller"
 """Every agent's node name, in the namespace ``/<agent>``: ``/follower_1/controller``."""
 CLOCK_TOPIC = "/clock"
 OBSTACLES_TOPIC = "/obstacles"
+DIAGNOSTICS_BUS = "/diagnostics"
+"""The standard diagnostics bus (rqt_robot_monitor, diagnostic_aggregator, Foxglove): each
+agent's 1 Hz summary, named ``<agent>/controller: safety``."""
 LOAD_ODOM_TOPIC = "/load/odom"
 """Ground truth for tools (recorder, viewer, metrics). No agent subscribes to it."""
 

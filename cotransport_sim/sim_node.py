@@ -63,11 +63,12 @@ from cotransport_msgs_py.qos import (
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
     MODES,
+    SENSOR_PUBLISHER_QOS,
     command_qos,
-    sensor_qos,
 )
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
+    LOAD_ALIGNED_FRAME,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
     SIM_NODE,
@@ -122,7 +123,7 @@ class SimNode(Node):
         if p["bag_dir"]:
             self.bag = open_bag(p["bag_dir"])
 
-        sq = sensor_qos(self.mode)
+        sq = SENSOR_PUBLISHER_QOS
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
         self.truth_pub = self.create_publisher(Odometry, LOAD_ODOM_TOPIC, sq)
         self.obstacles_pub = self.create_publisher(MarkerArray, OBSTACLES_TOPIC, LATCHED_QOS)
@@ -372,6 +373,9 @@ class SimNode(Node):
         ep = self.episode
         if agent in ep.lost:
             return  # a lost agent stays lost (zero) for the rest of the run
+        if msg.header.frame_id != LOAD_ALIGNED_FRAME:
+            ep.note_rejected(agent, f"frame_id {msg.header.frame_id!r}, not {LOAD_ALIGNED_FRAME!r}")
+            return
         period = ep.world.control_period_ns
         if w.stamp_ns < 0 or w.stamp_ns % period or w.stamp_ns > ep.t_ns:
             ep.note_rejected(agent, f"stamped {w.stamp_ns * 1e-9:.9g} s, no step's time")

@@ -223,7 +223,7 @@ def test_laser_scan_special_ranges_bit_exact() -> None:
 def test_wrench_round_trip_exact(fx: float, fy: float, mz: float, t_ns: int) -> None:
     w = Wrench(fx, fy, mz, t_ns)
     msg = wrench_to_msg(w)
-    assert msg.header.frame_id == WORLD_FRAME
+    assert msg.header.frame_id == "load_aligned"
     f, tq = msg.wrench.force, msg.wrench.torque
     assert (f.z, tq.x, tq.y) == (0.0, 0.0, 0.0)
     assert msg_to_wrench(msg) == w

@@ -294,6 +294,84 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, tmp_path, mode):
+    """REP-2003: the simulator publishes sensor data reliable, so a reliable subscriber (RViz's
+    default, most tools) receives odom, scan and /load/odom in realtime mode as in lockstep."""
+    from sensor_msgs.msg import LaserScan
+
+    got = {"odom": 0, "scan": 0, "truth": 0}
+
+    def count(key):
+        return lambda msg: got.__setitem__(key, got[key] + 1)
+
+    node = probe.node
+    node.create_subscription(Odometry, odom_topic("follower_1"), count("odom"), LOCKSTEP_QOS)
+    node.create_subscription(LaserScan, "/follower_1/scan", count("scan"), LOCKSTEP_QOS)
+    node.create_subscription(Odometry, LOAD_ODOM_TOPIC, count("truth"), LOCKSTEP_QOS)
+    proc = processes.start(launch_args(tmp_path, "--duration", "2", "--mode", mode))
+    assert probe.until(lambda: proc.poll() is not None, 90)
+    assert proc.returncode == 0, proc.stderr.read()
+    probe.until(lambda: False, 0.3)
+    assert got["odom"] > 100 and got["scan"] > 100 and got["truth"] > 100, got
+
+
+def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, tmp_path):
+    """Wrenches are stamped ``load_aligned`` (world axes, torque about the COM); one stamped
+    ``world`` (torque about the world origin, by the convention) is refused and counted, and
+    the agent's own answer is taken: the trajectory is the undisturbed one."""
+    pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_2"), LOCKSTEP_QOS)
+    sent: set[int] = set()
+
+    def inject(msg: Clock) -> None:
+        t = time_ns(msg.clock)
+        if t not in sent and t > 0:
+            sent.add(t)
+            pub.publish(wrench_to_msg(Wrench(50.0, 0.0, 0.0, t), frame_id="world"))
+
+    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    proc = processes.start(launch_args(tmp_path, "--duration", "2", "--mode", "lockstep"))
+    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
+    assert proc.returncode == 0, proc.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    assert m["agents"]["follower_2"]["rejected_commands"] > 0
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
+    np.testing.assert_array_equal(
+        read_trajectory(tmp_path / "trajectory.csv"), np.column_stack([rec.t, rec.states])
+    )
+
+
+def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_at_1_hz(
+    processes, probe, tmp_path
+):
+    """``/diagnostics`` (the bus rqt_robot_monitor and Foxglove read) carries, about once a
+    second, one status per agent named ``<agent>/controller: safety`` with plain values."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    seen: dict[str, list[tuple[float, dict[str, str]]]] = {}
+
+    def on_bus(msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            seen.setdefault(st.name, []).append((time.monotonic(), values))
+
+    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_bus, 10)
+    proc = processes.start(launch_args(tmp_path, "--duration", "6", "--mode", "realtime"))
+    assert probe.until(lambda: proc.poll() is not None, 90)
+    assert proc.returncode == 0, proc.stderr.read()
+    assert set(seen) == {f"{a}/controller: safety" for a in AGENTS}, set(seen)
+    for name, items in seen.items():
+        stamps = [t for t, _ in items]
+        assert len(items) >= 4, (name, len(items))
+        gaps = np.diff(stamps)
+        assert np.all((gaps > 0.7) & (gaps < 1.5)), (name, gaps)
+        busy = [v for _, v in items if int(v["steps"]) > 0]
+        assert busy and all(float(v["psi"]) > 0 for v in busy if v["psi"]), name
+    followers = [f"{a}/controller: safety" for a in AGENTS if a != "leader"]
+    assert any(v["min_h_d"] for name in followers for _, v in seen[name])
+
+
 # -- realtime -----------------------------------------------------------------------------------
 def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
