@@ -61,6 +61,7 @@ from cotransport_agent.params import (
     ParamSpec,
     from_parameters,
     parameter_specs,
+    unknown_overrides,
 )
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
@@ -177,6 +178,9 @@ class AgentNode(Node):
         values: dict[str, Any] = {}
         for spec in parameter_specs(values.get):
             values[spec.name] = self._declare(spec)
+        unknown = unknown_overrides(self)
+        if unknown:
+            raise ParameterError(unknown[0], "unknown parameter (a typo?)")
         self.config = from_parameters(self.agent, values)
         self.controller = factory(self.config)
         if factory is make_controller:  # a drop-in controller is stepped on real data only

@@ -33,6 +33,13 @@ BOOL, INTEGER, DOUBLE, STRING, DOUBLE_ARRAY = "bool", "integer", "double", "stri
 _SKIP_TOP = frozenset({"name"})
 
 
+def unknown_overrides(node) -> list[str]:
+    """The parameters given to ``node`` (on the command line or in a ``--params-file``) that it
+    never declared: rclpy drops those silently, so a typo would go unnoticed."""
+    given = getattr(node, "_parameter_overrides", {})
+    return sorted(name for name in given if not node.has_parameter(name))
+
+
 class ParameterError(ValueError):
     """A parameter value broke a rule; ``str()`` is ``<parameter>: <rule>``."""
 

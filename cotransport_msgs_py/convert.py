@@ -241,6 +241,13 @@ def safety_summary_msg(agent: str, stamp_ns: int, window: Mapping[str, Any]) -> 
     return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
 
 
+def serialize(msg: Any) -> bytes:
+    """The CDR bytes of a message, as it travels over DDS (what a rosbag2 bag stores)."""
+    from rclpy.serialization import serialize_message
+
+    return serialize_message(msg)
+
+
 def _plain(v: Any) -> str:
     if isinstance(v, float):
         return f"{v:.6g}"

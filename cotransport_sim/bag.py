@@ -23,6 +23,7 @@ from cotransport_msgs_py.convert import (
     load_state_to_odometry,
     obstacles_to_markers,
     scan_to_laser_scan,
+    serialize,
 )
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
@@ -105,12 +106,11 @@ class BagRecorder:
     (a folder that must not exist yet)."""
 
     def __init__(self, path: str | Path) -> None:
-        from rclpy.serialization import serialize_message
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_typestore
 
         self.path = Path(path)
-        self._serialize = serialize_message
+        self._serialize = serialize
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()

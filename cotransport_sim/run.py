@@ -135,7 +135,12 @@ class _InProcessBag:
     """The in-process run's bag: the messages the ROS system would carry, step by step."""
 
     def __init__(self, episode: Episode, path: str | Path) -> None:
-        from cotransport_sim.bag import StepMessages, open_bag
+        try:
+            from cotransport_sim.bag import StepMessages, open_bag
+        except ImportError as e:
+            raise ConfigError(
+                "--record", f"recording needs the ros and record extras ({e.name} is missing)"
+            ) from None
 
         self.episode = episode
         self.messages = StepMessages(episode)

@@ -51,6 +51,7 @@ from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
@@ -217,6 +218,9 @@ class SimNode(Node):
                 out[name] = self.declare_parameter(name, default, desc).value
             except InvalidParameterTypeException:
                 raise ConfigError(name, f"must be of type {type(default).__name__}") from None
+        unknown = unknown_overrides(self)
+        if unknown:
+            raise ParameterError(unknown[0], "unknown parameter (a typo?)")
         if not out["scenario_file"]:
             raise ConfigError("scenario_file", "the simulator needs a scenario file")
         if out["lockstep_timeout_s"] < 0:
@@ -575,6 +579,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         node = SimNode()
+    except ParameterError as e:
+        print(f"parameter error: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         rclpy.try_shutdown()

@@ -800,6 +800,12 @@ def test_agent_node_runs_a_drop_in_controller(processes, probe, tmp_path):
     np.testing.assert_allclose(traj[:, 2], -2.0 + 0.5 * fy / 8.0 * t**2, atol=1e-9)
 
 
+def write_params_for(tmp_path: Path) -> dict[str, Path]:
+    from cotransport_sim.launch import write_params
+
+    return write_params(load_scenario(DEFAULT_CONFIG), tmp_path / "run", "lockstep", 1.0)
+
+
 def test_agent_node_rejects_bad_parameters(processes, tmp_path):
     from cotransport_agent.params import to_parameters
 
@@ -818,6 +824,32 @@ def test_agent_node_rejects_bad_parameters(processes, tmp_path):
     assert "parameter error: attachments: the two attachment points coincide" in err
     # an integer where a double belongs is named too
     assert "parameter error: load.mass: must be of type double" in run_with(**{"load.mass": 20})
+    # a mistyped parameter, in the params file or on the command line, is named, not ignored
+    assert "parameter error: follower.k_aa: unknown parameter" in run_with(**{"follower.k_aa": 1.0})
+    path.write_text(
+        yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": to_parameters(cfg)}})
+    )
+    args = [
+        "--ros-args",
+        "-r",
+        "__ns:=/follower_1",
+        "--params-file",
+        str(path),
+        "-p",
+        "follower.k_aa:=1.0",
+    ]
+    proc = processes.start(["-m", "cotransport_agent.node", *args])
+    assert wait_exit(proc, 30) == 2
+    err = proc.stderr.read().strip().splitlines()
+    assert err == ["parameter error: follower.k_aa: unknown parameter (a typo?)"]
+    # the simulator too
+    files = write_params_for(tmp_path)
+    proc = processes.start(
+        ["-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(files[SIM_NODE]),
+         "-p", "duraton_s:=3.0"]
+    )  # fmt: skip
+    assert wait_exit(proc, 30) == 2
+    assert "parameter error: duraton_s: unknown parameter" in proc.stderr.read()
     # outside an agent namespace
     proc = processes.start(["-m", "cotransport_agent.node"])
     assert wait_exit(proc, 30) == 2
