@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, WrenchStamped
+from geometry_msgs.msg import Point, TransformStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
@@ -34,7 +34,7 @@ from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twis
 from cotransport_msgs_py.scan_wire import angle_max, to_float32
 from cotransport_msgs_py.topics import LOAD_ALIGNED_FRAME, LOAD_FRAME, WORLD_FRAME
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
-from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns
+from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns, yaw_to_quaternion
 
 _INT32_MAX = 2**31 - 1
 
@@ -239,6 +239,29 @@ def safety_summary_msg(agent: str, stamp_ns: int, window: Mapping[str, Any]) -> 
         values=values,
     )
     return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
+
+
+def transform_msg(
+    parent: str, child: str, pose: tuple[float, float, float], stamp_ns: int
+) -> TransformStamped:
+    """``geometry_msgs/TransformStamped`` of a planar pose ``(x, y, yaw)`` of ``child`` in
+    ``parent``."""
+    msg = TransformStamped(header=_header(stamp_ns, parent), child_frame_id=child)
+    x, y, yaw = pose
+    msg.transform.translation.x, msg.transform.translation.y = float(x), float(y)
+    r = msg.transform.rotation
+    r.x, r.y, r.z, r.w = yaw_to_quaternion(float(yaw))
+    return msg
+
+
+def tf_message_type():
+    """``tf2_msgs/TFMessage``, or ``None`` where tf2_msgs is not installed (the pip wheels have
+    no tf2_msgs; a system ROS install and the Docker image do)."""
+    try:
+        from tf2_msgs.msg import TFMessage
+    except ImportError:
+        return None
+    return TFMessage
 
 
 def serialize(msg: Any) -> bytes:

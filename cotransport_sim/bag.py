@@ -24,11 +24,16 @@ from cotransport_msgs_py.convert import (
     obstacles_to_markers,
     scan_to_laser_scan,
     serialize,
+    transform_msg,
 )
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
+    LOAD_ALIGNED_FRAME,
+    LOAD_FRAME,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
+    WORLD_FRAME,
+    laser_frame,
     odom_topic,
     scan_topic,
 )
@@ -81,6 +86,26 @@ class StepMessages:
         """Moving obstacles are re-published every ``marker_every`` steps."""
         ep = self.episode
         return bool(ep.world.kinematic) and len(ep.steps) % self.marker_every == 0
+
+    def transforms(self) -> list[Any]:
+        """``world -> load`` (the true pose) and ``world -> load_aligned`` (at the COM, world
+        axes: the frame of the wrenches) now."""
+        ep = self.episode
+        s = ep.world.state()
+        return [
+            transform_msg(WORLD_FRAME, LOAD_FRAME, (s.x, s.y, s.theta), ep.t_ns),
+            transform_msg(WORLD_FRAME, LOAD_ALIGNED_FRAME, (s.x, s.y, 0.0), ep.t_ns),
+        ]
+
+    def static_transforms(self) -> list[Any]:
+        """``load -> <agent>/laser_<k>`` from every laser's mount (REP-105: sensors below the
+        body frame)."""
+        sc = self.episode.scenario
+        return [
+            transform_msg(LOAD_FRAME, laser_frame(name, k), tuple(las.mount), 0)
+            for name, agent in zip(sc.agent_names(), sc.agents, strict=True)
+            for k, las in enumerate(agent.lasers)
+        ]
 
     def clock(self) -> tuple[str, Any]:
         return CLOCK_TOPIC, clock_msg(self.episode.t_ns)

@@ -57,6 +57,7 @@ from cotransport_msgs_py.convert import (
     clock_msg,
     msg_to_diagnostics,
     msg_to_wrench,
+    tf_message_type,
 )
 from cotransport_msgs_py.qos import (
     CLOCK_KEEPALIVE_S,
@@ -134,6 +135,16 @@ class SimNode(Node):
             for a in self.names
             if self.has_lasers[a]
         }
+        self.tf_type = tf_message_type()
+        self.tf_pub = self.tf_static_pub = None
+        if self.tf_type is not None:
+            self.tf_pub = self.create_publisher(self.tf_type, "/tf", 100)
+            self.tf_static_pub = self.create_publisher(self.tf_type, "/tf_static", LATCHED_QOS)
+        else:
+            self.get_logger().info(
+                "tf2_msgs is not installed (the pip ROS wheels have none): /tf and /tf_static "
+                "are not published; a system ROS 2 Jazzy install or the Docker image has it"
+            )
         self.publishers_by_topic = {
             CLOCK_TOPIC: self.clock_pub,
             LOAD_ODOM_TOPIC: self.truth_pub,
@@ -234,6 +245,8 @@ class SimNode(Node):
         """Step k: every agent's own sensor readings, ground truth, markers (while obstacles
         move) and the clock, last (a realtime agent's timer fires on it); recorded once."""
         messages = self.messages.step(self.names)
+        if self.tf_pub is not None:
+            self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
         for topic, msg in messages:
             self.publishers_by_topic[topic].publish(msg)
         self._clock_sent_at = self.sent_at = time.monotonic()
@@ -305,6 +318,8 @@ class SimNode(Node):
 
     def _begin(self) -> None:
         """Publish step 0 of a run (at the start and after ``~/reset``)."""
+        if self.tf_static_pub is not None:
+            self.tf_static_pub.publish(self.tf_type(transforms=self.messages.static_transforms()))
         self.t_start = time.monotonic()
         self._anchor()
         if not self.episode.world.kinematic:

@@ -78,3 +78,38 @@ def test_recording_into_an_existing_folder_is_a_one_line_error(tmp_path, capsys)
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("config error: --record:")
+
+
+def test_transforms_of_a_step_place_the_load_and_the_lasers():
+    """``world -> load`` is the true pose, ``world -> load_aligned`` the COM with world axes,
+    and ``load -> <agent>/laser_<k>`` each laser's mount (what /tf and /tf_static carry where
+    tf2_msgs exists)."""
+    from cotransport_msgs_py.wire import quaternion_to_yaw
+    from cotransport_sim.bag import StepMessages
+    from cotransport_sim.episode import Episode
+
+    sc = load_scenario(DEFAULT_CONFIG, {"load.initial": {"x": 1.0, "y": -2.0, "theta": 0.4}})
+    ep = Episode(sc)
+    msgs = StepMessages(ep)
+    load, aligned = msgs.transforms()
+    s = ep.world.state()
+
+    def planar(t):
+        r = t.transform.rotation
+        return (
+            t.transform.translation.x,
+            t.transform.translation.y,
+            quaternion_to_yaw(r.x, r.y, r.z, r.w),
+        )
+
+    assert (load.header.frame_id, load.child_frame_id) == ("world", "load")
+    np.testing.assert_allclose(planar(load), (s.x, s.y, s.theta), atol=1e-12)
+    assert (aligned.header.frame_id, aligned.child_frame_id) == ("world", "load_aligned")
+    np.testing.assert_allclose(planar(aligned), (s.x, s.y, 0.0), atol=1e-12)
+    static = {t.child_frame_id: t for t in msgs.static_transforms()}
+    assert set(static) == {f"{a}/laser_0" for a in FOLLOWERS}
+    for a, spec in zip(AGENTS, sc.agents, strict=True):
+        for k, las in enumerate(spec.lasers):
+            t = static[f"{a}/laser_{k}"]
+            assert t.header.frame_id == "load"
+            np.testing.assert_allclose(planar(t), las.mount, atol=1e-12)

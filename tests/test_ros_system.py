@@ -372,6 +372,31 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_at_1_hz(
     assert any(v["min_h_d"] for name in followers for _, v in seen[name])
 
 
+def test_tf_is_published_where_tf2_msgs_exists_and_its_absence_said_once(
+    processes, probe, tmp_path
+):
+    """With tf2_msgs (a system install) the simulator broadcasts /tf (world -> load, world ->
+    load_aligned) and /tf_static (load -> each laser); without it (the pip wheels) it says so
+    once at start-up and runs as usual. Whichever holds here is checked."""
+    from cotransport_msgs_py.convert import tf_message_type
+
+    tf_type = tf_message_type()
+    frames: set[str] = set()
+    if tf_type is not None:
+        probe.node.create_subscription(
+            tf_type, "/tf", lambda m: frames.update(t.child_frame_id for t in m.transforms), 100
+        )
+    proc = processes.start(launch_args(tmp_path, "--duration", "1", "--mode", "lockstep"))
+    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
+    if tf_type is None:
+        assert log.count("tf2_msgs is not installed") == 1
+    else:
+        probe.until(lambda: {"load", "load_aligned"} <= frames, 5.0)
+        assert {"load", "load_aligned"} <= frames
+        assert "tf2_msgs is not installed" not in log
+
+
 # -- realtime -----------------------------------------------------------------------------------
 def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
