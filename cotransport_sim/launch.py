@@ -240,6 +240,22 @@ def launch(
         stop.restore()
 
 
+def node_commands(files: dict[str, Path], python: str | None = None) -> dict[str, list[str]]:
+    """The command line of each node, by label, for the params files of :func:`write_params`:
+    the simulator node, then one agent node per agent in its namespace. The launcher and
+    ``launch/bringup.launch.py`` both start exactly these."""
+    py = python or sys.executable
+    out = {}
+    for label, path in files.items():
+        if label == SIM_NODE:
+            out[label] = [py, "-m", "cotransport_sim.sim_node", "--ros-args",
+                          "--params-file", str(path)]  # fmt: skip
+        else:
+            out[label] = [py, "-m", "cotransport_agent.node", "--ros-args",
+                          "-r", f"__ns:=/{label}", "--params-file", str(path)]  # fmt: skip
+    return out
+
+
 def _run(
     scenario: Scenario,
     out: Path,
@@ -254,15 +270,10 @@ def _run(
     files = write_params(scenario, out, mode, duration_s, bag)
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
-    py = sys.executable
-    children = []
-    for label, path in files.items():
-        if label == SIM_NODE:
-            cmd = [py, "-m", "cotransport_sim.sim_node", "--ros-args", "--params-file", str(path)]
-        else:
-            cmd = [py, "-m", "cotransport_agent.node", "--ros-args",
-                   "-r", f"__ns:=/{label}", "--params-file", str(path)]  # fmt: skip
-        children.append(Child(label, cmd, out / "logs" / f"{label}.log"))
+    children = [
+        Child(label, cmd, out / "logs" / f"{label}.log")
+        for label, cmd in node_commands(files).items()
+    ]
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
     code, failure = 0, ""

@@ -1,0 +1,80 @@
+"""The ament metadata (package.xml, the launch file) checked without a system ROS."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from cotransport_sim.launch import node_commands, write_params
+from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_package_xml_is_a_valid_format_3_ament_python_package():
+    catkin_pkg = pytest.importorskip("catkin_pkg.package")
+    pkg = catkin_pkg.parse_package(REPO / "package.xml")
+    pkg.validate()
+    assert pkg.package_format == 3 and pkg.name == "cotransport"
+    assert pkg.get_build_type() == "ament_python"
+    deps = {d.name for d in pkg.exec_depends}
+    assert {"rclpy", "geometry_msgs", "nav_msgs", "sensor_msgs", "tf2_msgs"} <= deps
+    assert (REPO / "resource" / "cotransport").exists()  # the ament index marker
+
+
+class _Recorded:
+    """Stands in for a launch action: keeps its arguments."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+def _fake_launch_modules(monkeypatch, values: dict[str, str]) -> None:
+    launch = types.ModuleType("launch")
+    actions = types.ModuleType("launch.actions")
+    subs = types.ModuleType("launch.substitutions")
+    launch.LaunchDescription = _Recorded
+    actions.DeclareLaunchArgument = actions.ExecuteProcess = actions.OpaqueFunction = _Recorded
+
+    class LaunchConfiguration:
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def perform(self, context) -> str:
+            return values[self.name]
+
+    subs.LaunchConfiguration = LaunchConfiguration
+    for name, mod in (
+        ("launch", launch),
+        ("launch.actions", actions),
+        ("launch.substitutions", subs),
+    ):
+        monkeypatch.setitem(sys.modules, name, mod)
+
+
+def test_the_launch_file_starts_the_launchers_command_lines(monkeypatch, tmp_path):
+    """bringup.launch.py, evaluated with stand-ins for the launch package, starts exactly the
+    processes the launcher starts for the same arguments."""
+    out = tmp_path / "run"
+    values = {"config": str(DEFAULT_CONFIG), "out": str(out), "duration": "4", "mode": "lockstep",
+              "seed": "-1"}  # fmt: skip
+    _fake_launch_modules(monkeypatch, values)
+    spec = importlib.util.spec_from_file_location("bringup", REPO / "launch" / "bringup.launch.py")
+    bringup = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bringup)
+    description = bringup.generate_launch_description()
+    declared = {a.args[0] for a in description.args[0] if "default_value" in a.kwargs}
+    assert declared == {"config", "out", "duration", "mode", "seed"}
+    started = bringup.processes(context=None)
+    got = {p.kwargs["name"]: p.kwargs["cmd"] for p in started}
+    files = write_params(load_scenario(DEFAULT_CONFIG), tmp_path / "ref", "lockstep", 4.0)
+    expected = node_commands(files)
+    assert list(got) == list(expected)
+    for label in expected:
+        assert [a.replace(str(out), "X") for a in got[label]] == [
+            a.replace(str(tmp_path / "ref"), "X") for a in expected[label]
+        ]
