@@ -376,5 +376,13 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def cli() -> None:
+    """The command: :func:`main`, then exit with its code. Once main is done a late SIGINT or
+    SIGTERM is blocked, so a finished run never exits as "killed by a signal"."""
+    code = main()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    cli()

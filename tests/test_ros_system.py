@@ -554,6 +554,7 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
         err = proc.stderr.read()
         assert "Traceback" not in err, f"{sig.name} at {at:.2f} s:\n{err}"
         assert rc in (0, 128 + sig), f"{sig.name} at {at:.2f} s: exit code {rc}\n{err}"
+        # (0: the run had finished; a signal after that is blocked, not a kill)
         if out.exists():
             assert not list(out.glob(".*.tmp")), "a temporary file was left"
         metrics = out / "metrics.json"
