@@ -52,10 +52,6 @@ class LoadEstimate:
     """Whether ``cov`` is the estimator's (False: zeros, the estimator keeps none)."""
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class FiniteDifferenceEstimator:
     """The paper's reading: the measured state as is, and sum_{j != i} F_j[k-1] =
     m a[k-1] - F_i[k-1] (eqs. 35-38) with a[k-1] = (v[k] - v[k-1]) / dt. Exact under a

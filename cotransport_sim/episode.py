@@ -225,9 +225,8 @@ BOUND_RTOL = 1e-6
 
 
 def _divergence(wrenches: Mapping[str, Wrench], limit: float) -> str | None:
+    """An applied force beyond ``limit`` (the wrenches are screened: all finite)."""
     for name, w in wrenches.items():
-        if not w.is_finite():
-            return f"{name} commanded a non-finite wrench"
         if math.hypot(w.fx, w.fy) > limit:
             return f"{name} commanded |F| = {math.hypot(w.fx, w.fy):.3g} N > run.divergence_force_n"
     return None

@@ -133,48 +133,6 @@ def _cast_fan(ox, oy, heading, angles, segments, max_range):
     return out
 
 
-def point_segment_distance(p: np.ndarray, segments: np.ndarray) -> np.ndarray:
-    """Distances ``(P, S)`` between points ``(P, 2)`` and segments ``(S, 2, 2)``."""
-    a = segments[None, :, 0, :]
-    e = segments[None, :, 1, :] - a
-    ap = p[:, None, :] - a
-    ee = np.maximum(np.sum(e * e, axis=-1), _EPS)
-    s = np.clip(np.sum(ap * e, axis=-1) / ee, 0.0, 1.0)
-    diff = ap - s[..., None] * e
-    return np.sqrt(np.sum(diff * diff, axis=-1))
-
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-
-def segments_intersect(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
-    """Boolean ``(A, B)``: whether segment ``s1[i]`` properly crosses or touches ``s2[j]``."""
-    p, r = s1[:, None, 0, :], s1[:, None, 1, :] - s1[:, None, 0, :]
-    q, s = s2[None, :, 0, :], s2[None, :, 1, :] - s2[None, :, 0, :]
-    denom = _cross(r, s)
-    qp = q - p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = _cross(qp, s) / denom
-        u = _cross(qp, r) / denom
-    return (np.abs(denom) > _EPS) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-
-
-def points_in_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
-    """Even-odd rule: which of ``points (P, 2)`` lie inside ``polygon (V, 2)``."""
-    x, y = points[:, 0:1], points[:, 1:2]
-    x0, y0 = polygon[None, :, 0], polygon[None, :, 1]
-    x1, y1 = np.roll(polygon[:, 0], -1)[None, :], np.roll(polygon[:, 1], -1)[None, :]
-    crosses = (y0 > y) != (y1 > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xi = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
-    return np.sum(crosses & (x < xi), axis=1) % 2 == 1
-
-
-def polygon_edges(polygon: np.ndarray) -> np.ndarray:
-    return np.stack([polygon, np.roll(polygon, -1, axis=0)], axis=1)
-
-
 def polygon_segments_distance(polygon: np.ndarray, segments: np.ndarray) -> float:
     """Smallest distance between a closed polygon (its area) and a set of segments: 0 when a
     segment crosses or touches an edge or lies inside."""

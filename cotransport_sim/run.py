@@ -108,14 +108,14 @@ def run_scenario(
             wrenches = {}
             for n, c in controllers.items():
                 cmd = c.step(observation_for(n, readings[n], previous[n]))
-                episode.note_diagnostics(n, readings[n].stamp_ns, cmd.summary_diagnostics())
+                episode.note_diagnostics(n, readings[n].stamp_ns, cmd.diagnostics)
                 wrenches[n] = cmd.wrench
                 if recorder is not None:
                     recorder.command(n, cmd, readings[n].stamp_ns)
             if oracle is not None:
                 truth = episode.world.state()
                 for n, cmd in oracle.step(truth, episode.t_ns, readings, dict(wrenches)).items():
-                    episode.note_diagnostics(n, episode.t_ns, cmd.summary_diagnostics())
+                    episode.note_diagnostics(n, episode.t_ns, cmd.diagnostics)
                     wrenches[n] = cmd.wrench
             episode.step(wrenches)
             previous = wrenches

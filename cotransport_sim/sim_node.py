@@ -111,7 +111,6 @@ class SimNode(Node):
         self.episode.on_rejection = self.get_logger().warning
         sc = self.episode.scenario
         self.names = sc.agent_names()
-        self.has_lasers = {n: bool(a.lasers) for n, a in zip(self.names, sc.agents, strict=True)}
         duration = p["duration_s"] if p["duration_s"] > 0 else sc.timing.duration_s
         self.total_steps = round(duration * sc.timing.control_hz)
         self.timeout_s = p["lockstep_timeout_s"] or sc.sim.lockstep_timeout_s
@@ -133,7 +132,7 @@ class SimNode(Node):
         self.scan_pubs = {
             a: self.create_publisher(LaserScan, scan_topic(a), sq)
             for a in self.names
-            if self.has_lasers[a]
+            if self.messages.has_lasers[a]
         }
         self.tf_type = tf_message_type()
         self.tf_pub = self.tf_static_pub = None

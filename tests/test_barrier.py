@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -18,6 +19,7 @@ from cotransport_agent.barrier import (
     distance_barrier,
     distance_barriers,
     omega_barrier,
+    step_barriers,
     velocity_barrier,
 )
 from cotransport_agent.prediction import PredictiveDynamics, f_vector, g_matrix
@@ -292,3 +294,25 @@ def test_predicted_next_is_eq_46_and_47(setup, dt):
     h_ddot = 2 * float(d_dot @ d_dot) + 2 * float(d @ d_ddot)
     expected = h + dt * h_dot + 0.5 * dt * dt * h_ddot
     assert math.isclose(hd.predicted_next(u, dt), expected, rel_tol=1e-9, abs_tol=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(setup=setups(), seed=st.integers(0, 2**32 - 1), pairs=st.integers(0, 6))
+def test_step_barriers_equal_the_per_barrier_functions(setup, seed, pairs):
+    """The controller's compiled pass (``step_barriers``) gives h, L_f h, L_f^2 h and L_g of
+    ``velocity_barrier``, ``omega_barrier`` and ``distance_barriers``, row for row."""
+    z, mass, inertia, a1, a2, others, _ = setup
+    pd = dynamics(z, mass, inertia, a1, a2, others)
+    rng = np.random.default_rng(seed)
+    points, obstacles = rng.normal(0, 1, (pairs, 2)), rng.normal(0, 3, (pairs, 2))
+    keys = [f"d/0/{i}" for i in range(pairs)]
+    bs = step_barriers(pd, 1.0, 0.6, points, obstacles, 0.3, keys)
+    ref = [velocity_barrier(pd, 1.0), omega_barrier(pd, 0.6)]
+    ref += distance_barriers(pd, points, obstacles, 0.3, keys)
+    assert bs.keys == tuple(b.key for b in ref)
+    assert bs.kinds == tuple(b.kind for b in ref)
+    for got, b in zip(bs, ref, strict=True):
+        assert got.degree == b.degree
+        for name in ("h", "lf", "lf2"):
+            assert getattr(got, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-9)
+        np.testing.assert_allclose(got.lg, b.lg, rtol=1e-12, atol=1e-9)

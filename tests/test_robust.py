@@ -37,6 +37,7 @@ from cotransport_agent.robust import (
     distance_sensitivity,
     margins,
     omega_sensitivity,
+    row_margins,
     velocity_sensitivity,
 )
 
@@ -325,3 +326,21 @@ def test_margin_is_the_std_of_the_linearised_residual():
             oo[axis] += e[axis, 2]
         samples.append(residual(zz, oo, z[4]))  # the input's arms held (module docstring)
     assert margins(sens, cov, 1.0)[0] == pytest.approx(np.std(samples), rel=0.05)
+
+
+@settings(max_examples=40, deadline=None)
+@given(setup=setups(), seed=st.integers(0, 2**32 - 1), pairs=st.integers(0, 6))
+def test_row_margins_equal_the_margins_of_the_sensitivities(setup, seed, pairs):
+    """The controller's compiled pass (``row_margins``) gives the margins of the closed-form
+    sensitivities above, row for row: h_v, h_omega, then each h_d pair."""
+    z, others, mass, inertia, a1, a2, u = setup
+    pd = dynamics(z, others, mass, inertia, a1, a2)
+    rng = np.random.default_rng(seed)
+    points, obstacles = rng.normal(0, 1, (pairs, 2)), rng.normal(0, 3, (pairs, 2))
+    k = rng.uniform(0.1, 50.0, (pairs, 2))
+    cov = random_covariances(rng)
+    rows = [velocity_sensitivity(pd, u, 2.0)[None], omega_sensitivity(pd, u, 3.0)[None]]
+    rows.append(distance_sensitivity(pd, points, obstacles, u, k[:, 0], k[:, 1]))
+    expected = margins(np.concatenate(rows), cov, 1.5)
+    got = row_margins(pd, u, 2.0, 3.0, points, obstacles, k, cov, 1.5)
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-10)

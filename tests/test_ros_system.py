@@ -239,20 +239,28 @@ def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, 
     assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
 
 
+def inject_each_step(probe, publish, limit: int | None = None) -> None:
+    """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0
+    (at most ``limit`` times): an outside node injecting messages stamped from /clock."""
+    sent: set[int] = set()
+
+    def on_clock(msg: Clock) -> None:
+        t = time_ns(msg.clock)
+        if t > 0 and t not in sent and (limit is None or len(sent) < limit):
+            sent.add(t)
+            publish(t, msg.clock)
+
+    probe.node.create_subscription(Clock, CLOCK_TOPIC, on_clock, CLOCK_QOS)
+
+
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
     counts the rejected commands."""
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), LOCKSTEP_QOS)
-    sent: set[int] = set()
-
-    def inject(msg: Clock) -> None:
-        t = time_ns(msg.clock)
-        if t not in sent and t > 0:
-            sent.add(t)
-            pub.publish(wrench_to_msg(Wrench(math.nan, 0.0, math.nan, t)))
-
-    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    inject_each_step(
+        probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t)))
+    )
     proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
     assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
     assert proc.returncode == 0, proc.stderr.read()
@@ -271,19 +279,15 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
     from cotransport_msgs_py.qos import sensor_qos
 
     pub = probe.node.create_publisher(LaserScan, "/follower_1/scan", sensor_qos("lockstep"))
-    sent: set[int] = set()
 
-    def inject(msg: Clock) -> None:
-        t = time_ns(msg.clock)
-        if t not in sent and t > 0 and len(sent) < 20:
-            sent.add(t)
-            scan = LaserScan()
-            scan.header.stamp = msg.clock
-            scan.header.frame_id = "follower_1/laser_0"
-            scan.ranges = [1.0] * 7
-            pub.publish(scan)
+    def malformed(t: int, clock) -> None:
+        scan = LaserScan()
+        scan.header.stamp = clock
+        scan.header.frame_id = "follower_1/laser_0"
+        scan.ranges = [1.0] * 7
+        pub.publish(scan)
 
-    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    inject_each_step(probe, malformed, limit=20)
     proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
     assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
     assert proc.returncode == 0, proc.stderr.read()
@@ -321,15 +325,9 @@ def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, t
     ``world`` (torque about the world origin, by the convention) is refused and counted, and
     the agent's own answer is taken: the trajectory is the undisturbed one."""
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_2"), LOCKSTEP_QOS)
-    sent: set[int] = set()
-
-    def inject(msg: Clock) -> None:
-        t = time_ns(msg.clock)
-        if t not in sent and t > 0:
-            sent.add(t)
-            pub.publish(wrench_to_msg(Wrench(50.0, 0.0, 0.0, t), frame_id="world"))
-
-    probe.node.create_subscription(Clock, CLOCK_TOPIC, inject, CLOCK_QOS)
+    inject_each_step(
+        probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(50, 0, 0, t), frame_id="world"))
+    )
     proc = processes.start(launch_args(tmp_path, "--duration", "2", "--mode", "lockstep"))
     assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
     assert proc.returncode == 0, proc.stderr.read()

@@ -28,6 +28,7 @@ from cotransport_sim.scenario import (
     ConfigError,
     PolygonLoad,
     Scenario,
+    _centroid,
     load_scenario,
     scenario_from_dict,
 )
@@ -52,13 +53,7 @@ def _regular(n: int, radius: float, phase: float) -> list[list[float]]:
 
 def _centred(points: list[list[float]]) -> list[list[float]]:
     """``points`` shifted so their area centroid is the origin."""
-    a = cx = cy = 0.0
-    for (x0, y0), (x1, y1) in zip(points, points[1:] + points[:1], strict=True):
-        c = x0 * y1 - x1 * y0
-        a += c
-        cx += (x0 + x1) * c
-        cy += (y0 + y1) * c
-    cx, cy = cx / (3 * a), cy / (3 * a)
+    cx, cy = _centroid([tuple(p) for p in points])
     return [[x - cx, y - cy] for x, y in points]
 
 
