@@ -25,9 +25,23 @@ from __future__ import annotations
 import signal
 import sys
 
+
+def _ignore_stop_signals() -> None:
+    """SIGINT and SIGTERM ignored, process-wide: a mask would cover only the calling thread,
+    and at interpreter exit Python puts the default action back for the signals it handled, so
+    a signal then delivered to an output-forwarding thread would kill the process."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+
+
+def _exit_on_signal(signum: int, frame: object) -> None:
+    _ignore_stop_signals()
+    sys.exit(128 + signum)
+
+
 if __name__ == "__main__":  # a signal while the modules below load: exit quietly, no traceback
     for _sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(_sig, lambda signum, frame: sys.exit(128 + signum))
+        signal.signal(_sig, _exit_on_signal)
 
 import argparse
 import os
@@ -378,9 +392,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def cli() -> None:
     """The command: :func:`main`, then exit with its code. Once main is done a late SIGINT or
-    SIGTERM is blocked, so a finished run never exits as "killed by a signal"."""
-    code = main()
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    SIGTERM is ignored, so a finished run never exits as "killed by a signal"."""
+    try:
+        code = main()
+    finally:
+        _ignore_stop_signals()
     sys.exit(code)
 
 

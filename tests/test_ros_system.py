@@ -529,6 +529,27 @@ def test_agents_exit_by_themselves_when_the_simulator_dies(processes, probe, tmp
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, tmp_path):
+    """SIGTERM every half millisecond from the moment metrics.json exists until the launcher is
+    gone (interpreter shutdown included, with its output threads still alive): it exits 0 or
+    143, never "killed by SIGTERM"."""
+    for k in range(3):
+        out = tmp_path / f"run{k}"
+        args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration",
+                "0.3", "--no-report"]  # fmt: skip
+        proc = processes.start(args)
+        deadline = time.monotonic() + 60.0
+        while not (out / "metrics.json").exists() and proc.poll() is None:
+            assert time.monotonic() < deadline, "the run did not finish"
+            time.sleep(0.001)
+        while proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                proc.send_signal(signal.SIGTERM)
+            time.sleep(0.0005)
+        assert proc.returncode in (0, 128 + signal.SIGTERM), proc.stderr.read()
+        assert "Traceback" not in proc.stderr.read()
+
+
 def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(processes, tmp_path):
     """SIGINT or SIGTERM to the launcher at 20 random moments of a short run (while it loads,
     starts the nodes, runs, writes its outputs, or after): every child is down within 5 s, no
@@ -552,7 +573,7 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
         err = proc.stderr.read()
         assert "Traceback" not in err, f"{sig.name} at {at:.2f} s:\n{err}"
         assert rc in (0, 128 + sig), f"{sig.name} at {at:.2f} s: exit code {rc}\n{err}"
-        # (0: the run had finished; a signal after that is blocked, not a kill)
+        # (0: the run had finished; a signal after that is ignored, not a kill)
         if out.exists():
             assert not list(out.glob(".*.tmp")), "a temporary file was left"
         metrics = out / "metrics.json"
