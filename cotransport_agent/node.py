@@ -79,7 +79,9 @@ from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
     DIAGNOSTICS_BUS,
     check_agent_name,
+    check_namespace,
     diagnostics_topic,
+    in_namespace,
     laser_frame,
     odom_topic,
     scan_topic,
@@ -143,12 +145,15 @@ class AgentNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(AGENT_NODE, **kwargs)
+        team_ns, _, name = self.get_namespace().rpartition("/")
         try:
-            self.agent = check_agent_name(self.get_namespace().strip("/"))
+            self.agent = check_agent_name(name)
+            self.team_namespace = check_namespace(team_ns)
         except ValueError:
             raise ParameterError(
                 "namespace",
-                f"run the node in the namespace /<agent name>, not {self.get_namespace()!r}",
+                "run the node in the namespace [/<team>]/<agent name>, "
+                f"not {self.get_namespace()!r}",
             ) from None
         self.mode = self._declare(
             ParamSpec("mode", STRING, "lockstep", "Timing: " + " or ".join(MODES) + ".")
@@ -241,7 +246,9 @@ class AgentNode(Node):
         return list(value) if spec.kind == DOUBLE_ARRAY else value
 
     def _check_names(self) -> None:
-        """The relative names resolve to the contract's topics (a remap would break it)."""
+        """Warn when a remap moves a topic off the contract (``[/<team>]/<agent>/odom`` ...):
+        the simulator will not see it. The no-communication rule is the ROS graph's, and the
+        tests check it there."""
         expected = {
             "odom": odom_topic(self.agent),
             "scan": scan_topic(self.agent),
@@ -249,9 +256,10 @@ class AgentNode(Node):
             "diagnostics": diagnostics_topic(self.agent),
         }
         for rel, topic in expected.items():
+            want = in_namespace(self.team_namespace, topic)
             got = self.resolve_topic_name(rel)
-            if got != topic:
-                raise ParameterError("namespace", f"{rel} resolves to {got}, expected {topic}")
+            if got != want:
+                self.get_logger().warning(f"{rel} is remapped to {got}; the simulator uses {want}")
 
     # -- sensors -------------------------------------------------------------------------------
     def _on_odom(self, msg: Odometry) -> None:

@@ -57,6 +57,34 @@ def laser_frame(agent: str, index: int) -> str:
     return f"{check_agent_name(agent)}/laser_{index}"
 
 
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+GLOBAL_TOPICS = frozenset({CLOCK_TOPIC, DIAGNOSTICS_BUS, TF_TOPIC, TF_STATIC_TOPIC})
+"""Topics that stay global when the team runs in a namespace: ``use_sim_time`` listens to
+``/clock``, and the diagnostics and TF tools listen to ``/diagnostics``, ``/tf`` and
+``/tf_static``."""
+
+
+def check_namespace(namespace: str) -> str:
+    """``namespace`` normalised (``/`` for none, else ``/a/b`` without a trailing slash) if
+    every token is a valid ROS name token, else raise :class:`ValueError`."""
+    tokens = [t for t in namespace.strip().split("/") if t]
+    for t in tokens:
+        if not _NAME.match(t):
+            raise ValueError(f"invalid namespace {namespace!r}: tokens of letters, digits, '_'")
+    return "/" + "/".join(tokens)
+
+
+def in_namespace(namespace: str, topic: str) -> str:
+    """A contract topic (``/follower_1/odom``) as named when the team runs under ``namespace``
+    (``/team_a/follower_1/odom``); the :data:`GLOBAL_TOPICS` and the root namespace leave it
+    unchanged."""
+    ns = check_namespace(namespace)
+    if ns == "/" or topic in GLOBAL_TOPICS:
+        return topic
+    return ns + topic
+
+
 def agent_subscriptions(agent: str) -> frozenset[str]:
     """The only topics ``agent``'s node may subscribe to: its own sensors and the clock (the
     no-communication rule, checked against the live ROS graph by the tests)."""

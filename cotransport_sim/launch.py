@@ -57,7 +57,7 @@ import yaml
 
 from cotransport_agent.params import to_parameters
 from cotransport_agent.stop import PARENT_PID_VAR, StopSignals
-from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
+from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, check_namespace
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import add_run_arguments, default_out_dir, scenario_from_args, summary
 from cotransport_sim.scenario import (
@@ -96,9 +96,15 @@ def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
 
 
 def write_params(
-    scenario: Scenario, out: Path, mode: str, duration_s: float, bag: Path | None = None
+    scenario: Scenario,
+    out: Path,
+    mode: str,
+    duration_s: float,
+    bag: Path | None = None,
+    namespace: str = "/",
 ) -> dict[str, Path]:
-    """The resolved scenario and one params file per node; returns ``{node label: file}``."""
+    """The resolved scenario and one params file per node, keyed by the node's full name under
+    the team ``namespace``; returns ``{node label: file}``."""
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(
@@ -108,7 +114,7 @@ def write_params(
     sim = out / "params" / f"{SIM_NODE}.yaml"
     _dump_params(
         sim,
-        f"/{SIM_NODE}",
+        node_name(SIM_NODE, namespace),
         {
             "scenario_file": str(scenario_file.resolve()),
             "seed": int(scenario.seed),
@@ -123,7 +129,7 @@ def write_params(
     for name, cfg in scenario.agent_configs().items():
         path = out / "params" / f"{name}.yaml"
         params = {"use_sim_time": True, "mode": mode, **to_parameters(cfg)}
-        _dump_params(path, f"/{name}/{AGENT_NODE}", params)
+        _dump_params(path, node_name(name, namespace), params)
         files[name] = path
     return files
 
@@ -223,6 +229,7 @@ def launch(
     report: bool = True,
     echo: IO[str] | None = sys.stderr,
     bag: Path | None = None,
+    namespace: str = "/",
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
     or failed before its first step) the outputs say so: ``status: aborted`` with no step.
@@ -231,7 +238,7 @@ def launch(
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals().install(follow_parent=False)
     try:
-        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop, bag)
+        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop, bag, namespace)
         rec_path = out / RECORD_FILE
         if not rec_path.exists():
             rec = RunRecord(scenario, mode=mode)
@@ -254,19 +261,32 @@ def launch(
         stop.restore()
 
 
-def node_commands(files: dict[str, Path], python: str | None = None) -> dict[str, list[str]]:
+def node_name(label: str, namespace: str = "/") -> str:
+    """The full name of a node by label under the team ``namespace``: ``/cotransport_sim`` or
+    ``/<agent>/controller`` for the root namespace, ``/team_a/follower_1/controller`` under
+    ``/team_a``."""
+    ns = check_namespace(namespace).rstrip("/")
+    return f"{ns}/{SIM_NODE}" if label == SIM_NODE else f"{ns}/{label}/{AGENT_NODE}"
+
+
+def node_commands(
+    files: dict[str, Path], python: str | None = None, namespace: str = "/"
+) -> dict[str, list[str]]:
     """The command line of each node, by label, for the params files of :func:`write_params`:
-    the simulator node, then one agent node per agent in its namespace. The launcher and
-    ``launch/bringup.launch.py`` both start exactly these."""
+    the simulator node in the team ``namespace``, then one agent node per agent in
+    ``<namespace>/<agent>``. The launcher and ``launch/bringup.launch.py`` both start exactly
+    these."""
     py = python or sys.executable
+    ns = check_namespace(namespace)
     out = {}
     for label, path in files.items():
         if label == SIM_NODE:
             out[label] = [py, "-m", "cotransport_sim.sim_node", "--ros-args",
-                          "--params-file", str(path)]  # fmt: skip
+                          "-r", f"__ns:={ns}", "--params-file", str(path)]  # fmt: skip
         else:
             out[label] = [py, "-m", "cotransport_agent.node", "--ros-args",
-                          "-r", f"__ns:=/{label}", "--params-file", str(path)]  # fmt: skip
+                          "-r", f"__ns:={ns.rstrip('/')}/{label}",
+                          "--params-file", str(path)]  # fmt: skip
     return out
 
 
@@ -279,14 +299,15 @@ def _run(
     echo: IO[str] | None,
     stop: StopSignals,
     bag: Path | None = None,
+    namespace: str = "/",
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
-    files = write_params(scenario, out, mode, duration_s, bag)
+    files = write_params(scenario, out, mode, duration_s, bag, namespace)
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     children = [
         Child(label, cmd, out / "logs" / f"{label}.log")
-        for label, cmd in node_commands(files).items()
+        for label, cmd in node_commands(files, namespace=namespace).items()
     ]
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
@@ -348,6 +369,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for this run")
     p.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
     p.add_argument(
+        "--namespace",
+        default="/",
+        help="run the whole team under this ROS namespace (/team_a: /team_a/cotransport_sim, "
+        "/team_a/follower_1/odom ...; /clock, /tf and /diagnostics stay global)",
+    )
+    p.add_argument(
         "--on-agent-exit",
         choices=("abort", "continue"),
         default=None,
@@ -362,6 +389,10 @@ def main(argv: list[str] | None = None) -> int:
         scenario, duration = scenario_from_args(args, extra)
         if args.domain_id is not None and not 0 <= args.domain_id <= 232:
             raise ConfigError("--domain-id", "must be between 0 and 232")
+        try:
+            namespace = check_namespace(args.namespace)
+        except ValueError as e:
+            raise ConfigError("--namespace", str(e)) from None
         if args.record is not None and Path(args.record).exists():
             raise ConfigError(
                 "--record", f"{args.record} exists already: a bag goes into a new folder"
@@ -382,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         report=not args.no_report,
         echo=None if args.quiet else sys.stderr,
         bag=Path(args.record) if args.record is not None else None,
+        namespace=namespace,
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

@@ -47,13 +47,16 @@ class ConfigError(ValueError):
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
 class Timing(Strict):
     control_hz: PositiveFloat = 100.0
+    """Control rate: every agent's wrench is held for one period."""
     physics_hz: PositiveFloat = 1000.0
+    """Physics substep rate, a whole multiple of ``control_hz``."""
     duration_s: PositiveFloat = 30.0
+    """Simulated time of a run."""
 
     @model_validator(mode="after")
     def _substeps(self):
@@ -71,14 +74,19 @@ class OdomNoise(Strict):
     """Gaussian noise on the load state each agent senses (its own draw)."""
 
     position_std: NonNegFloat = 0.0
+    """Std of the sensed load position [m]."""
     yaw_std: NonNegFloat = 0.0
+    """Std of the sensed load yaw [rad]."""
     velocity_std: NonNegFloat = 0.0
+    """Std of the sensed load velocity [m/s]."""
     omega_std: NonNegFloat = 0.0
+    """Std of the sensed load angular velocity [rad/s]."""
 
 
 class Noise(Strict):
     odom: OdomNoise = OdomNoise()
     laser_range_std: NonNegFloat = 0.0
+    """Gaussian noise on every laser range, unless the laser sets its own ``noise_std`` [m]."""
 
 
 def _check_polyline(points: list[tuple[float, float]], closed: bool) -> None:
@@ -113,6 +121,7 @@ class SegmentShape(Strict):
 
     type: Literal["segment"]
     points: Annotated[list[Point], Field(min_length=2, max_length=2)]
+    """The two end points (world frame; a moving obstacle's own frame) [m]."""
 
     @field_validator("points")
     @classmethod
@@ -126,6 +135,7 @@ class PolygonShape(Strict):
 
     type: Literal["polygon"]
     points: Annotated[list[Point], Field(min_length=3)]
+    """Vertices (world frame; a moving obstacle's own frame) [m]."""
 
     @field_validator("points")
     @classmethod
@@ -140,6 +150,7 @@ ObstacleShapeSpec = Annotated[SegmentShape | PolygonShape, Field(discriminator="
 class ConstantVelocity(Strict):
     type: Literal["constant_velocity"]
     velocity: Point
+    """Velocity of the obstacle's origin [m/s]."""
 
 
 class PathMotion(Strict):
@@ -147,7 +158,9 @@ class PathMotion(Strict):
 
     type: Literal["path"]
     points: Annotated[list[Point], Field(min_length=1)]
+    """Points the origin moves through, after ``start`` if given [m]."""
     speed: PositiveFloat
+    """Speed along the path [m/s]."""
     mode: Literal["loop", "back_and_forth"] = "back_and_forth"
 
 
@@ -160,8 +173,10 @@ class MovingObstacle(Strict):
 
     shape: ObstacleShapeSpec
     start: Point | None = None
+    """Initial position of the obstacle's origin; ``None``: the first path point [m]."""
     motion: Motion
     delay_s: NonNegFloat = 0.0
+    """Time the obstacle stays at its start before it moves [s]."""
 
     @model_validator(mode="after")
     def _start(self):
@@ -177,9 +192,13 @@ class MovingObstacle(Strict):
 
 class Bounds(Strict):
     x_min: FiniteFloat = -10.0
+    """World extent [m]."""
     x_max: FiniteFloat = 10.0
+    """World extent [m]."""
     y_min: FiniteFloat = -10.0
+    """World extent [m]."""
     y_max: FiniteFloat = 10.0
+    """World extent [m]."""
     walls: bool = False
     """Add the boundary as four static wall segments."""
 
@@ -193,21 +212,22 @@ class Bounds(Strict):
 class World(Strict):
     bounds: Bounds = Bounds()
     obstacles: list[ObstacleShapeSpec] = Field(default_factory=list)
+    """Static obstacles."""
     moving_obstacles: list[MovingObstacle] = Field(default_factory=list)
 
 
 class RectangleLoad(Strict):
     type: Literal["rectangle"]
     width: PositiveFloat
-    """Extent along the load's x axis (m)."""
+    """Extent along the load's x axis [m]."""
     height: PositiveFloat
-    """Extent along the load's y axis (m)."""
+    """Extent along the load's y axis [m]."""
 
 
 class PolygonLoad(Strict):
     type: Literal["polygon"]
     points: Annotated[list[Point], Field(min_length=3)]
-    """Vertices in the load frame (origin = COM), convex, counter-clockwise."""
+    """Vertices in the load frame (origin = COM), convex, counter-clockwise [m]."""
 
     @field_validator("points")
     @classmethod
@@ -225,30 +245,40 @@ class PolygonLoad(Strict):
 
 class InitialState(Strict):
     x: FiniteFloat = 0.0
+    """Initial COM position in the world frame [m]."""
     y: FiniteFloat = 0.0
+    """Initial COM position in the world frame [m]."""
     theta: FiniteFloat = 0.0
+    """Initial yaw [rad]."""
     vx: FiniteFloat = 0.0
+    """Initial COM velocity [m/s]."""
     vy: FiniteFloat = 0.0
+    """Initial COM velocity [m/s]."""
     omega: FiniteFloat = 0.0
+    """Initial angular velocity [rad/s]."""
 
 
 class Load(Strict):
     shape: Annotated[RectangleLoad | PolygonLoad, Field(discriminator="type")]
     mass: PositiveFloat
+    """Load mass [kg]."""
     inertia: PositiveFloat | None = None
-    """About the COM; ``None`` computes it from the shape (uniform density)."""
+    """About the COM; ``None`` computes it from the shape (uniform density) [kg m^2]."""
     protected_points: Annotated[list[Point], Field(min_length=1)] | None = None
-    """Points of the load kept away from obstacles (h_d, eq. 27); default: the vertices."""
+    """Points of the load kept away from obstacles (h_d, eq. 27), in the load frame; default:
+    the vertices [m]."""
     protected_spacing_m: PositiveFloat | None = None
     """With default protected points: also protect points along each edge, at most this far
     apart (corners alone leave an obstacle's tip free to touch the middle of an edge)."""
     initial: InitialState = InitialState()
     linear_damping: NonNegFloat = 0.0
-    """Viscous damping rate (1/s): v_dot = F/m - c v. 0 = frictionless (the paper)."""
+    """Viscous damping rate: v_dot = F/m - c v. 0 = frictionless (the paper) [1/s]."""
     angular_damping: NonNegFloat = 0.0
+    """Viscous damping rate of the rotation: omega_dot = M/I - c omega [1/s]."""
     friction: NonNegFloat = 0.0
     """Coulomb friction coefficient of load-obstacle contacts."""
     elasticity: Annotated[float, Field(ge=0, le=1)] = 0.0
+    """Restitution of load-obstacle contacts (0: inelastic, 1: elastic)."""
 
     def vertices(self) -> list[tuple[float, float]]:
         if isinstance(self.shape, RectangleLoad):
@@ -279,7 +309,7 @@ class AgentSpec(Strict):
     """Default: ``leader`` and ``follower_1`` ... ``follower_N`` in file order."""
     role: Literal["leader", "follower"]
     attachments: tuple[Point, Point]
-    """r_{i,1}, r_{i,2} in the load frame (eqs. 6-8)."""
+    """r_{i,1}, r_{i,2} in the load frame (eqs. 6-8) [m]."""
     lasers: list[LaserSpec] = Field(default_factory=list)
     controller: dict[str, Any] = Field(default_factory=dict)
     """Overrides of ``controller.<role>`` for this agent only (deep-merged)."""
@@ -316,6 +346,8 @@ class SimOptions(Strict):
     load_occludes_lasers: bool = False
     """Whether the load's own outline blocks its agents' laser beams."""
     mode: Literal["lockstep", "realtime"] = "lockstep"
+    """ROS runs: ``lockstep`` waits for every wrench each step; ``realtime`` steps on the
+    clock with whatever wrench has arrived."""
     lockstep_timeout_s: PositiveFloat = 5.0
     """Lockstep: how long the simulator waits for a missing wrench before holding zero."""
     on_agent_lost: Literal["abort", "continue"] = "abort"
@@ -333,7 +365,9 @@ class RunOptions(Strict):
     divergence_force_n: PositiveFloat = 1.0e5
     """An applied force (one agent's |F|) beyond this ends the run as ``diverged``."""
     divergence_speed_mps: PositiveFloat = 100.0
+    """A load speed beyond this ends the run as ``diverged``."""
     stop_on_collision: bool = False
+    """End the run at the first load-obstacle contact."""
 
 
 class TeamLaser(Strict):
@@ -347,9 +381,11 @@ class TeamLaser(Strict):
     resolution_deg: Annotated[float, Field(ge=0.1, le=90)] = 2.5
     """Largest angle between beams: fov / resolution beams (+1 below 360 degrees)."""
     range_min: NonNegFloat = 0.05
+    """Shortest range every generated laser reports [m]."""
     range_max: PositiveFloat = 4.0
+    """Longest range every generated laser reports [m]."""
     noise_std: NonNegFloat | None = None
-    """Gaussian range noise (m); ``None`` takes ``noise.laser_range_std``."""
+    """Gaussian range noise; ``None`` takes ``noise.laser_range_std`` [m]."""
     coverage_offset_m: PositiveFloat = 0.05
     """Every point this far outside the outline is within some follower laser's view and
     range."""
@@ -372,7 +408,9 @@ class TeamSpec(Strict):
     outline, starting half a spacing after the leader; names ``leader``, ``follower_1``..."""
 
     followers: Annotated[int, Field(ge=1, le=64)] = 3
+    """Number of followers."""
     leader: bool = True
+    """Whether the team has a leader (at the front)."""
     attachment_spread_m: PositiveFloat = 0.3
     """Distance along the outline between an agent's two attachment points; each point stays
     within a third of the arc to the nearest neighbour."""
@@ -383,18 +421,26 @@ class LaserFailure(Strict):
     """From ``at_s`` on, laser ``laser`` of ``agent`` delivers empty scans (no beams)."""
 
     agent: str
+    """Name of the agent whose laser fails."""
     laser: Annotated[int, Field(ge=0)] = 0
+    """Index of the laser in that agent's ``lasers``."""
     at_s: NonNegFloat = 0.0
+    """Time of the failure [s]."""
 
 
 class OdomBias(Strict):
     """A constant error added to the odometry of ``agent`` (every agent when ``None``)."""
 
     agent: str | None = None
+    """Name of the agent; ``None``: every agent."""
     position: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    """Added to the sensed position [m]."""
     yaw: FiniteFloat = 0.0
+    """Added to the sensed yaw [rad]."""
     velocity: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    """Added to the sensed velocity [m/s]."""
     omega: FiniteFloat = 0.0
+    """Added to the sensed angular velocity [rad/s]."""
 
 
 class AgentFailure(Strict):
@@ -403,7 +449,9 @@ class AgentFailure(Strict):
     applies the wrenches, so the in-process and the ROS runs fail the same way."""
 
     agent: str
+    """Name of the failing agent."""
     at_s: NonNegFloat = 0.0
+    """Time of the failure [s]."""
     mode: Literal["silent", "frozen"] = "silent"
 
 
@@ -434,11 +482,14 @@ class Scenario(Strict):
     """A validated scenario: world, load, team, timing, noise, controllers."""
 
     name: str = "scenario"
+    """Shown in the report and metrics.json."""
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    """Seed of every random draw (noise, faults)."""
     timing: Timing = Timing()
     world: World = World()
     load: Load
     agents: Annotated[list[AgentSpec], Field(min_length=1)]
+    """The team, one entry per agent (or a generated ``team:``)."""
     noise: Noise = Noise()
     faults: Faults = Faults()
     controller: ControllerSection = ControllerSection()

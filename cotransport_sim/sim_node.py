@@ -74,7 +74,10 @@ from cotransport_msgs_py.topics import (
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
     SIM_NODE,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
     diagnostics_topic,
+    in_namespace,
     odom_topic,
     scan_topic,
     wrench_topic,
@@ -126,19 +129,23 @@ class SimNode(Node):
 
         sq = SENSOR_PUBLISHER_QOS
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
-        self.truth_pub = self.create_publisher(Odometry, LOAD_ODOM_TOPIC, sq)
-        self.obstacles_pub = self.create_publisher(MarkerArray, OBSTACLES_TOPIC, LATCHED_QOS)
-        self.odom_pubs = {a: self.create_publisher(Odometry, odom_topic(a), sq) for a in self.names}
+        self.truth_pub = self.create_publisher(Odometry, self._ns(LOAD_ODOM_TOPIC), sq)
+        self.obstacles_pub = self.create_publisher(
+            MarkerArray, self._ns(OBSTACLES_TOPIC), LATCHED_QOS
+        )
+        self.odom_pubs = {
+            a: self.create_publisher(Odometry, self._ns(odom_topic(a)), sq) for a in self.names
+        }
         self.scan_pubs = {
-            a: self.create_publisher(LaserScan, scan_topic(a), sq)
+            a: self.create_publisher(LaserScan, self._ns(scan_topic(a)), sq)
             for a in self.names
             if self.messages.has_lasers[a]
         }
         self.tf_type = tf_message_type()
         self.tf_pub = self.tf_static_pub = None
         if self.tf_type is not None:
-            self.tf_pub = self.create_publisher(self.tf_type, "/tf", 100)
-            self.tf_static_pub = self.create_publisher(self.tf_type, "/tf_static", LATCHED_QOS)
+            self.tf_pub = self.create_publisher(self.tf_type, TF_TOPIC, 100)
+            self.tf_static_pub = self.create_publisher(self.tf_type, TF_STATIC_TOPIC, LATCHED_QOS)
         else:
             self.get_logger().info(
                 "tf2_msgs is not installed (the pip ROS wheels have none): /tf and /tf_static "
@@ -154,7 +161,7 @@ class SimNode(Node):
         self.wrench_subs = {
             a: self.create_subscription(
                 WrenchStamped,
-                wrench_topic(a),
+                self._ns(wrench_topic(a)),
                 lambda msg, a=a: self._on_wrench(a, msg),
                 command_qos(self.mode),
             )
@@ -163,7 +170,7 @@ class SimNode(Node):
         for a in self.names:
             self.create_subscription(
                 DiagnosticArray,
-                diagnostics_topic(a),
+                self._ns(diagnostics_topic(a)),
                 lambda msg, a=a: self._on_diagnostics(a, msg),
                 DIAGNOSTICS_QOS,
             )
@@ -268,7 +275,11 @@ class SimNode(Node):
 
     def _record(self, messages, t_ns: int) -> None:
         if self.bag is not None:
-            self.bag.write_all(messages, t_ns)
+            self.bag.write_all([(self._ns(topic), msg) for topic, msg in messages], t_ns)
+
+    def _ns(self, topic: str) -> str:
+        """A contract topic as named under this node's namespace (the team's)."""
+        return in_namespace(self.get_namespace(), topic)
 
     @property
     def steps(self) -> int:
@@ -357,7 +368,7 @@ class SimNode(Node):
             self._graph_checked = now
             for a in self._answering():
                 if self.wrench_subs[a].get_publisher_count() == 0:
-                    self._lose(a, f"nothing publishes {wrench_topic(a)} any more")
+                    self._lose(a, f"nothing publishes {self._ns(wrench_topic(a))} any more")
             if self.over:
                 return
         if self.mode != "lockstep" or all(a in self.pending for a in self._answering()):

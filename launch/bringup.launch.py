@@ -1,5 +1,6 @@
 """``ros2 launch cotransport bringup.launch.py [config:=PATH] [out:=DIR] [duration:=S]
-[mode:=lockstep|realtime] [seed:=N]``: the same processes, with the same params files, as
+[mode:=lockstep|realtime] [seed:=N] [namespace:=/team]``: the same processes, with the same
+params files, as
 ``python -m cotransport_sim.launch`` (both take their command lines from
 :func:`cotransport_sim.launch.node_commands`). ros2 launch supervises them; the outputs
 (metrics.json, trajectory.csv, report.png) are written by the simulator node into ``out``.
@@ -20,6 +21,7 @@ ARGUMENTS = {
     "duration": ("0", "simulated seconds (0: the scenario's)"),
     "mode": ("", "lockstep or realtime (empty: the scenario's sim.mode)"),
     "seed": ("-1", "random seed (-1: the scenario's)"),
+    "namespace": ("/", "the team's ROS namespace (/clock, /tf, /diagnostics stay global)"),
 }
 
 
@@ -34,11 +36,12 @@ def processes(context, *args, **kwargs) -> list[ExecuteProcess]:
     mode = value["mode"] or scenario.sim.mode
     duration = float(value["duration"]) or scenario.timing.duration_s
     out = Path(value["out"])
-    files = write_params(scenario, out, mode, duration)
+    ns = value["namespace"]
+    files = write_params(scenario, out, mode, duration, namespace=ns)
     _point_sim_at(files, out)
     return [
         ExecuteProcess(cmd=cmd, name=label, output="screen")
-        for label, cmd in node_commands(files).items()
+        for label, cmd in node_commands(files, namespace=ns).items()
     ]
 
 
@@ -50,9 +53,8 @@ def _point_sim_at(files: dict[str, Path], out: Path) -> None:
 
     path = files[SIM_NODE]
     doc = yaml.safe_load(path.read_text())
-    doc[f"/{SIM_NODE}"]["ros__parameters"].update(
-        {"out_dir": str(out.resolve()), "record_file": ""}
-    )
+    (params,) = doc.values()
+    params["ros__parameters"].update({"out_dir": str(out.resolve()), "record_file": ""})
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 

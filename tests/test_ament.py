@@ -8,7 +8,9 @@ import types
 from pathlib import Path
 
 import pytest
+import yaml
 
+from cotransport_msgs_py.topics import SIM_NODE
 from cotransport_sim.launch import node_commands, write_params
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 
@@ -61,20 +63,27 @@ def test_the_launch_file_starts_the_launchers_command_lines(monkeypatch, tmp_pat
     processes the launcher starts for the same arguments."""
     out = tmp_path / "run"
     values = {"config": str(DEFAULT_CONFIG), "out": str(out), "duration": "4", "mode": "lockstep",
-              "seed": "-1"}  # fmt: skip
+              "seed": "-1", "namespace": "/team_a"}  # fmt: skip
     _fake_launch_modules(monkeypatch, values)
     spec = importlib.util.spec_from_file_location("bringup", REPO / "launch" / "bringup.launch.py")
     bringup = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bringup)
     description = bringup.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if "default_value" in a.kwargs}
-    assert declared == {"config", "out", "duration", "mode", "seed"}
+    assert declared == {"config", "out", "duration", "mode", "seed", "namespace"}
     started = bringup.processes(context=None)
     got = {p.kwargs["name"]: p.kwargs["cmd"] for p in started}
-    files = write_params(load_scenario(DEFAULT_CONFIG), tmp_path / "ref", "lockstep", 4.0)
-    expected = node_commands(files)
+    files = write_params(
+        load_scenario(DEFAULT_CONFIG), tmp_path / "ref", "lockstep", 4.0, namespace="/team_a"
+    )
+    expected = node_commands(files, namespace="/team_a")
     assert list(got) == list(expected)
     for label in expected:
         assert [a.replace(str(out), "X") for a in got[label]] == [
             a.replace(str(tmp_path / "ref"), "X") for a in expected[label]
         ]
+    assert "__ns:=/team_a/follower_1" in got["follower_1"]
+    assert "__ns:=/team_a" in got[SIM_NODE]
+    for label, path in files.items():  # each params file is keyed by its node's full name
+        name = "/team_a/cotransport_sim" if label == SIM_NODE else f"/team_a/{label}/controller"
+        assert list(yaml.safe_load(path.read_text())) == [name]

@@ -12,6 +12,8 @@ import json
 import math
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -25,6 +27,7 @@ from cotransport_msgs_py.topics import (
     LOAD_ODOM_TOPIC,
     SIM_NODE,
     agent_subscriptions,
+    in_namespace,
     odom_topic,
     wrench_topic,
 )
@@ -179,6 +182,52 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
     for name, tr in rec.agents.items():
         if tr.role == "follower":
             assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
+
+
+def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, tmp_path):
+    """``--namespace /team_a``: every node and contract topic moves under /team_a, /clock and
+    /diagnostics stay global, the graph still shows no agent talking to another, and the
+    lockstep run equals the in-process one."""
+    ns = "/team_a"
+    launcher = processes.start(launch_args(tmp_path, "--duration", "2", "--namespace", ns))
+    expected = {(SIM_NODE, ns)} | {(AGENT_NODE, f"{ns}/{a}") for a in AGENTS}
+    assert probe.until(lambda: expected <= probe.nodes(), 30), probe.nodes()
+    assert probe.until(lambda: probe.clock_ns > 100_000_000, 30), "the run did not start"
+    node = probe.node
+    for a in AGENTS:
+        subscribed = {
+            t for t, _ in node.get_subscriber_names_and_types_by_node(AGENT_NODE, f"{ns}/{a}")
+        }
+        allowed = {in_namespace(ns, t) for t in agent_subscriptions(a)}
+        assert f"{ns}/{a}/odom" in subscribed and CLOCK_TOPIC in subscribed
+        assert subscribed <= allowed, (a, subscribed)
+        for topic in subscribed:
+            pubs = {
+                (i.node_name, i.node_namespace) for i in node.get_publishers_info_by_topic(topic)
+            }
+            assert pubs == {(SIM_NODE, ns)}, topic
+        published = {
+            t for t, _ in node.get_publisher_names_and_types_by_node(AGENT_NODE, f"{ns}/{a}")
+        }
+        assert {f"{ns}/{a}/wrench", "/diagnostics"} <= published
+    topics = {t for t, _ in node.get_topic_names_and_types()}
+    assert {f"{ns}/load/odom", f"{ns}/obstacles"} <= topics
+    assert not {"/load/odom", "/obstacles", "/follower_1/odom"} & topics
+    assert wait_exit(launcher, 60) == 0, launcher.stderr.read()
+    ros = read_trajectory(tmp_path / "trajectory.csv")
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
+    np.testing.assert_array_equal(ros, np.column_stack([rec.t, rec.states]))
+
+
+def test_a_bad_namespace_is_one_line_and_exit_2(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, *launch_args(tmp_path, "--namespace", "/team-a")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "config error: --namespace: invalid namespace '/team-a': tokens of letters, digits, '_'"
+    ]
 
 
 FAULTS = {
@@ -899,3 +948,28 @@ def test_agent_node_rejects_bad_parameters(processes, tmp_path):
     proc = processes.start(["-m", "cotransport_agent.node"])
     assert wait_exit(proc, 30) == 2
     assert "parameter error: namespace:" in proc.stderr.read()
+
+
+def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, probe, tmp_path):
+    """A remap of an agent's topic is allowed (ROS tools rely on remaps), with a warning that
+    the simulator uses the contract's name; the no-communication rule is the graph's."""
+    files = write_params_for(tmp_path)
+    args = ["-m", "cotransport_agent.node", "--ros-args", "-r", "__ns:=/follower_1",
+            "-r", "odom:=/elsewhere/odom", "--params-file", str(files["follower_1"])]  # fmt: skip
+    agent = processes.start(args)
+    node = probe.node
+
+    def subscribed() -> set[str]:
+        if (AGENT_NODE, "/follower_1") not in probe.nodes():
+            return set()
+        return {
+            t for t, _ in node.get_subscriber_names_and_types_by_node(AGENT_NODE, "/follower_1")
+        }
+
+    assert probe.until(lambda: "/elsewhere/odom" in subscribed(), 30), subscribed()
+    assert odom_topic("follower_1") not in subscribed()
+    assert agent.poll() is None
+    agent.send_signal(signal.SIGINT)
+    assert wait_exit(agent, 10) == 0
+    err = agent.stderr.read()
+    assert "odom is remapped to /elsewhere/odom; the simulator uses /follower_1/odom" in err
