@@ -35,10 +35,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (
     InvalidParameterTypeException,
+    InvalidParameterValueException,
     ParameterUninitializedException,
 )
 from rclpy.executors import SingleThreadedExecutor
@@ -68,6 +68,8 @@ from cotransport_msgs_py.convert import (
     diagnostics_to_msg,
     laser_scan_to_scan,
     odometry_to_load_state,
+    parameter_descriptor,
+    range_text,
     safety_summary_msg,
     time_ns,
     wrench_to_msg,
@@ -231,12 +233,16 @@ class AgentNode(Node):
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare(self, spec: ParamSpec) -> Any:
-        desc = ParameterDescriptor(description=spec.description, read_only=True)
+        desc = parameter_descriptor(
+            spec.description, integer=spec.kind == INTEGER, low=spec.low, high=spec.high
+        )
         default = _TYPES[spec.kind] if spec.default is None else spec.default
         try:
             param = self.declare_parameter(spec.name, default, desc)
         except InvalidParameterTypeException:
             raise ParameterError(spec.name, f"must be of type {spec.kind}") from None
+        except InvalidParameterValueException:
+            raise ParameterError(spec.name, f"must be {range_text(spec.low, spec.high)}") from None
         try:
             value = param.value
         except ParameterUninitializedException:

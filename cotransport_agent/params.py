@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import types
 import typing
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
 from pydantic import BaseModel, ValidationError
+from pydantic.fields import FieldInfo
 
 from cotransport_agent.config import AgentConfig
 
@@ -62,6 +63,47 @@ class ParamSpec:
     row: int | None = None
     structural: bool = False
     """A ``.count`` or ``.type`` parameter: later names depend on its value."""
+    low: float | None = None
+    high: float | None = None
+    """The schema's bounds of a number (inclusive here; a strict bound of the schema is
+    still enforced by the validation), shown as the descriptor's range."""
+
+
+def bounds(constraints: Iterable[Any]) -> tuple[float | None, float | None]:
+    """The tightest lower and upper bound among pydantic / ``annotated_types`` constraints
+    (``Gt``, ``Ge``, ``Lt``, ``Le``, ``Interval``, a nested ``FieldInfo``)."""
+    low = high = None
+    for c in constraints:
+        if isinstance(c, FieldInfo):
+            sub = bounds(c.metadata)
+            pairs = [("ge", sub[0]), ("le", sub[1])]
+        else:
+            pairs = [(k, getattr(c, k, None)) for k in ("gt", "ge", "lt", "le")]
+        for k, v in pairs:
+            if v is None or isinstance(v, bool) or not isinstance(v, int | float):
+                continue
+            if k in ("gt", "ge"):
+                low = v if low is None else max(low, v)
+            else:
+                high = v if high is None else min(high, v)
+    return low, high
+
+
+def _annotated(ann: Any) -> list[Any]:
+    """The metadata of every ``Annotated`` layer of ``ann`` (through ``Optional``)."""
+    out: list[Any] = []
+    while True:
+        origin = typing.get_origin(ann)
+        if origin is typing.Annotated:
+            out += list(ann.__metadata__)
+            ann = typing.get_args(ann)[0]
+        elif origin in (typing.Union, types.UnionType):
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            if len(args) != 1:
+                return out
+            ann = args[0]
+        else:
+            return out
 
 
 def _unwrap(ann: Any) -> Any:
@@ -229,9 +271,10 @@ def _field_specs(
         keys = typing.get_args(_unwrap(key_ann))
         if kind is None or not keys:
             raise TypeError(f"{name}: unsupported mapping type {ann}")
+        low, high = bounds(_annotated(value_ann))
         for key in keys:
             dv = default.get(key) if isinstance(default, Mapping) else None
-            yield ParamSpec(f"{name}.{key}", kind, dv, desc)
+            yield ParamSpec(f"{name}.{key}", kind, dv, desc, low=low, high=high)
         return
     is_array, row = _numeric_array(ann)
     if is_array:
@@ -240,7 +283,11 @@ def _field_specs(
     kind = _scalar_kind(ann)
     if kind is None:
         raise TypeError(f"{name}: unsupported parameter type {ann}")
-    yield ParamSpec(name, kind, default, desc)
+    low, high = bounds([*field.metadata, *_annotated(annotation)])
+    if kind in (INTEGER, DOUBLE):
+        yield ParamSpec(name, kind, default, desc, low=low, high=high)
+    else:
+        yield ParamSpec(name, kind, default, desc)
 
 
 def _flat(value: Any) -> list[float]:

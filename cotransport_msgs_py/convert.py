@@ -8,6 +8,7 @@ directly produces bit-identical values.
 from __future__ import annotations
 
 import array
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -16,6 +17,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, TransformStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
@@ -283,3 +285,41 @@ def msg_to_diagnostics(msg: DiagnosticArray) -> tuple[str, int, dict[str, Any]]:
         raise ValueError("expected exactly one DiagnosticStatus")
     st = msg.status[0]
     return st.name, time_ns(msg.header.stamp), decode_values((kv.key, kv.value) for kv in st.values)
+
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def parameter_descriptor(
+    description: str,
+    *,
+    integer: bool = False,
+    low: float | None = None,
+    high: float | None = None,
+    read_only: bool = True,
+) -> ParameterDescriptor:
+    """A read-only parameter's descriptor; a number with a bound gets the range (``ros2 param
+    describe`` shows it, and rclpy refuses a value outside it): ``integer_range`` or
+    ``floating_point_range``, from ``low`` to ``high`` inclusive, unbounded side at the type's
+    limit (``inf`` for doubles), step 0 (any value)."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if low is None and high is None:
+        return desc
+    if integer:
+        lo = INT64_MIN if low is None else math.ceil(low)
+        hi = INT64_MAX if high is None else math.floor(high)
+        desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=0)]
+    else:
+        lo = -math.inf if low is None else float(low)
+        hi = math.inf if high is None else float(high)
+        desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return desc
+
+
+def range_text(low: float | None, high: float | None) -> str:
+    """``>= 0``, ``<= 1`` or ``in [0, 1]``: the rule of a bounded number."""
+    if high is None:
+        return f">= {low:g}"
+    if low is None:
+        return f"<= {high:g}"
+    return f"in [{low:g}, {high:g}]"

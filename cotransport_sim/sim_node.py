@@ -40,9 +40,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -57,6 +56,8 @@ from cotransport_msgs_py.convert import (
     clock_msg,
     msg_to_diagnostics,
     msg_to_wrench,
+    parameter_descriptor,
+    range_text,
     tf_message_type,
 )
 from cotransport_msgs_py.qos import (
@@ -211,37 +212,41 @@ class SimNode(Node):
         )
 
     def _params(self) -> dict[str, Any]:
-        specs = {
-            "scenario_file": ("", "The scenario YAML (the simulator knows the whole world)."),
-            "seed": (-1, "Random seed; -1 takes the scenario's."),
-            "duration_s": (0.0, "Simulated seconds; 0 takes the scenario's timing.duration_s."),
-            "mode": ("", "lockstep or realtime; empty takes the scenario's sim.mode."),
-            "lockstep_timeout_s": (0.0, "Wait for a missing wrench; 0: sim.lockstep_timeout_s."),
-            "startup_timeout_s": (60.0, "Wait this long for every agent to connect."),
-            "start_paused": (False, "Start paused (then use ~/step or ~/resume)."),
-            "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere."),
-            "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here."),
-            "report": (True, "With out_dir: also render report.png."),
+        specs = {  # name: (default, description, lower bound)
+            "scenario_file": ("", "The scenario YAML (the simulator knows the whole world).", None),
+            "seed": (-1, "Random seed; -1 takes the scenario's.", -1),
+            "duration_s": (0.0, "Simulated seconds; 0 takes the scenario's timing.duration_s.", 0),
+            "mode": ("", "lockstep or realtime; empty takes the scenario's sim.mode.", None),
+            "lockstep_timeout_s": (0.0, "Wait for a missing wrench; 0: sim.lockstep_timeout_s.", 0),
+            "startup_timeout_s": (60.0, "Wait this long for every agent to connect (> 0).", 0),
+            "start_paused": (False, "Start paused (then use ~/step or ~/resume).", None),
+            "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere.", None),
+            "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here.", None),
+            "report": (True, "With out_dir: also render report.png.", None),
             "bag_dir": (
                 "",
                 "Record every topic, one message per step, into this new rosbag2 "
                 "(MCAP) folder; empty: no bag.",
+                None,
             ),
         }
         out = {}
-        for name, (default, text) in specs.items():
-            desc = ParameterDescriptor(description=text, read_only=True)
+        for name, (default, text, low) in specs.items():
+            numeric = isinstance(default, int | float) and not isinstance(default, bool)
+            desc = parameter_descriptor(
+                text, integer=isinstance(default, int), low=low if numeric else None
+            )
             try:
                 out[name] = self.declare_parameter(name, default, desc).value
             except InvalidParameterTypeException:
                 raise ConfigError(name, f"must be of type {type(default).__name__}") from None
+            except InvalidParameterValueException:
+                raise ConfigError(name, f"must be {range_text(low, None)}") from None
         unknown = unknown_overrides(self)
         if unknown:
             raise ParameterError(unknown[0], "unknown parameter (a typo?)")
         if not out["scenario_file"]:
             raise ConfigError("scenario_file", "the simulator needs a scenario file")
-        if out["lockstep_timeout_s"] < 0:
-            raise ConfigError("lockstep_timeout_s", "must be >= 0")
         if out["startup_timeout_s"] <= 0:
             raise ConfigError("startup_timeout_s", "must be > 0")
         return out

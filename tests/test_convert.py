@@ -267,3 +267,22 @@ def test_marker_colors_and_errors() -> None:
     bad.markers[0].ns = "other"
     with pytest.raises(ValueError):
         markers_to_obstacles(bad)
+
+
+def test_parameter_descriptor_ranges() -> None:
+    from cotransport_msgs_py.convert import INT64_MAX, parameter_descriptor, range_text
+
+    d = parameter_descriptor("gain", low=0)
+    assert d.read_only and d.description == "gain" and not d.integer_range
+    r = d.floating_point_range[0]
+    assert (r.from_value, r.to_value, r.step) == (0.0, math.inf, 0.0)
+    i = parameter_descriptor("beams", integer=True, low=1, high=4096).integer_range[0]
+    assert (i.from_value, i.to_value, i.step) == (1, 4096, 0)
+    assert parameter_descriptor("n", integer=True, low=0).integer_range[0].to_value == INT64_MAX
+    none = parameter_descriptor("name")
+    assert not none.floating_point_range and not none.integer_range
+    assert [range_text(0, None), range_text(None, 1.5), range_text(0, 1)] == [
+        ">= 0",
+        "<= 1.5",
+        "in [0, 1]",
+    ]

@@ -834,3 +834,28 @@ def test_a_partial_per_kind_mapping_keeps_the_other_kinds_defaults() -> None:
     g = sc.agent_configs()["follower_1"].follower
     assert g.trust.error_scale == {"d": 0.02, "v": 0.01, "omega": 0.01}
     assert g.qp.slack_weights == {"d": 1e6, "v": 5.0, "omega": 1e3}
+
+
+def test_ranges_are_the_schemas_bounds(default_configs) -> None:
+    """A bounded number's descriptor range is the schema's bound, never tighter: a value just
+    outside it is refused by the validation too, naming that parameter; hand-picked cases."""
+    specs = {}
+    for name in ("leader", "follower_1"):
+        values = to_parameters(default_configs[name])
+        for spec in parameter_specs(values.get):
+            specs[spec.name] = spec
+            if spec.kind not in (INTEGER, DOUBLE) or spec.low is None and spec.high is None:
+                continue
+            for bound, step in ((spec.low, -1), (spec.high, 1)):
+                if bound is None:
+                    continue
+                bad = {**values, spec.name: type(values.get(spec.name, bound))(bound + step)}
+                with pytest.raises(ParameterError) as err:
+                    from_parameters(name, bad)
+                assert err.value.name == spec.name
+    assert (specs["team_size"].low, specs["team_size"].high) == (1, None)
+    assert (specs["lasers.0.fov_deg"].low, specs["lasers.0.fov_deg"].high) == (0, 360)
+    assert (specs["follower.trust.tau_max"].low, specs["follower.trust.tau_max"].high) == (0, 1)
+    assert specs["follower.qp.slack_weights.v"].low == 0  # a mapping's values carry theirs
+    assert specs["follower.qp.max_constraints"].high == 512
+    assert specs["role"].low is None and specs["attachments"].low is None

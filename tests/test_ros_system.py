@@ -40,6 +40,7 @@ pytestmark = pytest.mark.ros
 
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
+from rcl_interfaces.srv import DescribeParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -920,6 +921,10 @@ def test_agent_node_rejects_bad_parameters(processes, tmp_path):
     assert "parameter error: load.mass: must be of type double" in run_with(**{"load.mass": 20})
     # a mistyped parameter, in the params file or on the command line, is named, not ignored
     assert "parameter error: follower.k_aa: unknown parameter" in run_with(**{"follower.k_aa": 1.0})
+    # a value outside the descriptor's range (the schema's bound) is named with the range
+    assert "parameter error: follower.c1: must be >= 0" in run_with(**{"follower.c1": -1.0})
+    err = run_with(**{"follower.trust.tau_max": 1.5})
+    assert "parameter error: follower.trust.tau_max: must be in [0, 1]" in err
     path.write_text(
         yaml.safe_dump({f"/follower_1/{AGENT_NODE}": {"ros__parameters": to_parameters(cfg)}})
     )
@@ -969,6 +974,23 @@ def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, p
     assert probe.until(lambda: "/elsewhere/odom" in subscribed(), 30), subscribed()
     assert odom_topic("follower_1") not in subscribed()
     assert agent.poll() is None
+    # ros2 param describe: the schema's bounds are the descriptors' ranges
+    client = node.create_client(DescribeParameters, f"/follower_1/{AGENT_NODE}/describe_parameters")
+    assert client.wait_for_service(timeout_sec=10)
+    future = client.call_async(
+        DescribeParameters.Request(
+            names=["follower.c1", "follower.trust.tau_max", "lasers.0.beams"]
+        )
+    )
+    assert probe.until(future.done, 10)
+    c1, tau, beams = future.result().descriptors
+    assert (c1.floating_point_range[0].from_value, c1.floating_point_range[0].to_value) == (
+        0.0,
+        math.inf,
+    )
+    assert (tau.floating_point_range[0].from_value, tau.floating_point_range[0].to_value) == (0, 1)
+    assert (beams.integer_range[0].from_value, beams.integer_range[0].to_value) == (1, 4096)
+    assert c1.read_only and not c1.integer_range
     agent.send_signal(signal.SIGINT)
     assert wait_exit(agent, 10) == 0
     err = agent.stderr.read()
