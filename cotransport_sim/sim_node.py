@@ -6,7 +6,10 @@ Publishes ``/clock`` (simulation time), per agent ``/<agent>/odom`` (the load as
 senses it, frame ``world``, child ``load``) and ``/<agent>/scan`` (frame ``<agent>/laser_<k>``),
 the ground truth ``/load/odom`` and the obstacles ``/obstacles`` (RViz markers). Subscribes to
 ``/<agent>/wrench`` and, to record them, ``/<agent>/diagnostics``. Services (``std_srvs/Trigger``):
-``~/pause``, ``~/resume``, ``~/step`` (one control step while paused) and ``~/reset``.
+``~/pause``, ``~/resume``, ``~/step`` (one control step while paused; it answers once the step
+is taken) and ``~/reset``. Run in a namespace (``-r __ns:=/team_a``), the node puts every topic
+under it (``/team_a/follower_1/odom``, ``/team_a/load/odom``) except the global ``/clock``,
+``/tf``, ``/tf_static`` and ``/diagnostics`` (:data:`~cotransport_msgs_py.topics.GLOBAL_TOPICS`).
 
 Timing (``mode``): ``lockstep`` publishes the sensors of step k, waits until every agent's wrench
 stamped t_k has arrived, then steps (deterministic; after ``lockstep_timeout_s`` a missing agent
@@ -45,6 +48,7 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger
@@ -186,6 +190,7 @@ class SimNode(Node):
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.paused = p["start_paused"]
         self.step_budget = 0
+        self.step_waiters: list[tuple[int, Future]] = []
         self.started = False
         self.finished = False
         self._saved = False
@@ -500,6 +505,8 @@ class SimNode(Node):
             return
         self._reset_wait()
         self._publish_step()
+        if self.step_waiters:
+            self._answer_steps()
 
     def _end(self) -> None:
         """The last step is taken: publish its time and truth, then collect the last
@@ -512,6 +519,8 @@ class SimNode(Node):
         self._publish_clock(ep.t_ns)
         self._record(last, ep.t_ns)
         self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
+        self._answer_steps()
+        self._answer_steps("the run ended")
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_diagnostics(self, topic_agent: str, msg: DiagnosticArray) -> None:
@@ -543,18 +552,38 @@ class SimNode(Node):
         self._advance_if_answered()
         return res
 
-    def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+    async def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        """One control step while paused; answers once it is taken (the world is at the new
+        time and its sensors are out), or when the run ends or is reset first."""
         if self.over:
             res.success, res.message = False, "the run is over"
             return res
         if not self.paused:
             res.success, res.message = False, "not paused: call ~/pause first"
             return res
+        taken = Future()
+        self.step_waiters.append((self.steps + self.step_budget + 1, taken))
         self.step_budget += 1
         self.sent_at = time.monotonic()
-        res.success, res.message = True, f"stepping from t={self.episode.t_ns * 1e-9:.3f} s"
         self._advance_if_answered()
+        res.success, res.message = await taken
         return res
+
+    def _answer_steps(self, reason: str = "") -> None:
+        """Answer the ``~/step`` requests whose step is taken; with ``reason`` (run over,
+        reset), every one still waiting, as failed."""
+        t = f"t={self.episode.t_ns * 1e-9:.3f} s"
+        keep = []
+        for target, fut in self.step_waiters:
+            if fut.done():
+                continue
+            if reason:
+                fut.set_result((False, f"{reason} at {t} before the step was taken"))
+            elif self.steps >= target:
+                fut.set_result((True, f"stepped to {t}"))
+            else:
+                keep.append((target, fut))
+        self.step_waiters = keep
 
     def _srv_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
         if self.over:
@@ -563,6 +592,7 @@ class SimNode(Node):
         self.episode.reset()
         self.latest = {}
         self.step_budget = 0
+        self._answer_steps("reset")
         res.success, res.message = True, "reset to t=0"
         if self.started:
             self._begin()
@@ -576,6 +606,7 @@ class SimNode(Node):
 
     def _finish(self) -> None:
         self.finished = True
+        self._answer_steps("the run ended")
         self.save()
 
     def save(self) -> None:

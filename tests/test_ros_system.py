@@ -802,11 +802,14 @@ def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, 
     assert probe.until(lambda: 0 in agent.stamps, 30), sim.stderr.read() if sim.poll() else ""
     probe.until(lambda: False, 0.5)
     assert probe.clock_ns == 0 and agent.stamps == [0]
-    # ~/step advances exactly one control step
-    assert call(probe, "step").success
+    # ~/step advances exactly one control step, and answers once it is taken
+    answer = call(probe, "step")
+    assert answer.success and answer.message == "stepped to t=0.010 s", answer.message
     assert probe.until(lambda: probe.clock_ns == 10_000_000, 5)
+    answer = call(probe, "step")
+    assert answer.message == "stepped to t=0.020 s", answer.message
     probe.until(lambda: False, 0.3)
-    assert probe.clock_ns == 10_000_000
+    assert probe.clock_ns == 20_000_000
     # ~/resume runs on; ~/pause stops again
     assert call(probe, "resume").success
     assert probe.until(lambda: probe.clock_ns >= 300_000_000, 20)
