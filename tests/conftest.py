@@ -69,9 +69,15 @@ def rclpy_context():
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
     """With the ``ros`` extra installed (CI) a skipped ROS test is a failure: the ROS layer
-    must not silently drop out of the suite."""
+    must not silently drop out of the suite. A ``system_ros`` test needs packages that only a
+    system install has (tf2_msgs, tf2_ros) and may skip, saying why."""
     outcome = yield
     report = outcome.get_result()
-    if _REQUIRE_ROS and report.skipped and item.get_closest_marker("ros") is not None:
+    if (
+        _REQUIRE_ROS
+        and report.skipped
+        and item.get_closest_marker("ros") is not None
+        and item.get_closest_marker("system_ros") is None
+    ):
         report.outcome = "failed"
         report.longrepr = f"ROS test skipped although the ros extra is installed: {report.longrepr}"

@@ -844,7 +844,7 @@ def test_ranges_are_the_schemas_bounds(default_configs) -> None:
         values = to_parameters(default_configs[name])
         for spec in parameter_specs(values.get):
             specs[spec.name] = spec
-            if spec.kind not in (INTEGER, DOUBLE) or spec.low is None and spec.high is None:
+            if spec.kind not in (INTEGER, DOUBLE) or (spec.low is None and spec.high is None):
                 continue
             for bound, step in ((spec.low, -1), (spec.high, 1)):
                 if bound is None:

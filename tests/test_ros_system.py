@@ -445,6 +445,57 @@ def test_tf_is_published_where_tf2_msgs_exists_and_its_absence_said_once(
         assert "tf2_msgs is not installed" not in log
 
 
+@pytest.mark.system_ros
+def test_a_tf2_listener_resolves_a_laser_in_the_world_consistent_with_the_truth(
+    processes, probe, tmp_path
+):
+    """A tf2 listener resolves world -> follower_1/laser_0 during a run (/tf world -> load each
+    step, /tf_static load -> laser from the mount), and it equals the ground truth composed
+    with the mount."""
+    pytest.importorskip(
+        "tf2_msgs",
+        reason="tf2_msgs is not installed: the pip ROS wheels have none, so the simulator "
+        "publishes no TF here (a system ROS 2 install or the Docker image runs this test)",
+    )
+    tf2_ros = pytest.importorskip("tf2_ros", reason="tf2_ros (the listener) is not installed")
+    from rclpy.time import Time
+
+    buffer = tf2_ros.Buffer()
+    tf2_ros.TransformListener(buffer, probe.node, spin_thread=False)
+    truth = {}
+
+    def on_truth(msg: Odometry) -> None:
+        state, stamp = odometry_to_load_state(msg)
+        truth[stamp] = state
+
+    probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 100)
+    mount = load_scenario(DEFAULT_CONFIG).agent_configs()["follower_1"].lasers[0].mount
+    proc = processes.start(launch_args(tmp_path, "--duration", "3"))
+    found = []
+
+    def resolved() -> bool:
+        for stamp in sorted(truth, reverse=True)[:20]:
+            try:
+                tf = buffer.lookup_transform("world", "follower_1/laser_0", Time(nanoseconds=stamp))
+            except tf2_ros.TransformException:
+                continue
+            found.append((truth[stamp], tf.transform))
+            return True
+        return False
+
+    assert probe.until(resolved, 60), "world -> follower_1/laser_0 never resolved"
+    s, tf = found[0]
+    mx, my, myaw = mount
+    c, si = math.cos(s.theta), math.sin(s.theta)
+    assert tf.translation.x == pytest.approx(s.x + c * mx - si * my, abs=1e-9)
+    assert tf.translation.y == pytest.approx(s.y + si * mx + c * my, abs=1e-9)
+    q = tf.rotation
+    yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+    assert math.remainder(yaw - s.theta - myaw, 2 * math.pi) == pytest.approx(0, abs=1e-9)
+    proc.send_signal(signal.SIGINT)
+    wait_exit(proc, 15)
+
+
 # -- realtime -----------------------------------------------------------------------------------
 def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
