@@ -265,7 +265,7 @@ def _nearest_smoothed(prot, points, segments, old_pos, old_vel, has_old, gain, v
     nearest, dist = _nearest_on_polyline(prot, points, segments)
     vel = np.zeros_like(nearest)
     if gain >= 1.0:
-        return nearest, vel, dist
+        return nearest, vel, dist, dist.min()
     if has_old:
         for q in range(prot.shape[0]):
             for c in range(2):
@@ -276,7 +276,37 @@ def _nearest_smoothed(prot, points, segments, old_pos, old_vel, has_old, gain, v
     for q in range(prot.shape[0]):
         dx, dy = prot[q, 0] - nearest[q, 0], prot[q, 1] - nearest[q, 1]
         dist[q] = np.sqrt(dx * dx + dy * dy)
-    return nearest, vel, dist
+    return nearest, vel, dist, dist.min()
+
+
+@numba.njit(cache=True)
+def _near_returns(points, segments, prot, reach):
+    """The returns within ``reach`` of a protected point and the surface links whose two ends
+    are both kept, renumbered (``activation_range_m``)."""
+    n = points.shape[0]
+    index = np.full(n, -1, np.int64)
+    kept = 0
+    for i in range(n):
+        best = np.inf
+        for q in range(prot.shape[0]):
+            dx, dy = points[i, 0] - prot[q, 0], points[i, 1] - prot[q, 1]
+            best = min(best, dx * dx + dy * dy)
+        if np.sqrt(best) <= reach:
+            index[i] = kept
+            kept += 1
+    out = np.empty((kept, 2))
+    for i in range(n):
+        if index[i] >= 0:
+            out[index[i], 0] = points[i, 0]
+            out[index[i], 1] = points[i, 1]
+    links = np.empty((segments.shape[0], 2), np.int64)
+    m = 0
+    for k in range(segments.shape[0]):
+        a, b = index[segments[k, 0]], index[segments[k, 1]]
+        if a >= 0 and b >= 0:
+            links[m, 0], links[m, 1] = a, b
+            m += 1
+    return out, links[:m]
 
 
 @numba.njit(cache=True)
@@ -438,11 +468,12 @@ class Perception:
         c, s = math.cos(state.theta), math.sin(state.theta)
         prot = self.protected @ np.array([[c, s], [-s, c]]) + np.array([state.x, state.y])
         if self.config.activation_range_m is not None and pts.shape[0]:
-            dmin = np.sqrt(np.min(np.sum((pts[:, None] - prot[None]) ** 2, axis=-1), axis=1))
-            near = dmin <= self.config.activation_range_m
-            index = np.cumsum(near) - 1
-            seg = index[seg[near[seg].all(axis=1)]] if seg.size else seg
-            pts = pts[near]
+            pts, seg = _near_returns(
+                np.ascontiguousarray(pts, float),
+                np.ascontiguousarray(seg, np.int64).reshape(-1, 2),
+                prot,
+                float(self.config.activation_range_m),
+            )
         if pts.shape[0] == 0:
             self.tracker.update([], [])
             self._smoothed = {}
@@ -462,7 +493,7 @@ class Perception:
         found = []
         for t in tracks:
             old = self._smoothed.get(t.id) if gain < 1.0 else None
-            nearest, vel, dist = _nearest_smoothed(
+            nearest, vel, dist, dmin = _nearest_smoothed(
                 prot,
                 t.points,
                 t.segments,
@@ -474,7 +505,7 @@ class Perception:
             )
             if gain < 1.0:
                 smoothed[t.id] = (nearest, vel)
-            found.append((float(dist.min()), t.id, nearest, dist))
+            found.append((dmin, t.id, nearest, dist))
         self._smoothed = smoothed
         found.sort(key=lambda x: x[0])
         kept = found[: self.config.max_obstacles]
@@ -482,7 +513,7 @@ class Perception:
             return _NO_POINTS
         n = self.protected.shape[0]
         return ObstaclePoints(
-            np.repeat([t for _, t, _, _ in kept], n),
+            np.array([t for _, t, _, _ in kept], np.int64).repeat(n),
             _point_indices(n, len(kept)),
             np.concatenate([p for _, _, p, _ in kept]),
             np.concatenate([d for _, _, _, d in kept]),

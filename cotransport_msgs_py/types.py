@@ -94,4 +94,4 @@ class Wrench:
         return np.array([self.fx, self.fy, self.mz])
 
     def is_finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.as_array())))
+        return math.isfinite(self.fx) and math.isfinite(self.fy) and math.isfinite(self.mz)

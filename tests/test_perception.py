@@ -417,3 +417,29 @@ def test_an_empty_scan_is_a_dropout_held_for_dropout_hold_steps(hold):
         assert [(o.track, o.point) for o in held] == [(o.track, o.point) for o in first]
         np.testing.assert_array_equal([o.position for o in held], [o.position for o in first])
     assert per.update(state, (empty,)) == []
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 40),
+    st.integers(1, 4),
+    st.floats(0.0, 3.0),
+    st.integers(0, 2**31 - 1),
+)
+def test_near_returns_equals_the_masked_selection(n, q, reach, seed) -> None:
+    """The compiled activation filter keeps exactly the returns within ``reach`` of a
+    protected point, and exactly the surface links with both ends kept, renumbered."""
+    from cotransport_agent.perception import _near_returns
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-3, 3, (n, 2))
+    prot = rng.uniform(-1, 1, (q, 2))
+    seg = np.array([(i, i + 1) for i in range(n - 1) if rng.random() < 0.7], np.int64)
+    seg = seg.reshape(-1, 2)
+    dmin = np.sqrt(np.min(np.sum((pts[:, None] - prot[None]) ** 2, axis=-1), axis=1))
+    near = dmin <= reach
+    index = np.cumsum(near) - 1
+    want_seg = index[seg[near[seg].all(axis=1)]] if seg.size else seg
+    got_pts, got_seg = _near_returns(pts, seg, prot, reach)
+    np.testing.assert_array_equal(got_pts, pts[near])
+    np.testing.assert_array_equal(got_seg, want_seg.reshape(-1, 2))
