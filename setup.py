@@ -11,5 +11,10 @@ setup(
         ("share/cotransport", ["package.xml"]),
         ("share/cotransport/launch", glob("launch/*.launch.py")),
         ("share/cotransport/config", glob("config/*.yaml")),
-    ]
+    ],
+    # ros2 run looks for a package's executables in lib/<package>/
+    options={
+        "install": {"install_scripts": "$base/lib/cotransport"},
+        "develop": {"script_dir": "$base/lib/cotransport"},
+    },
 )

@@ -49,6 +49,7 @@ import pickle
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -59,7 +60,13 @@ from cotransport_agent.params import to_parameters
 from cotransport_agent.stop import PARENT_PID_VAR, StopSignals
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, check_namespace
 from cotransport_sim.recording import RunRecord, write_outputs
-from cotransport_sim.run import add_run_arguments, default_out_dir, scenario_from_args, summary
+from cotransport_sim.run import (
+    add_run_arguments,
+    default_out_dir,
+    scenario_from_args,
+    summary,
+    write_video,
+)
 from cotransport_sim.scenario import (
     ConfigError,
     Scenario,
@@ -230,6 +237,7 @@ def launch(
     echo: IO[str] | None = sys.stderr,
     bag: Path | None = None,
     namespace: str = "/",
+    on_record: Callable[[RunRecord], None] | None = None,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
     or failed before its first step) the outputs say so: ``status: aborted`` with no step.
@@ -253,6 +261,8 @@ def launch(
         if failure and rec.status == "aborted":
             rec.status_reason = failure
         metrics = write_outputs(rec, out, report=report)
+        if on_record is not None:
+            on_record(rec)
         rec_path.unlink()
         if code == 0 and stop.signum is not None:
             code = 128 + stop.signum
@@ -281,8 +291,9 @@ def node_commands(
     out = {}
     for label, path in files.items():
         if label == SIM_NODE:
-            out[label] = [py, "-m", "cotransport_sim.sim_node", "--ros-args",
-                          "-r", f"__ns:={ns}", "--params-file", str(path)]  # fmt: skip
+            remap = ["-r", f"__ns:={ns}"] if ns != "/" else []
+            out[label] = [py, "-m", "cotransport_sim.sim_node", "--ros-args", *remap,
+                          "--params-file", str(path)]  # fmt: skip
         else:
             out[label] = [py, "-m", "cotransport_agent.node", "--ros-args",
                           "-r", f"__ns:={ns.rstrip('/')}/{label}",
@@ -414,6 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         echo=None if args.quiet else sys.stderr,
         bag=Path(args.record) if args.record is not None else None,
         namespace=namespace,
+        on_record=lambda rec: write_video(rec, args),
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

@@ -211,11 +211,25 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="also write a rosbag2 (MCAP) bag of every topic into DIR (a new folder)",
     )
+    p.add_argument(
+        "--video",
+        default=None,
+        metavar="FILE",
+        help="also render the run to FILE (.gif, or .mp4 with ffmpeg) after it ends",
+    )
+    p.add_argument(
+        "--video-fps", type=float, default=20.0, help="frames per simulated second (default 20)"
+    )
 
 
 def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None = None):
     """The validated scenario of :func:`add_run_arguments`' options (``--seed`` included) and
     the duration to run; raises :class:`ConfigError`."""
+    if args.video is not None:
+        from cotransport_sim.video import check_fps, check_video_path
+
+        check_video_path(args.video)
+        check_fps(args.video_fps)
     values = {**parse_overrides(args.set), **(overrides or {})}
     if args.seed is not None:
         values["seed"] = args.seed
@@ -224,6 +238,14 @@ def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | Non
         raise ConfigError("--duration", "must be a positive number of seconds")
     duration = scenario.timing.duration_s if args.duration is None else args.duration
     return scenario, duration
+
+
+def write_video(rec: RunRecord, args: argparse.Namespace) -> None:
+    """Render ``rec`` to ``--video`` (if given)."""
+    if args.video is not None:
+        from cotransport_sim.video import render_video
+
+        render_video(rec, args.video, args.video_fps)
 
 
 def summary(m: dict[str, Any], out: Path, mode: str = "") -> str:
@@ -251,7 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         exit_config_error(e)
     out = Path(args.out) if args.out else default_out_dir()
-    print(summary(write_outputs(rec, out, report=not args.no_report), out))
+    metrics = write_outputs(rec, out, report=not args.no_report)
+    write_video(rec, args)
+    print(summary(metrics, out))
     return 0
 
 

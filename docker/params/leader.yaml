@@ -1,0 +1,26 @@
+/leader/controller:
+  ros__parameters:
+    use_sim_time: true
+    mode: lockstep
+    role: leader
+    team_size: 4
+    control_hz: 100.0
+    attachments: [0.5, 0.15, 0.5, -0.15]
+    lasers.count: 0
+    load.mass: 20.0
+    load.inertia: 2.7333333333333334
+    load.protected_points: [-0.5, -0.4, -0.25, -0.4, 0.0, -0.4, 0.25, -0.4, 0.5, -0.4, 0.5, -0.2, 0.5,
+      0.0, 0.5, 0.20000000000000007, 0.5, 0.4, 0.25, 0.4, 0.0, 0.4, -0.25, 0.4, -0.5, 0.4, -0.5, 0.2,
+      -0.5, 0.0, -0.5, -0.20000000000000007]
+    leader.kp: [15.0, 15.0]
+    leader.kd: [20.0, 20.0]
+    leader.k_theta: 20.0
+    leader.k_omega: 15.0
+    leader.max_point_force_n: 100.0
+    leader.heading_sign_from: velocity
+    leader.trajectory.type: circle
+    leader.trajectory.center: [0.0, 3.0]
+    leader.trajectory.radius: 3.0
+    leader.trajectory.period_s: 30.0
+    leader.trajectory.phase: -1.5707963267948966
+    leader.trajectory.direction: ccw
