@@ -10,7 +10,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/cotransport"]),
         ("share/cotransport", ["package.xml"]),
         ("share/cotransport/launch", glob("launch/*.launch.py")),
-        ("share/cotransport/config", glob("config/*.yaml")),
+        ("share/cotransport/config", glob("config/*.yaml") + glob("config/*.rviz")),
     ],
     # ros2 run looks for a package's executables in lib/<package>/
     options={

@@ -323,3 +323,70 @@ def range_text(low: float | None, high: float | None) -> str:
     if low is None:
         return f"<= {high:g}"
     return f"in [{low:g}, {high:g}]"
+
+
+SCENE_COLORS = {
+    "load": (0.12, 0.35, 0.85, 1.0),
+    "leader": (0.85, 0.15, 0.15, 1.0),
+    "follower": (0.1, 0.6, 0.25, 1.0),
+    "force": (0.95, 0.6, 0.1, 1.0),
+    "hits": (0.9, 0.1, 0.1, 0.8),
+    "desired": (0.2, 0.75, 0.3, 0.9),
+}
+"""RGBA of the scene markers (the report's colours, roughly)."""
+FORCE_SCALE_M_PER_N = 0.02
+"""Length of a force arrow per newton."""
+AGENT_DIAMETER_M = 0.12
+
+
+def _marker(ns: str, id_: int, kind: int, stamp_ns: int, color: tuple, frame_id: str) -> Marker:
+    m = Marker(header=_header(stamp_ns, frame_id), ns=ns, id=id_, type=kind, action=Marker.ADD)
+    m.pose.orientation.w = 1.0
+    m.color.r, m.color.g, m.color.b, m.color.a = color
+    return m
+
+
+def _points(xy: np.ndarray) -> list[Point]:
+    return [Point(x=float(x), y=float(y), z=0.0) for x, y in np.asarray(xy).reshape(-1, 2).tolist()]
+
+
+def scene_to_markers(scene: Any, stamp_ns: int, frame_id: str = WORLD_FRAME) -> MarkerArray:
+    """RViz markers of a :class:`cotransport_sim.scene.SceneView`: the load outline (ns
+    ``load``, a closed LINE_STRIP), every agent (``agents/leader``, ``agents/follower``:
+    a SPHERE at its attachment midpoint, and a TEXT with its name), its force (``forces``: an
+    ARROW of :data:`FORCE_SCALE_M_PER_N`), its laser hits (``hits``: POINTS) and the desired
+    path (``desired``: LINE_STRIP). Ids are stable per agent, so RViz replaces markers in
+    place."""
+    out = []
+    load = _marker("load", 0, Marker.LINE_STRIP, stamp_ns, SCENE_COLORS["load"], frame_id)
+    load.scale.x = LINE_WIDTH
+    load.points = _points(np.vstack([scene.load, scene.load[:1]]))
+    out.append(load)
+    for i, a in enumerate(scene.agents):
+        dot = _marker(
+            f"agents/{a.role}", i, Marker.SPHERE, stamp_ns, SCENE_COLORS[a.role], frame_id
+        )
+        dot.pose.position.x, dot.pose.position.y = float(a.position[0]), float(a.position[1])
+        dot.scale.x = dot.scale.y = dot.scale.z = AGENT_DIAMETER_M
+        label = _marker(
+            "names", i, Marker.TEXT_VIEW_FACING, stamp_ns, (1.0, 1.0, 1.0, 1.0), frame_id
+        )
+        label.pose.position.x, label.pose.position.y = dot.pose.position.x, dot.pose.position.y
+        label.pose.position.z = 0.15
+        label.scale.z = 0.1
+        label.text = a.name
+        arrow = _marker("forces", i, Marker.ARROW, stamp_ns, SCENE_COLORS["force"], frame_id)
+        tip = np.asarray(a.position) + FORCE_SCALE_M_PER_N * np.asarray(a.force)
+        arrow.points = _points(np.vstack([a.position, tip]))
+        arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.02, 0.05, 0.05
+        hits = _marker("hits", i, Marker.POINTS, stamp_ns, SCENE_COLORS["hits"], frame_id)
+        hits.scale.x = hits.scale.y = 0.03
+        hits.points = _points(scene.hits.get(a.name, np.zeros((0, 2))))
+        out += [dot, label, arrow, hits]
+    path = _marker("desired", 0, Marker.LINE_STRIP, stamp_ns, SCENE_COLORS["desired"], frame_id)
+    path.scale.x = 0.5 * LINE_WIDTH
+    path.points = _points(scene.desired)
+    if not path.points:
+        path.action = Marker.DELETE
+    out.append(path)
+    return MarkerArray(markers=out)

@@ -19,6 +19,9 @@ OBSTACLES_TOPIC = "/obstacles"
 DIAGNOSTICS_BUS = "/diagnostics"
 """The standard diagnostics bus (rqt_robot_monitor, diagnostic_aggregator, Foxglove): each
 agent's 1 Hz summary, named ``<agent>/controller: safety``."""
+SCENE_TOPIC = "/scene_markers"
+"""RViz markers of the load, the agents, their forces and laser hits and the desired path
+(visualization_msgs/MarkerArray, a few Hz). For tools only."""
 LOAD_ODOM_TOPIC = "/load/odom"
 """Ground truth for tools (recorder, viewer, metrics). No agent subscribes to it."""
 
@@ -50,6 +53,12 @@ def wrench_topic(agent: str) -> str:
 def diagnostics_topic(agent: str) -> str:
     """``agent``'s controller diagnostics, for tools only."""
     return f"/{check_agent_name(agent)}/diagnostics"
+
+
+def cmd_vel_topic(agent: str) -> str:
+    """The operator's velocity command to leader ``agent`` (geometry_msgs/Twist, the
+    teleop_twist_keyboard convention); only a leader with ``input: cmd_vel`` subscribes."""
+    return f"/{check_agent_name(agent)}/cmd_vel"
 
 
 def laser_frame(agent: str, index: int) -> str:
@@ -85,7 +94,9 @@ def in_namespace(namespace: str, topic: str) -> str:
     return ns + topic
 
 
-def agent_subscriptions(agent: str) -> frozenset[str]:
+def agent_subscriptions(agent: str, *, cmd_vel: bool = False) -> frozenset[str]:
     """The only topics ``agent``'s node may subscribe to: its own sensors and the clock (the
-    no-communication rule, checked against the live ROS graph by the tests)."""
-    return frozenset({odom_topic(agent), scan_topic(agent), CLOCK_TOPIC})
+    no-communication rule, checked against the live ROS graph by the tests), and with
+    ``cmd_vel`` (a leader driven by an operator) its own operator's :func:`cmd_vel_topic`."""
+    own = {odom_topic(agent), scan_topic(agent), CLOCK_TOPIC}
+    return frozenset(own | {cmd_vel_topic(agent)} if cmd_vel else own)

@@ -2,12 +2,12 @@
 
 :class:`StepMessages` builds, from the episode, every message the simulator node publishes in a
 step (each agent's ``odom`` and ``scan``, ``/load/odom``, ``/obstacles`` while obstacles move,
-``/clock``) with the wire contract's converters; the node publishes them and the in-process
-runner records the very same messages. :class:`BagRecorder` writes a rosbag2 bag with MCAP
-storage and the message definitions of ROS 2 Jazzy (``rosbags``), so that ``ros2 bag info``,
-``ros2 bag play`` and Foxglove read it. A bag holds one message per step on each sensor,
-wrench and diagnostics topic (re-sent sensors and second answers are not recorded), stamped
-with the simulation time.
+``/scene_markers`` at :data:`SCENE_HZ`, ``/clock``) with the wire contract's converters; the
+node publishes them and the in-process runner records the very same messages.
+:class:`BagRecorder` writes a rosbag2 bag with MCAP storage and the message definitions of ROS 2
+Jazzy (``rosbags``), so that ``ros2 bag info``, ``ros2 bag play`` and Foxglove read it. A bag
+holds one message per step on each sensor, wrench and diagnostics topic (re-sent sensors and
+second answers are not recorded), stamped with the simulation time.
 
 Needs the ``ros`` extra (the message classes) and ``rosbags`` (the ``record`` extra).
 """
@@ -23,6 +23,7 @@ from cotransport_msgs_py.convert import (
     load_state_to_odometry,
     obstacles_to_markers,
     scan_to_laser_scan,
+    scene_to_markers,
     serialize,
     transform_msg,
 )
@@ -32,6 +33,7 @@ from cotransport_msgs_py.topics import (
     LOAD_FRAME,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
+    SCENE_TOPIC,
     WORLD_FRAME,
     laser_frame,
     odom_topic,
@@ -39,17 +41,22 @@ from cotransport_msgs_py.topics import (
 )
 from cotransport_sim.episode import Episode
 from cotransport_sim.scenario import ConfigError
+from cotransport_sim.scene import SceneBuilder
 
 MARKER_HZ = 10.0
 """How often ``/obstacles`` is re-published while obstacles move."""
+SCENE_HZ = 5.0
+"""How often ``/scene_markers`` is published (simulation time)."""
 
 
 class StepMessages:
     """The messages of each step of ``episode``, as ``(topic, message)`` pairs."""
 
-    def __init__(self, episode: Episode) -> None:
+    def __init__(self, episode: Episode, duration_s: float | None = None) -> None:
         self.episode = episode
         sc = episode.scenario
+        self.scene_builder = SceneBuilder(sc, duration_s or sc.timing.duration_s)
+        self.scene_every = max(1, round(sc.timing.control_hz / SCENE_HZ))
         n = sc.noise.odom
         self.pose_var = [n.position_std**2, n.position_std**2, 0.0, 0.0, 0.0, n.yaw_std**2]
         self.twist_var = [n.velocity_std**2, n.velocity_std**2, 0.0, 0.0, 0.0, n.omega_std**2]
@@ -87,6 +94,12 @@ class StepMessages:
         ep = self.episode
         return bool(ep.world.kinematic) and len(ep.steps) % self.marker_every == 0
 
+    def scene(self) -> tuple[str, Any]:
+        """The RViz scene of this step (:mod:`cotransport_sim.scene`)."""
+        ep = self.episode
+        view = self.scene_builder.view(ep.world, ep.readings)
+        return SCENE_TOPIC, scene_to_markers(view, ep.t_ns)
+
     def transforms(self) -> list[Any]:
         """``world -> load`` (the true pose) and ``world -> load_aligned`` (at the COM, world
         axes: the frame of the wrenches) now."""
@@ -116,6 +129,8 @@ class StepMessages:
         out.append(self.truth())
         if self.obstacles_due():
             out.append(self.obstacles())
+        if len(self.episode.steps) % self.scene_every == 0:
+            out.append(self.scene())
         out.append(self.clock())
         return out
 

@@ -40,7 +40,10 @@ from cotransport_msgs_py.topics import (
     DIAGNOSTICS_BUS,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
+    SCENE_TOPIC,
     SIM_NODE,
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
     agent_subscriptions,
     diagnostics_topic,
     odom_topic,
@@ -73,8 +76,6 @@ OBSERVER = "observer"
 """The enclave for tools (ros2 CLI, ros2 bag, RViz) in secure mode: they may read everything and
 publish nothing that a node reads."""
 
-TF_TOPIC = "/tf"
-TF_STATIC_TOPIC = "/tf_static"
 NODE_PUBLICATIONS = ("/rosout", "/parameter_events")
 """What every rclpy node publishes: its log and its parameter events."""
 PARAMETER_SERVICES = (
@@ -264,10 +265,10 @@ def agent_publications(agent: str) -> frozenset[str]:
 
 def sensor_topics(scenario: Scenario) -> frozenset[str]:
     """The sensor topics of a run: every agent's odom, the scans of agents with lasers, the
-    clock, ground truth, obstacles and TF. Only the simulator may publish them."""
+    clock, ground truth, obstacles, the RViz scene and TF. Only the simulator may publish them."""
     agents = scenario.agent_configs()
     return frozenset(
-        {CLOCK_TOPIC, LOAD_ODOM_TOPIC, OBSTACLES_TOPIC, TF_TOPIC, TF_STATIC_TOPIC}
+        {CLOCK_TOPIC, LOAD_ODOM_TOPIC, OBSTACLES_TOPIC, SCENE_TOPIC, TF_TOPIC, TF_STATIC_TOPIC}
         | {odom_topic(a) for a in agents}
         | {scan_topic(a) for a, cfg in agents.items() if cfg.lasers}
     )
@@ -276,6 +277,7 @@ def sensor_topics(scenario: Scenario) -> frozenset[str]:
 def grants(scenario: Scenario) -> dict[str, Grant]:
     """One grant per node of the scenario (the simulator first), then the tools' observer."""
     names = scenario.agent_names()
+    configs = scenario.agent_configs()
     out = {
         SIM_NODE: Grant(
             SIM_NODE,
@@ -295,7 +297,7 @@ def grants(scenario: Scenario) -> dict[str, Grant]:
             ns,
             node,
             publish=agent_publications(a),
-            subscribe=agent_subscriptions(a),
+            subscribe=agent_subscriptions(a, cmd_vel=configs[a].takes_cmd_vel),
             reply=_own_services(ns, node, PARAMETER_SERVICES),
         )
     out[OBSERVER] = Grant(

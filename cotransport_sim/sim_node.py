@@ -78,6 +78,7 @@ from cotransport_msgs_py.topics import (
     LOAD_ALIGNED_FRAME,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
+    SCENE_TOPIC,
     SIM_NODE,
     TF_STATIC_TOPIC,
     TF_TOPIC,
@@ -127,10 +128,17 @@ class SimNode(Node):
         self.out_dir = p["out_dir"]
         self.report = p["report"]
         self.period_s = 1.0 / sc.timing.control_hz
-        self.messages = StepMessages(self.episode)
+        self.messages = StepMessages(self.episode, duration)
         self.bag: BagRecorder | None = None
         if p["bag_dir"]:
             self.bag = open_bag(p["bag_dir"])
+        self.view = None
+        if p["view_port"]:
+            from cotransport_sim.view import LiveView
+
+            self.view = LiveView(
+                sc, port=p["view_port"], rate_hz=p["view_rate_hz"], duration_s=duration
+            ).start()
 
         sq = SENSOR_PUBLISHER_QOS
         self.clock_pub = self.create_publisher(ClockMsg, CLOCK_TOPIC, CLOCK_QOS)
@@ -138,6 +146,7 @@ class SimNode(Node):
         self.obstacles_pub = self.create_publisher(
             MarkerArray, self._ns(OBSTACLES_TOPIC), LATCHED_QOS
         )
+        self.scene_pub = self.create_publisher(MarkerArray, self._ns(SCENE_TOPIC), sq)
         self.odom_pubs = {
             a: self.create_publisher(Odometry, self._ns(odom_topic(a)), sq) for a in self.names
         }
@@ -160,6 +169,7 @@ class SimNode(Node):
             CLOCK_TOPIC: self.clock_pub,
             LOAD_ODOM_TOPIC: self.truth_pub,
             OBSTACLES_TOPIC: self.obstacles_pub,
+            SCENE_TOPIC: self.scene_pub,
             **{odom_topic(a): pub for a, pub in self.odom_pubs.items()},
             **{scan_topic(a): pub for a, pub in self.scan_pubs.items()},
         }
@@ -234,6 +244,8 @@ class SimNode(Node):
                 "(MCAP) folder; empty: no bag.",
                 None,
             ),
+            "view_port": (0, "Serve the live Foxglove view on this localhost port; 0: off.", 0),
+            "view_rate_hz": (20.0, "Live view frames per simulated second (> 0).", 0),
         }
         out = {}
         for name, (default, text, low) in specs.items():
@@ -500,6 +512,8 @@ class SimNode(Node):
         ep = self.episode
         held = self.pending if self.mode == "lockstep" else self.latest
         ep.step({a: held[a] for a in self.names if a in held})
+        if self.view is not None:
+            self.view.publish(ep)
         if ep.done or self.steps >= self.total_steps:
             self._end()
             return
@@ -615,6 +629,8 @@ class SimNode(Node):
             return
         if self.bag is not None:
             self.bag.close()
+        if self.view is not None:
+            self.view.close()
         rec = self.record()
         if self.record_file:
             path = Path(self.record_file)

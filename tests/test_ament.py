@@ -87,3 +87,29 @@ def test_the_launch_file_starts_the_launchers_command_lines(monkeypatch, tmp_pat
     for label, path in files.items():  # each params file is keyed by its node's full name
         name = "/team_a/cotransport_sim" if label == SIM_NODE else f"/team_a/{label}/controller"
         assert list(yaml.safe_load(path.read_text())) == [name]
+
+
+def test_the_rviz_config_shows_the_systems_topics_in_the_world_frame():
+    """config/cotransport.rviz: fixed frame world, every display's topic one the system
+    publishes for config/default.yaml (every laser's scan among them), /obstacles read
+    transient local (it is latched) and every topic reliable (the sensors are published so)."""
+    from cotransport_msgs_py.topics import (
+        LOAD_ODOM_TOPIC,
+        OBSTACLES_TOPIC,
+        SCENE_TOPIC,
+        scan_topic,
+    )
+
+    doc = yaml.safe_load((REPO / "config" / "cotransport.rviz").read_text())
+    manager = doc["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == "world"
+    topics = {d["Topic"]["Value"]: d["Topic"] for d in manager["Displays"] if "Topic" in d}
+    sc = load_scenario(DEFAULT_CONFIG)
+    scans = {
+        scan_topic(a) for a, spec in zip(sc.agent_names(), sc.agents, strict=True) if spec.lasers
+    }
+    assert set(topics) == {OBSTACLES_TOPIC, SCENE_TOPIC, LOAD_ODOM_TOPIC} | scans
+    assert topics[OBSTACLES_TOPIC]["Durability Policy"] == "Transient Local"
+    assert all(t["Reliability Policy"] == "Reliable" for t in topics.values())
+    classes = {d["Class"] for d in manager["Displays"]}
+    assert {"rviz_default_plugins/TF", "rviz_default_plugins/LaserScan"} <= classes

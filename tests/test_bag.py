@@ -67,6 +67,7 @@ def test_an_in_process_bag_has_one_message_per_step_and_the_trajectory(tmp_path)
     counts, truth = read_bag(bag)
     check_counts(counts, 100)
     assert counts["/obstacles"] == 10  # a moving obstacle: re-published at 10 Hz
+    assert counts["/scene_markers"] == 5  # the RViz scene at 5 Hz
     np.testing.assert_array_equal(truth[1:], read_trajectory(tmp_path / "out" / "trajectory.csv"))
 
 
@@ -113,3 +114,45 @@ def test_transforms_of_a_step_place_the_load_and_the_lasers():
             t = static[f"{a}/laser_{k}"]
             assert t.header.frame_id == "load"
             np.testing.assert_allclose(planar(t), las.mount, atol=1e-12)
+
+
+def test_scene_markers_place_the_load_the_agents_their_forces_hits_and_the_path():
+    """/scene_markers of a step, hand-worked: the load outline at the true pose, each agent at
+    its attachment midpoint, its force arrow 0.02 m per newton, its laser hits where the
+    report puts them, and the desired circle (centre (0, 3), radius 3)."""
+    from cotransport_msgs_py.types import Wrench
+    from cotransport_sim.bag import StepMessages
+    from cotransport_sim.episode import Episode
+
+    sc = load_scenario(DEFAULT_CONFIG, {"load.initial": {"x": 0.0, "y": 0.0, "theta": 0.4}})
+    ep = Episode(sc)
+    for _ in range(30):
+        ep.step({"follower_1": Wrench(10.0, 0.0, 0.0, ep.t_ns)})
+    topic, msg = StepMessages(ep).scene()
+    assert topic == "/scene_markers"
+    by = {(m.ns, m.id): m for m in msg.markers}
+    assert all(m.header.frame_id == "world" for m in msg.markers)
+    s = ep.world.state()
+    c, si = np.cos(s.theta), np.sin(s.theta)
+    rot = np.array([[c, -si], [si, c]])
+    outline = np.array(sc.load.vertices()) @ rot.T + [s.x, s.y]
+    pts = np.array([(p.x, p.y) for p in by[("load", 0)].points])
+    np.testing.assert_allclose(pts, np.vstack([outline, outline[:1]]), atol=1e-12)
+    names = sc.agent_names()
+    for i, (name, spec) in enumerate(zip(names, sc.agents, strict=True)):
+        mid = 0.5 * (np.array(spec.attachments[0]) + np.array(spec.attachments[1]))
+        want = rot @ mid + [s.x, s.y]
+        dot = by[(f"agents/{spec.role}", i)]
+        np.testing.assert_allclose([dot.pose.position.x, dot.pose.position.y], want, atol=1e-12)
+        assert by[("names", i)].text == name
+        tail, tip = by[("forces", i)].points
+        force = (10.0, 0.0) if name == "follower_1" else (0.0, 0.0)
+        np.testing.assert_allclose([tip.x - tail.x, tip.y - tail.y], 0.02 * np.array(force))
+    hits = np.concatenate(
+        [np.array([(p.x, p.y) for p in by[("hits", i)].points]).reshape(-1, 2) for i in range(4)]
+    )
+    assert hits.shape[0] >= 5
+    np.testing.assert_allclose(hits, ep.steps[-1].hits, atol=1e-12)
+    path = np.array([(p.x, p.y) for p in by[("desired", 0)].points])
+    assert path.shape[0] == 301  # every 0.1 s over the 30 s run
+    np.testing.assert_allclose(np.hypot(path[:, 0], path[:, 1] - 3.0), 3.0, atol=1e-9)

@@ -496,6 +496,38 @@ def test_a_tf2_listener_resolves_a_laser_in_the_world_consistent_with_the_truth(
     wait_exit(proc, 15)
 
 
+def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
+    processes, probe, tmp_path
+):
+    """/scene_markers (RViz, reliable) during a lockstep run: one MarkerArray every 0.2 s of
+    simulation time, the load outline placed at the ground-truth pose of the same stamp."""
+    from visualization_msgs.msg import MarkerArray
+
+    scenes, truth = {}, {}
+
+    def on_scene(msg: MarkerArray) -> None:
+        load = next(m for m in msg.markers if m.ns == "load")
+        scenes[time_ns(load.header.stamp)] = np.array([(p.x, p.y) for p in load.points])
+
+    def on_truth(msg: Odometry) -> None:
+        state, stamp = odometry_to_load_state(msg)
+        truth[stamp] = state
+
+    probe.node.create_subscription(MarkerArray, "/scene_markers", on_scene, 10)
+    probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 200)
+    proc = processes.start(launch_args(tmp_path, "--duration", "1"))
+    assert probe.until(lambda: proc.poll() is not None, 90)
+    assert proc.returncode == 0, proc.stderr.read()
+    probe.until(lambda: False, 0.3)
+    assert sorted(scenes) == [k * 200_000_000 for k in range(5)]
+    outline = np.array(load_scenario(DEFAULT_CONFIG).load.vertices())
+    for stamp, pts in scenes.items():
+        s = truth[stamp]
+        c, si = math.cos(s.theta), math.sin(s.theta)
+        want = outline @ np.array([[c, -si], [si, c]]).T + [s.x, s.y]
+        np.testing.assert_allclose(pts[:-1], want, atol=1e-9)
+
+
 # -- realtime -----------------------------------------------------------------------------------
 def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
