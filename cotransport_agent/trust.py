@@ -25,6 +25,7 @@ tau(e) = -tau_max tanh(e / scale). ``sign: paper_nondecreasing`` flips it, for s
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 
@@ -58,6 +59,7 @@ class TrustBank:
         self._rise = config.rate_per_s * self.dt
         self._fall = min(config.fall_rate_per_s * self.dt, 0.99)
         self._release = round(config.release_s / self.dt)
+        self._error_scale = tuple(sorted(config.error_scale.items()))
         self.reset()
 
     def reset(self) -> None:
@@ -118,7 +120,7 @@ class TrustBank:
             pidx = idx
         else:
             pidx = _positions(self._predicted_index, bs.keys)
-        scale = np.array([cfg.error_scale[k] for k in bs.kinds]) if has_pred else bs.h
+        scale = _scales(bs.kinds, self._error_scale) if has_pred else bs.h
         psi, err, idle, used, mean = _trust_rows(
             idx,
             pidx,
@@ -140,7 +142,8 @@ class TrustBank:
             cfg.psi_min,
             self.psi_max,
         )
-        self._keys, self._index = bs.keys, {k: i for i, k in enumerate(bs.keys)}
+        if bs.keys != self._keys:
+            self._keys, self._index = bs.keys, {k: i for i, k in enumerate(bs.keys)}
         self._psi, self._err, self._idle = psi, err, idle
         agg = self._clamp(mean) if len(bs) else self._clamp(self.initial)
         if self.smoothed and self._applied is not None:
@@ -166,6 +169,15 @@ class TrustBank:
 def _positions(index: dict[str, int], keys: tuple[str, ...]) -> np.ndarray:
     """Each key's row in the last step (-1: new)."""
     return np.fromiter((index.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+
+
+@functools.lru_cache(maxsize=256)
+def _scales(kinds: tuple[str, ...], error_scale: tuple[tuple[str, float], ...]) -> np.ndarray:
+    """Each row's error scale of tau (cached by layout: a step's layout repeats)."""
+    by_kind = dict(error_scale)
+    out = np.array([by_kind[k] for k in kinds], dtype=float)
+    out.flags.writeable = False
+    return out
 
 
 @numba.njit(cache=True)
