@@ -53,8 +53,23 @@ class WaypointTrajectory(Strict):
 Trajectory = Annotated[CircleTrajectory | WaypointTrajectory, Field(discriminator="type")]
 
 
+class TimedTwist(Strict):
+    """One entry of a scripted operator: from ``t`` on (until the next entry) the operator sends
+    this planar Twist, in the frame ``controller.leader.cmd_vel_frame``."""
+
+    t: NonNegFloat
+    """Time from which this command holds [s]."""
+    vx: FiniteFloat = 0.0
+    """Linear velocity along x (Twist linear.x) [m/s]."""
+    vy: FiniteFloat = 0.0
+    """Linear velocity along y (Twist linear.y) [m/s]."""
+    omega: FiniteFloat = 0.0
+    """Yaw rate (Twist angular.z) [rad/s]."""
+
+
 class LeaderGains(Strict):
-    """Nominal leader, eqs. (20)-(24)."""
+    """Nominal leader, eqs. (20)-(24), or (``input: cmd_vel``) a velocity-tracking leader
+    driven by an operator's planar Twist (beyond the paper; docs/method.md)."""
 
     kp: tuple[NonNegFloat, NonNegFloat] = (40.0, 40.0)
     kd: tuple[NonNegFloat, NonNegFloat] = (30.0, 30.0)
@@ -67,6 +82,41 @@ class LeaderGains(Strict):
     """Vector in gamma of eq. (22): ``velocity`` uses p_d_dot (what (23) and the text intend);
     ``position`` is the literal p_d of (22)."""
     trajectory: Trajectory | None = None
+    """The desired trajectory of ``input: trajectory`` (ignored with ``cmd_vel``)."""
+    input: Literal["trajectory", "cmd_vel"] = "trajectory"
+    """What the leader tracks: ``trajectory`` (the paper's (20)-(23)) or ``cmd_vel``, an
+    operator's desired planar velocity (Twist on ``/<leader>/cmd_vel``; in-process, the
+    ``cmd_vel_script``), tracked by the velocity law of ``cotransport_agent.nominal``."""
+    cmd_vel_frame: Literal["load", "world"] = "load"
+    """Frame of the commanded Twist: ``load`` (linear.x forward along the load's x axis, the
+    teleop_twist_keyboard convention) or ``world``. angular.z is the yaw rate in both."""
+    cmd_vel_timeout_s: PositiveFloat = 0.5
+    """A command older than this means stop: desired velocity zero [s]."""
+    cmd_vel_kv: PositiveFloat = 4.0
+    """Proportional gain of the linear velocity law: F = m (kv e_v + ki int e_v) [1/s]."""
+    cmd_vel_ki: NonNegFloat = 4.0
+    """Integral gain of the linear velocity law (cancels the followers' steady push) [1/s^2]."""
+    cmd_vel_k_omega: PositiveFloat = 4.0
+    """Proportional gain of the yaw-rate law: M = I (k_omega e_w + ki_omega int e_w) [1/s]."""
+    cmd_vel_ki_omega: NonNegFloat = 4.0
+    """Integral gain of the yaw-rate law [1/s^2]."""
+    cmd_vel_integral_limit_m: NonNegFloat = 0.5
+    """Bound on the norm of the integrated linear velocity error (how far the leader keeps
+    pushing to catch up with the commanded motion) [m]."""
+    cmd_vel_integral_limit_rad: NonNegFloat = 0.5
+    """Bound on the integrated yaw-rate error [rad]."""
+    cmd_vel_script: list[TimedTwist] = Field(default_factory=list)
+    """In-process runs: the operator as a list of timed Twists ``{t, vx, vy, omega}`` (times
+    strictly increasing; each holds until the next, the last one to the end; before the first
+    there is no command, so the leader holds still). Over ROS,
+    ``python -m cotransport_agent.cmd_vel_script`` publishes it."""
+
+    @field_validator("cmd_vel_script")
+    @classmethod
+    def _script_times(cls, v: list[TimedTwist]):
+        if any(b.t <= a.t for a, b in itertools.pairwise(v)):
+            raise ValueError("cmd_vel_script times must be strictly increasing")
+        return v
 
 
 ERROR_SCALE_DEFAULT = {"d": 0.01, "v": 0.01, "omega": 0.01}
@@ -349,8 +399,14 @@ class AgentConfig(Strict):
             )
         return v
 
+    @property
+    def takes_cmd_vel(self) -> bool:
+        """Whether this agent is a leader driven by an operator's ``cmd_vel``."""
+        return self.role == "leader" and self.leader.input == "cmd_vel"
+
     @model_validator(mode="after")
     def _leader_has_trajectory(self):
-        if self.role == "leader" and self.leader.trajectory is None:
+        leader = self.leader
+        if self.role == "leader" and leader.input == "trajectory" and leader.trajectory is None:
             raise ValueError("a leader needs controller.leader.trajectory")
         return self

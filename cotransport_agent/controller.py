@@ -1,6 +1,7 @@
 """Per-agent controllers: ``step(observation) -> command`` once per control period.
 
-The leader blindly tracks its trajectory (section IV-A). A follower pushes along the load's
+The leader blindly tracks its trajectory (section IV-A), or, with ``input: cmd_vel``, an
+operator's desired velocity (beyond the paper: a human leader). A follower pushes along the load's
 motion (25)-(26) and keeps the load safe: zeroth-order prediction of the team (IV-C), barriers
 (IV-B) with ECBF gains placed at instantiation (44), the QP (43) and dynamic trust (IV-E).
 A controller knows only its :class:`~cotransport_agent.config.AgentConfig` and what it is given
@@ -20,8 +21,16 @@ from cotransport_agent.barrier import BarrierSet, step_barriers
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
-from cotransport_agent.nominal import follower_force, heading_error, leader_force, leader_moment
-from cotransport_agent.observation import BarrierReports, Command, Observation
+from cotransport_agent.nominal import (
+    commanded_velocity,
+    follower_force,
+    heading_error,
+    leader_force,
+    leader_moment,
+    velocity_force,
+    yaw_rate_moment,
+)
+from cotransport_agent.observation import BarrierReports, Command, Observation, Twist2D
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import ZerothOrderPredictor, rotate
 from cotransport_agent.qp import SafetyQP, scale_into_octagon
@@ -81,6 +90,97 @@ class LeaderController:
             "p_d": [float(p_d[0]), float(p_d[1])],
             "tracking_error_m": float(np.hypot(*(pos - p_d))),
             "heading_error_rad": beta,
+        }
+        return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
+
+
+def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.hypot(*v))
+    return v * (limit / n) if n > limit else v
+
+
+class CmdVelLeader:
+    """Leader driven by an operator's planar velocity (``controller.leader.input: cmd_vel``).
+
+    It blindly tracks the commanded velocity as the paper's leader tracks p_d(t): the
+    velocity laws :func:`~cotransport_agent.nominal.velocity_force` and
+    :func:`~cotransport_agent.nominal.yaw_rate_moment` replace (20)-(23), on the agent's own
+    odometry, and the least-norm allocation (24) and the actuator bound are those of
+    :class:`LeaderController`. The command comes in ``Observation.cmd_vel`` (its frame is
+    ``cmd_vel_frame``); none yet, or one older than ``cmd_vel_timeout_s`` (or non-finite),
+    means stop: desired velocity zero. The integrals of the velocity errors are bounded by
+    ``cmd_vel_integral_limit_m`` / ``_rad`` (anti-windup: while the followers hold the load
+    off an obstacle, the leader's extra push stays bounded).
+    """
+
+    def __init__(self, config: AgentConfig) -> None:
+        if not config.takes_cmd_vel:
+            raise ValueError("CmdVelLeader needs a leader config with input cmd_vel")
+        self.config = config
+        self.name = config.name
+        self.gains = config.leader
+        self.dt = 1.0 / config.control_hz
+        self.timeout_ns = round(config.leader.cmd_vel_timeout_s * 1e9)
+        self.a1 = np.asarray(config.attachments[0], dtype=float)
+        self.a2 = np.asarray(config.attachments[1], dtype=float)
+        self.reset()
+
+    def reset(self) -> None:
+        self._int_v = np.zeros(2)
+        self._int_w = 0.0
+
+    def command_state(self, obs: Observation) -> str:
+        """``active``, ``stale`` (older than the timeout, or newer by more than the timeout:
+        from before a reset of the clock), ``invalid`` (non-finite) or ``none``. A command
+        slightly newer than the observation (it arrived after the sensor time this step
+        answers, as in realtime mode) is active."""
+        cmd = obs.cmd_vel
+        if cmd is None:
+            return "none"
+        if not cmd.is_finite():
+            return "invalid"
+        age = obs.stamp_ns - cmd.stamp_ns
+        return "active" if abs(age) <= self.timeout_ns else "stale"
+
+    def desired(self, obs: Observation) -> tuple[np.ndarray, float, str]:
+        """The world-frame velocity and yaw rate asked of the load at this step, and the
+        command's state (:meth:`command_state`); anything but ``active`` asks for rest."""
+        state = self.command_state(obs)
+        if state != "active":
+            return np.zeros(2), 0.0, state
+        cmd: Twist2D = obs.cmd_vel  # type: ignore[assignment]
+        v, w = commanded_velocity(
+            cmd.vx, cmd.vy, cmd.omega, obs.odom.theta, self.gains.cmd_vel_frame
+        )
+        return v, w, state
+
+    def step(self, obs: Observation) -> Command:
+        s = obs.odom
+        if not s.is_finite():
+            return _idle(obs, "invalid_observation")
+        g = self.gains
+        load = self.config.load
+        v_des, w_des, state = self.desired(obs)
+        vel = np.array([s.vx, s.vy])
+        self._int_v = _clamp_norm(self._int_v + (v_des - vel) * self.dt, g.cmd_vel_integral_limit_m)
+        lim_w = g.cmd_vel_integral_limit_rad
+        self._int_w = min(lim_w, max(-lim_w, self._int_w + (w_des - s.omega) * self.dt))
+        force = velocity_force(vel, v_des, self._int_v, load.mass, g.cmd_vel_kv, g.cmd_vel_ki)
+        moment = yaw_rate_moment(
+            s.omega, w_des, self._int_w, load.inertia, g.cmd_vel_k_omega, g.cmd_vel_ki_omega
+        )
+        r1, r2 = rotate(s.theta, self.a1), rotate(s.theta, self.a2)
+        u, saturated = scale_into_octagon(allocate(force, moment, r1, r2), g.max_point_force_n)
+        fx, fy, mz = wrench_of(u, r1, r2)
+        age = math.nan if obs.cmd_vel is None else (obs.stamp_ns - obs.cmd_vel.stamp_ns) * 1e-9
+        diag = {
+            "status": "ok",
+            "saturated": saturated,
+            "cmd_vel_state": state,
+            "cmd_vel_age_s": age,
+            "v_des": [float(v_des[0]), float(v_des[1]), float(w_des)],
+            "velocity_error_mps": float(np.hypot(*(v_des - vel))),
+            "yaw_rate_error_rad_s": float(w_des - s.omega),
         }
         return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
 
@@ -185,6 +285,8 @@ class FollowerController:
         return a, b
 
     def step(self, obs: Observation) -> Command:
+        if obs.cmd_vel is not None:
+            raise ValueError(f"{self.name} is a follower: it takes no operator cmd_vel")
         t0 = time.perf_counter()
         s = obs.odom
         if not s.is_finite():
@@ -231,8 +333,10 @@ class FollowerController:
 
 
 def make_controller(config: AgentConfig) -> Controller:
-    """The controller for an agent's role; ``follower.safety_filter: false`` gives the
-    assist-only baseline (25)-(26)."""
+    """The controller for an agent's role; ``leader.input: cmd_vel`` gives the operator-driven
+    leader, ``follower.safety_filter: false`` the assist-only baseline (25)-(26)."""
+    if config.takes_cmd_vel:
+        return CmdVelLeader(config)
     if config.role == "leader":
         return LeaderController(config)
     if not config.follower.safety_filter:

@@ -9,6 +9,14 @@ the trajectory), subscribes only to ``odom`` and ``scan`` in its namespace (and 
 through ``use_sim_time``) and publishes ``wrench`` and, for tools, ``diagnostics``. It runs the
 same :class:`~cotransport_agent.controller.Controller` as the in-process runner.
 
+A leader with ``leader.input: cmd_vel`` (and only such a leader) also subscribes to ``cmd_vel``
+in its namespace (``geometry_msgs/Twist``, reliable keep-last 10 as teleop_twist_keyboard
+publishes): its operator's input device. The newest command, stamped with the ROS time
+(simulation time) at which it arrived, goes into each :class:`Observation`; the controller
+treats one older than ``cmd_vel_timeout_s`` as stop. In lockstep the leader uses whatever
+command it has when the step's sensors are complete, so a run driven by a live operator is not
+reproducible bit for bit (wall-clock arrival against simulation time).
+
 Timing (parameter ``mode``): ``lockstep`` steps the controller as soon as the odometry and every
 laser's scan of one sensor time have arrived and answers with a wrench stamped with that time (a
 repeated sensor time, when the simulator re-sends a step, gets the same answer again);
@@ -33,7 +41,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (
@@ -50,7 +58,7 @@ from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller
-from cotransport_agent.observation import Observation
+from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.params import (
     BOOL,
     DOUBLE,
@@ -75,13 +83,21 @@ from cotransport_msgs_py.convert import (
     wrench_to_msg,
 )
 from cotransport_msgs_py.diagnostics_wire import level_of
-from cotransport_msgs_py.qos import CLOCK_QOS, DIAGNOSTICS_QOS, MODES, command_qos, sensor_qos
+from cotransport_msgs_py.qos import (
+    CLOCK_QOS,
+    COMMAND_QOS,
+    DIAGNOSTICS_QOS,
+    MODES,
+    command_qos,
+    sensor_qos,
+)
 from cotransport_msgs_py.topics import (
     AGENT_NODE,
     CLOCK_TOPIC,
     DIAGNOSTICS_BUS,
     check_agent_name,
     check_namespace,
+    cmd_vel_topic,
     diagnostics_topic,
     in_namespace,
     laser_frame,
@@ -211,6 +227,9 @@ class AgentNode(Node):
         self.odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos)
         if self.frames:
             self.create_subscription(LaserScan, "scan", self._on_scan, qos)
+        self.cmd_vel: Twist2D | None = None
+        if self.config.takes_cmd_vel:  # the leader's own input device; no follower has one
+            self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, COMMAND_QOS)
         self.wrench_pub = self.create_publisher(WrenchStamped, "wrench", command_qos(self.mode))
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
         self.bus_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_BUS, 10)
@@ -261,6 +280,8 @@ class AgentNode(Node):
             "wrench": wrench_topic(self.agent),
             "diagnostics": diagnostics_topic(self.agent),
         }
+        if self.config.takes_cmd_vel:
+            expected["cmd_vel"] = cmd_vel_topic(self.agent)
         for rel, topic in expected.items():
             want = in_namespace(self.team_namespace, topic)
             got = self.resolve_topic_name(rel)
@@ -275,6 +296,23 @@ class AgentNode(Node):
             return
         self._odom[stamp] = state
         self._arrived(stamp)
+
+    def _on_cmd_vel(self, msg: Twist) -> None:
+        """The operator's newest command, stamped on arrival (ROS time: simulation time)."""
+        cmd = Twist2D(
+            float(msg.linear.x),
+            float(msg.linear.y),
+            float(msg.angular.z),
+            self.get_clock().now().nanoseconds,
+        )
+        if not cmd.is_finite():
+            self.rejected_inputs += 1
+            self.get_logger().warning(
+                "rejected a cmd_vel with a non-finite value: keeping the previous one",
+                throttle_duration_sec=5.0,
+            )
+            return
+        self.cmd_vel = cmd
 
     def _on_scan(self, msg: LaserScan) -> None:
         frame = msg.header.frame_id
@@ -397,6 +435,7 @@ class AgentNode(Node):
             self.get_logger().info("sensor time went backwards: resetting the controller")
             self.controller.reset()
             self.previous = None
+            self.cmd_vel = None
             self._drop(lambda s: s > stamp)  # readings from before the reset
         scans = self._scans.pop(stamp, {})
         obs = Observation(
@@ -405,6 +444,7 @@ class AgentNode(Node):
             odom=self._odom.pop(stamp),
             scans=tuple(scans[f] for f in self.frames),
             previous=self.previous,
+            cmd_vel=self.cmd_vel,
         )
         self._drop(lambda s: s < stamp)
         cmd = self.controller.step(obs)

@@ -51,3 +51,46 @@ def follower_force(vel: np.ndarray, k_a: float, v_smoothing: float) -> np.ndarra
     |v| >> eps, and smooth through v = 0 where (25) is undefined (a load at rest gets no push).
     """
     return k_a * vel / math.sqrt(float(vel @ vel) + v_smoothing * v_smoothing)
+
+
+def commanded_velocity(
+    vx: float, vy: float, omega: float, theta: float, frame: str
+) -> tuple[np.ndarray, float]:
+    """An operator's planar Twist as the world-frame velocity and yaw rate it asks of the load.
+
+    ``frame="load"``: (vx, vy) are along the load's axes (linear.x forward, the teleop
+    convention) and are rotated by theta into ``world``; ``frame="world"``: taken as they are.
+    The yaw rate is the same in both (planar rotation about z).
+    """
+    if frame == "load":
+        c, s = math.cos(theta), math.sin(theta)
+        return np.array([c * vx - s * vy, s * vx + c * vy]), omega
+    if frame == "world":
+        return np.array([vx, vy]), omega
+    raise ValueError(f"unknown cmd_vel frame {frame!r}")
+
+
+def velocity_force(
+    vel: np.ndarray, v_des: np.ndarray, integral: np.ndarray, mass: float, kv: float, ki: float
+) -> np.ndarray:
+    """Velocity-tracking force on the load, F = m (kv (v_d - v) + ki int (v_d - v) dt).
+
+    Replaces the leader's position law (20) when it follows an operator's velocity instead of
+    p_d(t): the proportional term is the derivative term of (20) scaled by the mass (kd = m kv),
+    and the integral term plays the part of (20)'s position term (kp = m ki) for a desired
+    position p_d = int v_d dt, so the followers' steady push along the motion (25) does not
+    leave a steady velocity error.
+    """
+    return mass * (kv * (v_des - vel) + ki * integral)
+
+
+def yaw_rate_moment(
+    omega: float, omega_des: float, integral: float, inertia: float, k_omega: float, ki: float
+) -> float:
+    """Yaw-rate-tracking moment, M = I (k_omega (w_d - w) + ki int (w_d - w) dt).
+
+    Replaces the heading law (21)-(23) when an operator commands the yaw rate directly: its
+    damping term -k_omega w is (21)'s (with k_omega scaled by the inertia), about w_d instead
+    of 0, and the integral term stands for (21)'s heading term.
+    """
+    return inertia * (k_omega * (omega_des - omega) + ki * integral)

@@ -2,11 +2,14 @@
 out (:class:`Command`).
 
 An :class:`Observation` holds one agent's own sensor data and its own previous command, and has
-no field for anything else: there is no way to hand a controller another agent's data.
+no field for anything else: there is no way to hand a controller another agent's data. A leader
+driven by an operator (``controller.leader.input: cmd_vel``) also gets that operator's latest
+command: the leader's own input device, never another agent's data, and never a follower's.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -17,12 +20,29 @@ from cotransport_msgs_py.types import LoadState, Scan, Wrench
 
 
 @dataclass(frozen=True, slots=True)
+class Twist2D:
+    """An operator's planar velocity command (``geometry_msgs/Twist`` linear.x, linear.y,
+    angular.z) in the frame ``controller.leader.cmd_vel_frame`` names, received at
+    ``stamp_ns`` (ROS time, simulation time under ``use_sim_time``)."""
+
+    vx: float
+    vy: float
+    omega: float
+    stamp_ns: int
+
+    def is_finite(self) -> bool:
+        return math.isfinite(self.vx) and math.isfinite(self.vy) and math.isfinite(self.omega)
+
+
+@dataclass(frozen=True, slots=True)
 class Observation:
     """Agent ``agent``'s view at sensor time ``stamp_ns``.
 
     ``odom`` is the load state as this agent senses it (its own localisation and velocity
     estimate, section II-C); ``scans`` are its own lasers' scans; ``previous`` is the wrench it
     applied during the last control period (its own past input, eq. 38), ``None`` at the start.
+    ``cmd_vel`` is, for a leader with ``input: cmd_vel`` only, its operator's newest command
+    (``None``: none yet); followers are never given one (their controller refuses it).
     """
 
     agent: str
@@ -30,12 +50,15 @@ class Observation:
     odom: LoadState
     scans: tuple[Scan, ...] = ()
     previous: Wrench | None = None
+    cmd_vel: Twist2D | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.odom, LoadState):
             raise TypeError("Observation.odom must be a LoadState")
         if not all(isinstance(s, Scan) for s in self.scans):
             raise TypeError("Observation.scans must be Scan objects")
+        if self.cmd_vel is not None and not isinstance(self.cmd_vel, Twist2D):
+            raise TypeError("Observation.cmd_vel must be a Twist2D")
         prefix = f"{self.agent}/"
         for s in self.scans:
             if not s.frame_id.startswith(prefix):

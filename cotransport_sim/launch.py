@@ -59,6 +59,7 @@ import yaml
 from cotransport_agent.params import to_parameters
 from cotransport_agent.stop import PARENT_PID_VAR, StopSignals
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, check_namespace
+from cotransport_sim.progress import StepFileProgress
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import (
     add_run_arguments,
@@ -78,6 +79,8 @@ STOP_GRACE_S = 5.0
 SIGNAL_STEPS = ((0.0, signal.SIGINT), (2.5, signal.SIGTERM), (4.5, signal.SIGKILL))
 """Seconds after the stop request at which each signal is sent to a child still running."""
 RECORD_FILE = "record.pkl"
+PROGRESS_FILE = ".progress"
+"""Where the simulator node keeps its step count for the launcher's progress bar."""
 IN_PROCESS_ONLY = {
     "centralized_oracle": "centralized_oracle breaks the no-communication rule and runs "
     "in-process only (python -m cotransport_sim.run)"
@@ -109,9 +112,13 @@ def write_params(
     duration_s: float,
     bag: Path | None = None,
     namespace: str = "/",
+    view: tuple[int, float] | None = None,
+    progress_file: Path | None = None,
 ) -> dict[str, Path]:
     """The resolved scenario and one params file per node, keyed by the node's full name under
-    the team ``namespace``; returns ``{node label: file}``."""
+    the team ``namespace``; returns ``{node label: file}``. ``view``: the simulator serves the
+    live Foxglove view on this (port, frames per simulated second); ``progress_file``: it keeps
+    its step count there (the launcher's progress bar)."""
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(
@@ -130,6 +137,8 @@ def write_params(
             "record_file": str((out / RECORD_FILE).resolve()),
             "out_dir": "",
             "bag_dir": str(bag.resolve()) if bag is not None else "",
+            **({"progress_file": str(progress_file.resolve())} if progress_file else {}),
+            **({"view_port": view[0], "view_rate_hz": float(view[1])} if view else {}),
         },
     )
     files[SIM_NODE] = sim
@@ -238,15 +247,25 @@ def launch(
     bag: Path | None = None,
     namespace: str = "/",
     on_record: Callable[[RunRecord], None] | None = None,
+    view: tuple[int, float] | None = None,
+    progress: str | bool | None = None,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
     or failed before its first step) the outputs say so: ``status: aborted`` with no step.
-    Raises :class:`ConfigError` for a controller kind that runs in-process only."""
+    Raises :class:`ConfigError` for a controller kind that runs in-process only. ``progress``
+    (auto: on a terminal) shows a bar of the simulator's steps."""
     if scenario.controller.kind in IN_PROCESS_ONLY:
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals().install(follow_parent=False)
+    bar = StepFileProgress(out / PROGRESS_FILE, progress)
     try:
-        code, failure = _run(scenario, out, mode, duration_s, domain_id, echo, stop, bag, namespace)
+        try:
+            code, failure = _run(
+                scenario, out, mode, duration_s, domain_id, echo, stop, bag, namespace, view,
+                progress=bar,
+            )  # fmt: skip
+        finally:
+            bar.close()
         rec_path = out / RECORD_FILE
         if not rec_path.exists():
             rec = RunRecord(scenario, mode=mode)
@@ -311,9 +330,15 @@ def _run(
     stop: StopSignals,
     bag: Path | None = None,
     namespace: str = "/",
+    view: tuple[int, float] | None = None,
+    progress: StepFileProgress | None = None,
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
-    files = write_params(scenario, out, mode, duration_s, bag, namespace)
+    shown = progress is not None and progress.shown
+    files = write_params(
+        scenario, out, mode, duration_s, bag, namespace, view,
+        progress.path if shown else None,
+    )  # fmt: skip
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     children = [
@@ -364,6 +389,8 @@ def _run(
                 stop_all([sim, *agents])
                 code = 1
                 break
+            if progress is not None:
+                progress.poll()
             time.sleep(0.05)
     finally:
         stop_all(children)
@@ -426,6 +453,8 @@ def main(argv: list[str] | None = None) -> int:
         bag=Path(args.record) if args.record is not None else None,
         namespace=namespace,
         on_record=lambda rec: write_video(rec, args),
+        view=(args.view_port, args.view_rate) if args.view else None,
+        progress=args.progress,
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

@@ -20,12 +20,14 @@ from typing import Any
 
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller
-from cotransport_agent.observation import Observation
+from cotransport_agent.observation import Observation, Twist2D
+from cotransport_agent.scripted_operator import ScriptedOperator
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.episode import Episode
 from cotransport_sim.oracle import CentralizedOracle
+from cotransport_sim.progress import progress_bar
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
@@ -39,37 +41,20 @@ from cotransport_sim.world import SensorReading
 ControllerFactory = Callable[[AgentConfig], Controller]
 
 
-def observation_for(agent: str, reading: SensorReading, previous: Wrench | None) -> Observation:
-    """What ``agent``'s controller is given: its own reading after the wire encodings."""
+def observation_for(
+    agent: str, reading: SensorReading, previous: Wrench | None, cmd_vel: Twist2D | None = None
+) -> Observation:
+    """What ``agent``'s controller is given: its own reading after the wire encodings, and for
+    a leader driven by an operator, that operator's newest command (the field the ROS node
+    fills from ``/<leader>/cmd_vel``)."""
     return Observation(
         agent=agent,
         stamp_ns=reading.stamp_ns,
         odom=through_odometry(reading.odom),
         scans=tuple(through_laser_scan(s) for s in reading.scans),
         previous=previous,
+        cmd_vel=cmd_vel,
     )
-
-
-class Progress:
-    """A one-line progress bar on a terminal; silent otherwise."""
-
-    def __init__(self, total_s: float, enabled: bool | None = None) -> None:
-        self.total = total_s
-        self.enabled = sys.stderr.isatty() if enabled is None else enabled
-        self._last = -1
-
-    def update(self, t: float) -> None:
-        if not self.enabled:
-            return
-        pct = int(100 * min(1.0, t / self.total))
-        if pct != self._last:
-            self._last = pct
-            bar = "#" * (pct // 4)
-            print(f"\r[{bar:<25}] {pct:3d}%  t={t:6.2f} s", end="", file=sys.stderr, flush=True)
-
-    def close(self) -> None:
-        if self.enabled:
-            print(file=sys.stderr)
 
 
 def run_scenario(
@@ -78,27 +63,36 @@ def run_scenario(
     duration_s: float | None = None,
     seed: int | None = None,
     factory: ControllerFactory = make_controller,
-    progress: bool | None = False,
+    progress: str | bool | None = False,
     bag: str | Path | None = None,
+    observer: Callable[[Episode], None] | None = None,
 ) -> RunRecord:
     """Run the closed loop for ``duration_s`` (default: the scenario's) and record it; with
     ``bag``, also write every topic the ROS system would carry into a new rosbag2 folder
-    (:mod:`cotransport_sim.bag`; raises :class:`ConfigError` if it cannot)."""
+    (:mod:`cotransport_sim.bag`; raises :class:`ConfigError` if it cannot). ``observer`` is
+    called with the episode after each step (the live view); it must only read it."""
     episode = Episode(scenario, seed)
     recorder = _InProcessBag(episode, bag) if bag is not None else None
     episode.on_rejection = lambda message: print(f"warning: {message}", file=sys.stderr)
     oracle = None
     if scenario.controller.kind == "centralized_oracle":
         oracle = CentralizedOracle(episode.scenario)
+    configs = episode.scenario.agent_configs()
     controllers = {
         name: factory(cfg)
-        for name, cfg in episode.scenario.agent_configs().items()
+        for name, cfg in configs.items()
         if oracle is None or name not in oracle.followers
+    }
+    # the scripted operator stands in for the human at a cmd_vel leader's input, nowhere else
+    operators = {
+        n: ScriptedOperator(cfg.leader.cmd_vel_script)
+        for n, cfg in configs.items()
+        if cfg.takes_cmd_vel and n in controllers
     }
     previous: dict[str, Wrench | None] = dict.fromkeys(controllers)
     duration = scenario.timing.duration_s if duration_s is None else duration_s
     steps = round(duration * scenario.timing.control_hz)
-    bar = Progress(duration, progress)
+    bar = progress_bar(steps, unit="step", desc="run", show=progress)
     t0 = time.perf_counter()
     try:
         for _ in range(steps):
@@ -107,7 +101,9 @@ def run_scenario(
                 recorder.step_start()
             wrenches = {}
             for n, c in controllers.items():
-                cmd = c.step(observation_for(n, readings[n], previous[n]))
+                op = operators.get(n)
+                cmd_vel = op.command(readings[n].stamp_ns) if op is not None else None
+                cmd = c.step(observation_for(n, readings[n], previous[n], cmd_vel))
                 episode.note_diagnostics(n, readings[n].stamp_ns, cmd.diagnostics)
                 wrenches[n] = cmd.wrench
                 if recorder is not None:
@@ -118,10 +114,12 @@ def run_scenario(
                     episode.note_diagnostics(n, episode.t_ns, cmd.diagnostics)
                     wrenches[n] = cmd.wrench
             episode.step(wrenches)
+            if observer is not None:
+                observer(episode)
             previous = wrenches
             if episode.done:
                 break
-            bar.update(episode.t_ns * 1e-9)
+            bar.update(1)
     except KeyboardInterrupt:
         episode.abort("interrupted")
     finally:
@@ -206,6 +204,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-report", action="store_true", help="skip report.png")
     p.add_argument(
+        "--progress",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="a progress bar on standard error (auto: on a terminal)",
+    )
+    p.add_argument(
         "--record",
         default=None,
         metavar="DIR",
@@ -220,6 +224,15 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--video-fps", type=float, default=20.0, help="frames per simulated second (default 20)"
     )
+    p.add_argument(
+        "--view", action="store_true", help="serve a live Foxglove view (needs the view extra)"
+    )
+    p.add_argument(
+        "--view-port", type=int, default=8765, help="port of --view on localhost (default 8765)"
+    )
+    p.add_argument(
+        "--view-rate", type=float, default=20.0, help="--view frames per simulated second (20)"
+    )
 
 
 def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | None = None):
@@ -230,6 +243,10 @@ def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | Non
 
         check_video_path(args.video)
         check_fps(args.video_fps)
+    if args.view:
+        from cotransport_sim.view import check_view_args
+
+        check_view_args(args)
     values = {**parse_overrides(args.set), **(overrides or {})}
     if args.seed is not None:
         values["seed"] = args.seed
@@ -248,6 +265,22 @@ def write_video(rec: RunRecord, args: argparse.Namespace) -> None:
         render_video(rec, args.video, args.video_fps)
 
 
+def paced(observer: Callable[[Episode], None], speed: float) -> Callable[[Episode], None]:
+    """``observer``, then a wait until the wall clock has caught up with the simulated time
+    divided by ``speed`` (0: no wait): an in-process run watched live runs at a pace a person
+    can follow. The run itself is unchanged."""
+    start = time.monotonic()
+
+    def step(episode: Episode) -> None:
+        observer(episode)
+        if speed > 0:
+            ahead = episode.t_ns * 1e-9 / speed - (time.monotonic() - start)
+            if ahead > 0:
+                time.sleep(ahead)
+
+    return step
+
+
 def summary(m: dict[str, Any], out: Path, mode: str = "") -> str:
     """The one line a run prints at the end."""
     how = f" ({mode})" if mode else ""
@@ -263,15 +296,39 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m cotransport_sim.run", description=__doc__.split("\n")[0]
     )
     add_run_arguments(p)
+    p.add_argument(
+        "--view-speed",
+        type=float,
+        default=1.0,
+        help="with --view: simulated seconds per wall-clock second (default 1, so that it can "
+        "be watched; 0: as fast as it runs)",
+    )
     args = p.parse_args(argv)
     try:
         scenario, duration = scenario_from_args(args)
+        if not (math.isfinite(args.view_speed) and args.view_speed >= 0):
+            raise ConfigError("--view-speed", "must be a number >= 0")
     except ConfigError as e:
         exit_config_error(e)
+    view = None
     try:
-        rec = run_scenario(scenario, duration_s=duration, progress=None, bag=args.record)
+        if args.view:
+            from cotransport_sim.view import open_view
+
+            view = open_view(args, scenario, duration)
+        observer = paced(view.publish, args.view_speed) if view is not None else None
+        rec = run_scenario(
+            scenario,
+            duration_s=duration,
+            progress=args.progress,
+            bag=args.record,
+            observer=observer,
+        )
     except ConfigError as e:
         exit_config_error(e)
+    finally:
+        if view is not None:
+            view.close()
     out = Path(args.out) if args.out else default_out_dir()
     metrics = write_outputs(rec, out, report=not args.no_report)
     write_video(rec, args)

@@ -33,6 +33,7 @@ bad configuration.
 
 from __future__ import annotations
 
+import contextlib
 import pickle
 import sys
 import time
@@ -127,6 +128,7 @@ class SimNode(Node):
         self.record_file = p["record_file"]
         self.out_dir = p["out_dir"]
         self.report = p["report"]
+        self.progress_file = p["progress_file"]
         self.period_s = 1.0 / sc.timing.control_hz
         self.messages = StepMessages(self.episode, duration)
         self.bag: BagRecorder | None = None
@@ -238,6 +240,12 @@ class SimNode(Node):
             "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere.", None),
             "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here.", None),
             "report": (True, "With out_dir: also render report.png.", None),
+            "progress_file": (
+                "",
+                "Keep '<steps taken> <steps in the run>' in this file, rewritten about every "
+                "0.25 s (the launcher's progress bar); empty: none.",
+                None,
+            ),
             "bag_dir": (
                 "",
                 "Record every topic, one message per step, into this new rosbag2 "
@@ -388,6 +396,7 @@ class SimNode(Node):
             return
         if now - self._graph_checked > GRAPH_CHECK_S:
             self._graph_checked = now
+            self._write_progress()
             for a in self._answering():
                 if self.wrench_subs[a].get_publisher_count() == 0:
                     self._lose(a, f"nothing publishes {self._ns(wrench_topic(a))} any more")
@@ -618,7 +627,17 @@ class SimNode(Node):
         wall = end - self.t_start if self.started else 0.0
         return self.episode.record(wall)
 
+    def _write_progress(self) -> None:
+        if not self.progress_file:
+            return
+        path = Path(self.progress_file)
+        tmp = path.with_name(path.name + ".tmp")
+        with contextlib.suppress(OSError):  # progress is for the eye: never fail over it
+            tmp.write_text(f"{self.steps} {self.total_steps}\n")
+            tmp.replace(path)
+
     def _finish(self) -> None:
+        self._write_progress()
         self.finished = True
         self._answer_steps("the run ended")
         self.save()

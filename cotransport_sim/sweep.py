@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import yaml
 
+from cotransport_sim.progress import progress_bar
 from cotransport_sim.safety import safety_failures
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
@@ -782,10 +783,8 @@ def _deferred_interrupts() -> Iterator[None]:
 
 
 def _progress(total: int, enabled: bool | None) -> Any:
-    from tqdm import tqdm
-
-    show = sys.stderr.isatty() if enabled is None else enabled
-    return tqdm(total=total, unit="run", desc="sweep", file=sys.stderr, disable=not show)
+    show = "auto" if enabled is None else enabled
+    return progress_bar(total, unit="run", desc="sweep", show=show)
 
 
 def run_sweep(

@@ -16,11 +16,17 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("cotransport_agent", "cotransport_sim", "cotransport_msgs_py")
 ROS_ALLOWED = {
     "cotransport_agent/node.py",
+    "cotransport_agent/cmd_vel_script.py",
     "cotransport_sim/sim_node.py",
     "cotransport_msgs_py/convert.py",
     "cotransport_msgs_py/qos.py",
 }
-HARNESSES = ("cotransport_sim.run", "cotransport_sim.launch", "cotransport_sim.sweep")
+HARNESSES = (
+    "cotransport_sim.run",
+    "cotransport_sim.launch",
+    "cotransport_sim.sweep",
+    "cotransport_sim.deploy",
+)
 ROS_EXACT = {"rclpy", "rcl_interfaces", "builtin_interfaces", "rosgraph_msgs", "rpyutils"}
 
 
@@ -187,6 +193,8 @@ def test_harnesses_not_imported_by_library_code() -> None:
     assert edges == {
         ("cotransport_sim/launch.py", "cotransport_sim.run"),
         ("cotransport_sim/sweep.py", "cotransport_sim.run"),
+        ("cotransport_sim/deploy.py", "cotransport_sim.launch"),  # the launcher's params files
+        ("cotransport_sim/deploy.py", "cotransport_sim.run"),
     }
 
 

@@ -107,7 +107,8 @@ NO_SEGMENTS = np.zeros((0, 2, 2))
 # -- the information boundary ----------------------------------------------------------------
 def test_observation_has_exactly_own_data_fields():
     names = [f.name for f in dataclasses.fields(Observation)]
-    assert names == ["agent", "stamp_ns", "odom", "scans", "previous"]
+    # cmd_vel: a cmd_vel leader's own operator input (tests/test_human_leader.py)
+    assert names == ["agent", "stamp_ns", "odom", "scans", "previous", "cmd_vel"]
 
 
 def test_observation_rejects_another_agents_scan(configs):

@@ -174,7 +174,7 @@ def test_sros2_permissions_grant_exactly_the_no_communication_rule(tmp_path, con
         assert name == f"/cotransport/{agent}/controller"
         pub_topics, pub_other = _split(pub)
         sub_topics, sub_other = _split(sub)
-        assert sub_topics == set(agent_subscriptions(agent))
+        assert sub_topics == set(agent_subscriptions(agent, cmd_vel=agents[agent].takes_cmd_vel))
         assert pub_topics == {wrench_topic(agent), diagnostics_topic(agent), DIAGNOSTICS_BUS,
                               "/rosout", "/parameter_events"}  # fmt: skip
         own = f"/{agent}/controller/"

@@ -517,7 +517,9 @@ def test_specs_structural_and_laser_count(case: str) -> None:
     specs = _specs(values)
     structural = {s.name for s in specs if s.structural}
     expected = {"lasers.count"} | (
-        {"leader.trajectory.type"} if values.get("role") != "follower" else set()
+        {"leader.trajectory.type", "leader.cmd_vel_script.count"}
+        if values.get("role") != "follower"
+        else set()
     )
     assert structural == expected
     by_name = {s.name: s for s in specs}

@@ -1081,3 +1081,17 @@ def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, p
     assert wait_exit(agent, 10) == 0
     err = agent.stderr.read()
     assert "odom is remapped to /elsewhere/odom; the simulator uses /follower_1/odom" in err
+
+
+def test_the_launcher_shows_the_simulators_steps_as_a_progress_bar(processes, tmp_path):
+    """``--progress on``: a tqdm bar of the simulator's steps (it keeps them in
+    ``<out>/.progress``), complete at the end, and the file is gone afterwards."""
+    proc = processes.start(launch_args(tmp_path, "--duration", "1", "--progress", "on"))
+    assert wait_exit(proc, 60) == 0
+    err = proc.stderr.read()
+    assert "launch: 100%" in err and "100/100" in err, err
+    assert not list(tmp_path.glob(".progress*"))
+    quiet = tmp_path / "quiet"
+    proc = processes.start(launch_args(quiet, "--duration", "0.5"))  # not a terminal: none
+    assert wait_exit(proc, 60) == 0
+    assert "launch:" not in proc.stderr.read()

@@ -24,3 +24,13 @@
     leader.trajectory.period_s: 30.0
     leader.trajectory.phase: -1.5707963267948966
     leader.trajectory.direction: ccw
+    leader.input: trajectory
+    leader.cmd_vel_frame: load
+    leader.cmd_vel_timeout_s: 0.5
+    leader.cmd_vel_kv: 4.0
+    leader.cmd_vel_ki: 4.0
+    leader.cmd_vel_k_omega: 4.0
+    leader.cmd_vel_ki_omega: 4.0
+    leader.cmd_vel_integral_limit_m: 0.5
+    leader.cmd_vel_integral_limit_rad: 0.5
+    leader.cmd_vel_script.count: 0

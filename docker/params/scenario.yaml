@@ -161,6 +161,16 @@ controller:
       period_s: 30.0
       phase: -1.5707963267948966
       direction: ccw
+    input: trajectory
+    cmd_vel_frame: load
+    cmd_vel_timeout_s: 0.5
+    cmd_vel_kv: 4.0
+    cmd_vel_ki: 4.0
+    cmd_vel_k_omega: 4.0
+    cmd_vel_ki_omega: 4.0
+    cmd_vel_integral_limit_m: 0.5
+    cmd_vel_integral_limit_rad: 0.5
+    cmd_vel_script: []
   follower:
     safety_filter: true
     k_a: 10.0
