@@ -94,6 +94,7 @@ from cotransport_sim.bag import BagRecorder, StepMessages, open_bag
 from cotransport_sim.episode import Episode
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import ConfigError, load_scenario
+from cotransport_sim.sim_control import offer_simulation_interfaces
 
 WATCHDOG_S = 0.02
 GRAPH_CHECK_S = 0.25
@@ -192,12 +193,18 @@ class SimNode(Node):
                 DIAGNOSTICS_QOS,
             )
         for name, cb in (
-            ("pause", self._srv_pause),
-            ("resume", self._srv_resume),
+            ("pause", self._trigger(self.pause)),
+            ("resume", self._trigger(self.resume)),
             ("step", self._srv_step),
-            ("reset", self._srv_reset),
+            ("reset", self._trigger(self.reset)),
         ):
             self.create_service(Trigger, f"~/{name}", cb)
+        self.sim_control = offer_simulation_interfaces(self)
+        if self.sim_control is None:
+            self.get_logger().info(
+                "simulation_interfaces is not installed: only the std_srvs/Trigger services "
+                "(~/pause, ~/resume, ~/step, ~/reset) are offered"
+            )
 
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.paused = p["start_paused"]
@@ -561,40 +568,62 @@ class SimNode(Node):
         return all(len(ep.diagnostics.get(s.stamp_ns, {})) >= expected for s in ep.steps)
 
     # -- services --------------------------------------------------------------------------------
-    def _srv_pause(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        self.paused = True
-        res.success, res.message = True, f"paused at t={self.episode.t_ns * 1e-9:.3f} s"
-        return res
+    # the operations behind the Trigger services and simulation_interfaces (sim_control.py)
+    def control_state(self) -> str:
+        """``playing``, ``paused``, or ``stopped`` (not started yet, or the run is over)."""
+        if not self.started or self.over:
+            return "stopped"
+        return "paused" if self.paused else "playing"
 
-    def _srv_resume(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+    def pause(self) -> tuple[bool, str]:
+        self.paused = True
+        return True, f"paused at t={self.episode.t_ns * 1e-9:.3f} s"
+
+    def resume(self) -> tuple[bool, str]:
+        if self.over:
+            return False, "the run is over"
         self.paused = False
         self.sent_at = time.monotonic()
         self._anchor()
         self.step_budget = 0
-        res.success, res.message = True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
         self._advance_if_answered()
-        return res
+        return True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
 
-    async def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        """One control step while paused; answers once it is taken (the world is at the new
-        time and its sensors are out), or when the run ends or is reset first."""
+    async def step(self, count: int = 1) -> tuple[bool, str]:
+        """``count`` control steps while paused; answers once they are taken (the world is at
+        the new time and its sensors are out), or when the run ends or is reset first."""
         if self.over:
-            res.success, res.message = False, "the run is over"
-            return res
+            return False, "the run is over"
         if not self.paused:
-            res.success, res.message = False, "not paused: call ~/pause first"
-            return res
+            return False, "not paused: pause first"
         taken = Future()
-        self.step_waiters.append((self.steps + self.step_budget + 1, taken))
-        self.step_budget += 1
+        self.step_waiters.append((self.steps + self.step_budget + count, taken))
+        self.step_budget += count
         self.sent_at = time.monotonic()
         self._advance_if_answered()
-        res.success, res.message = await taken
-        return res
+        return await taken
+
+    def reset(self) -> tuple[bool, str]:
+        if self.over:
+            return False, "the run is over"
+        self.episode.reset()
+        self.latest = {}
+        self.step_budget = 0
+        self._answer_steps("reset")
+        if self.started:
+            self._begin()
+        return True, "reset to t=0"
+
+    def quit(self) -> tuple[bool, str]:
+        """End the run now (saved, as with Ctrl-C): the node exits."""
+        if not self.finished:
+            self.episode.abort("quit by request")
+            self._finish()
+        return True, "quitting"
 
     def _answer_steps(self, reason: str = "") -> None:
-        """Answer the ``~/step`` requests whose step is taken; with ``reason`` (run over,
-        reset), every one still waiting, as failed."""
+        """Answer the step requests whose steps are taken; with ``reason`` (run over, reset),
+        every one still waiting, as failed."""
         t = f"t={self.episode.t_ns * 1e-9:.3f} s"
         keep = []
         for target, fut in self.step_waiters:
@@ -608,17 +637,17 @@ class SimNode(Node):
                 keep.append((target, fut))
         self.step_waiters = keep
 
-    def _srv_reset(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
-        if self.over:
-            res.success, res.message = False, "the run is over"
+    def _trigger(self, operation):
+        """A ``std_srvs/Trigger`` service callback around an operation."""
+
+        def serve(req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+            res.success, res.message = operation()
             return res
-        self.episode.reset()
-        self.latest = {}
-        self.step_budget = 0
-        self._answer_steps("reset")
-        res.success, res.message = True, "reset to t=0"
-        if self.started:
-            self._begin()
+
+        return serve
+
+    async def _srv_step(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        res.success, res.message = await self.step(1)
         return res
 
     # -- the end -------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
         ros-jazzy-builtin-interfaces ros-jazzy-diagnostic-msgs ros-jazzy-geometry-msgs \
         ros-jazzy-nav-msgs ros-jazzy-rosgraph-msgs ros-jazzy-sensor-msgs ros-jazzy-std-msgs \
         ros-jazzy-std-srvs ros-jazzy-tf2-msgs ros-jazzy-visualization-msgs \
-        ros-jazzy-rosbag2-storage-mcap \
+        ros-jazzy-rosbag2-storage-mcap ros-jazzy-simulation-interfaces \
     && rm -rf /var/lib/apt/lists/*
 
 # pip keeps apt's numpy: the ROS message extensions are built against it.

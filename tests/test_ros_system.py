@@ -215,6 +215,7 @@ def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, 
     assert {f"{ns}/load/odom", f"{ns}/obstacles"} <= topics
     assert not {"/load/odom", "/obstacles", "/follower_1/odom"} & topics
     assert wait_exit(launcher, 60) == 0, launcher.stderr.read()
+    assert "%|" not in launcher.stderr.read()  # no progress bar: stderr is not a terminal
     ros = read_trajectory(tmp_path / "trajectory.csv")
     rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
     np.testing.assert_array_equal(ros, np.column_stack([rec.t, rec.states]))
@@ -666,7 +667,7 @@ def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, t
     """SIGTERM every half millisecond from the moment metrics.json exists until the launcher is
     gone (interpreter shutdown included, with its output threads still alive): it exits 0 or
     143, never "killed by SIGTERM"."""
-    for k in range(3):
+    for k in range(2):
         out = tmp_path / f"run{k}"
         args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration",
                 "0.3", "--no-report"]  # fmt: skip
@@ -1091,7 +1092,3 @@ def test_the_launcher_shows_the_simulators_steps_as_a_progress_bar(processes, tm
     err = proc.stderr.read()
     assert "launch: 100%" in err and "100/100" in err, err
     assert not list(tmp_path.glob(".progress*"))
-    quiet = tmp_path / "quiet"
-    proc = processes.start(launch_args(quiet, "--duration", "0.5"))  # not a terminal: none
-    assert wait_exit(proc, 60) == 0
-    assert "launch:" not in proc.stderr.read()

@@ -1,0 +1,138 @@
+"""simulation_interfaces over the simulator's operations (stand-in messages: the package has
+no pip wheel), and the constants against the real package where it is installed."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import types
+from types import SimpleNamespace
+
+import pytest
+
+from cotransport_sim import sim_control as sc
+
+
+class FakeSimulator:
+    """The simulator node's operations, as a state machine, with a log of the calls."""
+
+    def __init__(self, state: str = "playing") -> None:
+        self.state, self.calls, self.t = state, [], 0
+
+    def control_state(self) -> str:
+        return self.state
+
+    def pause(self):
+        self.calls.append("pause")
+        self.state = "paused" if self.state != "stopped" else "stopped"
+        return True, "paused"
+
+    def resume(self):
+        self.calls.append("resume")
+        if self.state == "stopped" and self.t < 0:
+            return False, "the run is over"
+        self.state = "playing"
+        return True, "resumed"
+
+    async def step(self, count: int = 1):
+        self.calls.append(f"step {count}")
+        self.t += count
+        return True, f"stepped to {self.t}"
+
+    def reset(self):
+        self.calls.append("reset")
+        self.t = 0
+        return True, "reset"
+
+    def quit(self):
+        self.calls.append("quit")
+        return True, "quitting"
+
+
+def response(**fields):
+    return SimpleNamespace(result=SimpleNamespace(result=-1, error_message=""), **fields)
+
+
+def test_get_and_set_the_state():
+    sim = FakeSimulator("playing")
+    ctl = sc.SimulationControl(sim)
+    res = ctl.get_state(None, response(state=SimpleNamespace(state=-1)))
+    assert (res.state.state, res.result.result) == (sc.STATE_PLAYING, sc.RESULT_OK)
+
+    def set_to(state):
+        return ctl.set_state(SimpleNamespace(state=SimpleNamespace(state=state)), response())
+
+    assert set_to(sc.STATE_PLAYING).result.result == sc.ALREADY_IN_TARGET_STATE
+    assert set_to(sc.STATE_PAUSED).result.result == sc.RESULT_OK and sim.state == "paused"
+    assert set_to(sc.STATE_PLAYING).result.result == sc.RESULT_OK and sim.state == "playing"
+    # stopped = paused and reset to t = 0
+    sim.t = 5
+    assert set_to(sc.STATE_STOPPED).result.result == sc.RESULT_OK
+    assert sim.calls[-2:] == ["pause", "reset"] and sim.t == 0
+    assert set_to(sc.STATE_QUITTING).result.result == sc.RESULT_OK and sim.calls[-1] == "quit"
+    unsupported = set_to(5)  # STATE_LOADING_WORLD
+    assert unsupported.result.result == sc.RESULT_FEATURE_UNSUPPORTED
+    assert "not supported" in unsupported.result.error_message
+    sim.state = "stopped"
+    assert set_to(sc.STATE_PAUSED).result.result == sc.INCORRECT_TRANSITION
+    sim.t = -1  # the run is over: it cannot play again
+    failed = set_to(sc.STATE_PLAYING)
+    assert failed.result.result == sc.STATE_TRANSITION_ERROR
+    assert failed.result.error_message == "the run is over"
+
+
+def test_step_takes_the_count_only_while_paused_and_reset_resets():
+    sim = FakeSimulator("playing")
+    ctl = sc.SimulationControl(sim)
+
+    def step(n):
+        return asyncio.run(ctl.step(SimpleNamespace(steps=n), response()))
+
+    assert step(3).result.result == sc.RESULT_OPERATION_FAILED  # not paused
+    assert sim.calls == []
+    sim.state = "paused"
+    assert step(0).result.result == sc.RESULT_OPERATION_FAILED
+    res = step(3)
+    assert res.result.result == sc.RESULT_OK and sim.calls == ["step 3"] and sim.t == 3
+    res = ctl.reset(SimpleNamespace(scope=sc.SCOPE_TIME), response())
+    assert res.result.result == sc.RESULT_OK and sim.t == 0
+
+
+def test_the_services_are_offered_only_where_the_package_imports(monkeypatch):
+    made = []
+    node = SimpleNamespace(create_service=lambda kind, name, cb: made.append((kind, name, cb)))
+    monkeypatch.setitem(sys.modules, "simulation_interfaces", None)  # not installed
+    monkeypatch.delitem(sys.modules, "simulation_interfaces.srv", raising=False)
+    assert sc.offer_simulation_interfaces(node) is None and made == []
+    pkg, srv = types.ModuleType("simulation_interfaces"), types.ModuleType("srv")
+    for kind in sc.SERVICES.values():
+        setattr(srv, kind, type(kind, (), {}))
+    pkg.srv = srv
+    monkeypatch.setitem(sys.modules, "simulation_interfaces", pkg)
+    monkeypatch.setitem(sys.modules, "simulation_interfaces.srv", srv)
+    control = sc.offer_simulation_interfaces(node)
+    assert control is not None
+    assert [(k.__name__, n) for k, n, _ in made] == [
+        ("GetSimulationState", "~/get_simulation_state"),
+        ("SetSimulationState", "~/set_simulation_state"),
+        ("StepSimulation", "~/step_simulation"),
+        ("ResetSimulation", "~/reset_simulation"),
+    ]
+
+
+@pytest.mark.system_ros
+def test_the_constants_are_the_packages():
+    msg = pytest.importorskip(
+        "simulation_interfaces.msg",
+        reason="simulation_interfaces is not installed (no pip wheel; the Docker image has it)",
+    )
+    srv = pytest.importorskip("simulation_interfaces.srv")
+    s = msg.SimulationState
+    assert (s.STATE_STOPPED, s.STATE_PLAYING, s.STATE_PAUSED, s.STATE_QUITTING) == (0, 1, 2, 3)
+    r = msg.Result
+    assert (r.RESULT_FEATURE_UNSUPPORTED, r.RESULT_OK, r.RESULT_INCORRECT_STATE) == (0, 1, 3)
+    assert r.RESULT_OPERATION_FAILED == sc.RESULT_OPERATION_FAILED
+    resp = srv.SetSimulationState.Response
+    assert (resp.ALREADY_IN_TARGET_STATE, resp.STATE_TRANSITION_ERROR) == (101, 102)
+    assert resp.INCORRECT_TRANSITION == sc.INCORRECT_TRANSITION
+    assert srv.ResetSimulation.Request.SCOPE_ALL == sc.SCOPE_ALL
