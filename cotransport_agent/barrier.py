@@ -208,11 +208,12 @@ def step_barriers(
     points_body: np.ndarray,
     obstacles: np.ndarray,
     delta_p: float,
-    keys: list[str],
+    keys: Sequence[str],
 ) -> BarrierSet:
     """h_v (28), h_omega (29), then h_d (27) for each (protected point, obstacle point) pair,
     as one :class:`BarrierSet`: the numbers of the per-barrier functions above, in one compiled
-    pass (the controller's hot path)."""
+    pass (the controller's hot path). Given the same ``keys`` tuple, consecutive sets share
+    one ``keys`` object, which lets trust and the ECBF cache recognise an unchanged layout."""
     n = len(keys)
     h, lf, lg, lf2 = _step_arrays(
         pd.z,
@@ -226,7 +227,13 @@ def step_barriers(
         np.ascontiguousarray(obstacles, dtype=float).reshape(n, 2),
         delta_p,
     )
-    return BarrierSet(("v", "omega", *keys), _kinds(n), _degrees(n), h, lf, lg, lf2)
+    full = _all_keys(keys) if isinstance(keys, tuple) else ("v", "omega", *keys)
+    return BarrierSet(full, _kinds(n), _degrees(n), h, lf, lg, lf2)
+
+
+@functools.lru_cache(maxsize=64)
+def _all_keys(keys: tuple[str, ...]) -> tuple[str, ...]:
+    return ("v", "omega", *keys)
 
 
 @functools.lru_cache(maxsize=256)

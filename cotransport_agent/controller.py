@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -237,18 +237,28 @@ class FollowerController:
         self.gains: dict[str, EcbfGains] = {}
         self._correction = np.zeros(4)
         self._key_names: dict[tuple[int, int], str] = {}
+        self._layout: tuple[bytes, bytes] | None = None
+        self._layout_keys: tuple[str, ...] = ()
+        self._k_memo: dict[str, Any] = {}
 
     def _barriers(self, state: LoadState, scans, pd) -> tuple[BarrierSet, np.ndarray]:
         """The barriers of this step: h_v, h_omega, then h_d per (track, protected point),
         the nearest ``qp.max_constraints - 2`` of them; and the h_d pairs' geometry (P, 2, 2):
         protected point (load frame), obstacle point (world)."""
         ops = self.perception.points(state, scans)
-        geometry = np.stack([self.protected[ops.point], ops.position], axis=1)
-        names = self._key_names
-        keys = [
-            names.get(tk) or names.setdefault(tk, f"d/{tk[0]}/{tk[1]}")
-            for tk in zip(ops.track.tolist(), ops.point.tolist(), strict=True)
-        ]
+        geometry = np.empty((len(ops), 2, 2))
+        geometry[:, 0] = self.protected[ops.point]
+        geometry[:, 1] = ops.position
+        layout = (ops.track.tobytes(), ops.point.tobytes())
+        if layout == self._layout:
+            keys = self._layout_keys
+        else:
+            names = self._key_names
+            keys = tuple(
+                names.get(tk) or names.setdefault(tk, f"d/{tk[0]}/{tk[1]}")
+                for tk in zip(ops.track.tolist(), ops.point.tolist(), strict=True)
+            )
+            self._layout, self._layout_keys = layout, keys
         bs = step_barriers(
             pd,
             self.g.delta_v,
@@ -267,7 +277,7 @@ class FollowerController:
     def _rows(self, barriers: BarrierSet, geometry: np.ndarray, pd, u_nom: np.ndarray):
         """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
         by its margin from the estimator's covariance (``robust``, cotransport_agent.robust)."""
-        a, b, k = constraint_rows(barriers, self.gains, self.g, u_nom)
+        a, b, k = constraint_rows(barriers, self.gains, self.g, u_nom, self._k_memo)
         est = self.predictor.estimate
         kappa = self.g.robust.kappa
         if kappa > 0.0 and est is not None and est.has_covariance:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from cotransport_agent.barrier import as_barrier_set
@@ -72,17 +73,27 @@ def place_poles(
     return EcbfGains(lam1, lam2)
 
 
-def constraint_rows(barriers, gains: dict[str, EcbfGains], g, u_nom):
+def constraint_rows(barriers, gains: dict[str, EcbfGains], g, u_nom, memo: dict | None = None):
     """Rows A u >= b of the QP (43) for ``barriers`` (a :class:`~cotransport_agent.barrier.
     BarrierSet` or a list of barriers, Lie derivatives from barrier.py): h_v, h_omega by alpha
     (relative degree 1), h_d by the ECBF bound with poles placed by (44) when the barrier first
     appears (``gains`` is the cache by barrier key: pruned to the live barriers and extended in
     place). ``g`` holds c1, c2, pole_limit, pole_rule, alpha_v, alpha_omega (FollowerGains).
-    Also returns each row's ECBF gains (k0, k1), zero for relative degree 1."""
+    Also returns each row's ECBF gains (k0, k1), zero for relative degree 1. ``memo`` (a
+    dict the caller keeps) skips rebuilding the gains matrix while the layout (the very same
+    ``keys`` object) and the cache are unchanged."""
     bs = as_barrier_set(barriers)
     n = len(bs)
     keys, kinds = bs.keys, bs.kinds
     d_rows, is_d, alpha = _layout(kinds, g.alpha_v, g.alpha_omega)
+    if (
+        memo is not None
+        and memo.get("keys") is keys
+        and memo.get("gains") is gains
+        and memo.get("size") == len(gains)
+    ):
+        k = memo["k"]
+        return bs.lg.copy(), _bounds(k, bs.h, bs.lf, bs.lf2, is_d, alpha), k
     got = [gains.get(keys[i]) for i in d_rows]
     if len(gains) != len(d_rows) or any(gain is None for gain in got):
         for key in gains.keys() - set(keys):
@@ -101,10 +112,23 @@ def constraint_rows(barriers, gains: dict[str, EcbfGains], g, u_nom):
                 )
     k = np.zeros((n, 2))
     if got:
-        k[d_rows] = np.array([x for gain in got for x in gain.k]).reshape(-1, 2)
-    ecbf = -k[:, 0] * bs.h - k[:, 1] * bs.lf - bs.lf2
-    b = np.where(is_d, ecbf, -alpha * bs.h - bs.lf)
-    return bs.lg.copy(), b, k
+        k[d_rows] = np.array([gain.k for gain in got])
+    k.flags.writeable = False
+    if memo is not None:
+        memo.update(keys=keys, gains=gains, size=len(gains), k=k)
+    return bs.lg.copy(), _bounds(k, bs.h, bs.lf, bs.lf2, is_d, alpha), k
+
+
+@numba.njit(cache=True)
+def _bounds(k, h, lf, lf2, is_d, alpha):
+    """b of A u >= b: -K eta - L_f^2 h for h_d (ECBF), -alpha h - L_f h otherwise."""
+    b = np.empty(h.size)
+    for i in range(h.size):
+        if is_d[i]:
+            b[i] = -k[i, 0] * h[i] - k[i, 1] * lf[i] - lf2[i]
+        else:
+            b[i] = -alpha[i] * h[i] - lf[i]
+    return b
 
 
 @functools.lru_cache(maxsize=256)

@@ -114,10 +114,13 @@ class TrustBank:
         if not self.config.enabled:
             return 1.0, np.ones(len(bs))
         cfg = self.config
-        idx = _positions(self._index, bs.keys)
+        same = bs.keys is self._keys
+        idx = _identity(len(bs)) if same else _positions(self._index, bs.keys)
         has_pred = self._predicted is not None
         if not has_pred or self._predicted_keys is self._keys:
             pidx = idx
+        elif bs.keys is self._predicted_keys:
+            pidx = _identity(len(bs))
         else:
             pidx = _positions(self._predicted_index, bs.keys)
         scale = _scales(bs.kinds, self._error_scale) if has_pred else bs.h
@@ -169,6 +172,14 @@ class TrustBank:
 def _positions(index: dict[str, int], keys: tuple[str, ...]) -> np.ndarray:
     """Each key's row in the last step (-1: new)."""
     return np.fromiter((index.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+
+
+@functools.lru_cache(maxsize=256)
+def _identity(n: int) -> np.ndarray:
+    """0..n-1 (read-only): every key in the same row as last step."""
+    out = np.arange(n, dtype=np.int64)
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=256)

@@ -316,3 +316,33 @@ def test_step_barriers_equal_the_per_barrier_functions(setup, seed, pairs):
         for name in ("h", "lf", "lf2"):
             assert getattr(got, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-9)
         np.testing.assert_allclose(got.lg, b.lg, rtol=1e-12, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(setup=setups(), seed=st.integers(0, 2**32 - 1), pairs=st.integers(1, 6))
+def test_constraint_rows_with_the_layout_memo_equal_a_fresh_computation(setup, seed, pairs):
+    """Three steps: the same layout twice (the memo's gains matrix is reused, only h, L_f h
+    and L_f^2 h move), then a new obstacle point: every row equals ``constraint_rows``
+    computed without the memo, and the gains cache ends up the same."""
+    from cotransport_agent.config import FollowerGains
+    from cotransport_agent.ecbf import constraint_rows
+
+    z, mass, inertia, a1, a2, others, _ = setup
+    rng = np.random.default_rng(seed)
+    g = FollowerGains()
+    keys = tuple(f"d/0/{i}" for i in range(pairs))
+    gains_memo, gains_plain, memo = {}, {}, {}
+    u_nom = rng.normal(0, 5, 4)
+    for step in range(3):
+        zk = np.asarray(z) + rng.normal(0, 0.01, 6) * step
+        pd = dynamics(zk, mass, inertia, a1, a2, others)
+        if step == 2:
+            keys = (*keys, "d/9/0")
+        n = len(keys)
+        points, obstacles = rng.normal(0, 1, (n, 2)), rng.normal(0, 3, (n, 2))
+        bs = step_barriers(pd, 1.0, 0.6, points, obstacles, 0.3, keys)
+        got = constraint_rows(bs, gains_memo, g, u_nom, memo)
+        want = constraint_rows(bs, gains_plain, g, u_nom)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert gains_memo == gains_plain
