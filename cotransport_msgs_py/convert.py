@@ -333,9 +333,7 @@ SCENE_COLORS = {
     "hits": (0.9, 0.1, 0.1, 0.8),
     "desired": (0.2, 0.75, 0.3, 0.9),
 }
-"""RGBA of the scene markers (the report's colours, roughly)."""
-FORCE_SCALE_M_PER_N = 0.02
-"""Length of a force arrow per newton."""
+"""RGBA of the scene markers, by part and role."""
 AGENT_DIAMETER_M = 0.12
 
 
@@ -354,7 +352,7 @@ def scene_to_markers(scene: Any, stamp_ns: int, frame_id: str = WORLD_FRAME) -> 
     """RViz markers of a :class:`cotransport_sim.scene.SceneView`: the load outline (ns
     ``load``, a closed LINE_STRIP), every agent (``agents/leader``, ``agents/follower``:
     a SPHERE at its attachment midpoint, and a TEXT with its name), its force (``forces``: an
-    ARROW of :data:`FORCE_SCALE_M_PER_N`), its laser hits (``hits``: POINTS) and the desired
+    ARROW to its ``force_tip``), its laser hits (``hits``: POINTS) and the desired
     path (``desired``: LINE_STRIP). Ids are stable per agent, so RViz replaces markers in
     place."""
     out = []
@@ -376,8 +374,7 @@ def scene_to_markers(scene: Any, stamp_ns: int, frame_id: str = WORLD_FRAME) -> 
         label.scale.z = 0.1
         label.text = a.name
         arrow = _marker("forces", i, Marker.ARROW, stamp_ns, SCENE_COLORS["force"], frame_id)
-        tip = np.asarray(a.position) + FORCE_SCALE_M_PER_N * np.asarray(a.force)
-        arrow.points = _points(np.vstack([a.position, tip]))
+        arrow.points = _points(np.vstack([a.position, a.force_tip]))
         arrow.scale.x, arrow.scale.y, arrow.scale.z = 0.02, 0.05, 0.05
         hits = _marker("hits", i, Marker.POINTS, stamp_ns, SCENE_COLORS["hits"], frame_id)
         hits.scale.x = hits.scale.y = 0.03

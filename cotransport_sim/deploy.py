@@ -45,12 +45,13 @@ from cotransport_msgs_py.topics import (
     TF_STATIC_TOPIC,
     TF_TOPIC,
     agent_subscriptions,
+    cmd_vel_topic,
     diagnostics_topic,
     odom_topic,
     scan_topic,
     wrench_topic,
 )
-from cotransport_sim.launch import IN_PROCESS_ONLY, node_commands, write_params
+from cotransport_sim.launch import IN_PROCESS_ONLY, node_commands, node_name, write_params
 from cotransport_sim.run import parse_overrides
 from cotransport_sim.scenario import (
     CONFIG_DIR,
@@ -60,6 +61,8 @@ from cotransport_sim.scenario import (
     exit_config_error,
     load_scenario,
 )
+from cotransport_sim.sim_control import SERVICES as SIMULATION_SERVICES
+from cotransport_sim.sim_control import TRIGGER_SERVICES
 
 REPO = CONFIG_DIR.parent
 IMAGE = "cotransport:jazzy"
@@ -72,6 +75,9 @@ RESULTS_DIR = "runs/compose"
 """Where the simulator's outputs land on the host, relative to the repository."""
 DISCOVERY_RANGE = "SUBNET"
 ENCLAVE_ROOT = "/cotransport"
+OPERATOR = "operator"
+"""The enclave of a human leader's teleop node (only with a ``cmd_vel`` leader): it may publish
+that leader's ``cmd_vel`` and read ``/clock``, nothing else."""
 OBSERVER = "observer"
 """The enclave for tools (ros2 CLI, ros2 bag, RViz) in secure mode: they may read everything and
 publish nothing that a node reads."""
@@ -88,8 +94,9 @@ PARAMETER_SERVICES = (
     "set_parameters_atomically",
 )
 """The services every Jazzy node serves under its own name (``~/...``)."""
-SIM_SERVICES = ("pause", "reset", "resume", "step")
-"""The simulator's ``std_srvs/Trigger`` services (``/cotransport_sim/<name>``)."""
+SIM_SERVICES = tuple(sorted(TRIGGER_SERVICES)) + tuple(sorted(SIMULATION_SERVICES))
+"""The simulator's own services: the ``std_srvs/Trigger`` ones and, where the image has
+simulation_interfaces (ours does), its four (``/cotransport_sim/<name>``)."""
 ROS_DISCOVERY_TOPIC = "ros_discovery_info"
 """The graph topic of rmw_fastrtps (a DDS topic name, no ``rt/`` prefix)."""
 VALIDITY = ("2025-01-01T00:00:00", "2035-01-01T00:00:00")
@@ -98,14 +105,15 @@ the enclave certificate's instead."""
 
 
 def _node_fqn(label: str) -> tuple[str, str]:
-    """(namespace, node name) of a node label of :func:`write_params`."""
-    return ("/", SIM_NODE) if label == SIM_NODE else (f"/{label}", AGENT_NODE)
+    """(namespace, node name) of a node label of :func:`write_params` (root namespace)."""
+    ns, _, name = node_name(label).rpartition("/")
+    return ns or "/", name
 
 
 def enclave(label: str) -> str:
     """The SROS2 enclave of a node: ``/cotransport/cotransport_sim``,
     ``/cotransport/<agent>/controller`` (or ``/cotransport/observer`` for the tools)."""
-    if label in (SIM_NODE, OBSERVER):
+    if label in (SIM_NODE, OBSERVER, OPERATOR):
         return f"{ENCLAVE_ROOT}/{label}"
     return f"{ENCLAVE_ROOT}/{label}/{AGENT_NODE}"
 
@@ -275,7 +283,8 @@ def sensor_topics(scenario: Scenario) -> frozenset[str]:
 
 
 def grants(scenario: Scenario) -> dict[str, Grant]:
-    """One grant per node of the scenario (the simulator first), then the tools' observer."""
+    """One grant per node of the scenario (the simulator first), the operator of a cmd_vel
+    leader if there is one, then the tools' observer."""
     names = scenario.agent_names()
     configs = scenario.agent_configs()
     out = {
@@ -299,6 +308,16 @@ def grants(scenario: Scenario) -> dict[str, Grant]:
             publish=agent_publications(a),
             subscribe=agent_subscriptions(a, cmd_vel=configs[a].takes_cmd_vel),
             reply=_own_services(ns, node, PARAMETER_SERVICES),
+        )
+    leaders = [a for a in names if configs[a].takes_cmd_vel]
+    if leaders:
+        out[OPERATOR] = Grant(
+            OPERATOR,
+            "/",
+            "*",
+            publish=frozenset({cmd_vel_topic(a) for a in leaders} | set(NODE_PUBLICATIONS)),
+            subscribe=frozenset({CLOCK_TOPIC}),
+            reply=frozenset(),
         )
     out[OBSERVER] = Grant(
         OBSERVER,
@@ -455,7 +474,9 @@ def write_sros2(
     """Write the keystore skeleton into ``out`` (for every node, or those of ``nodes``, and the
     tools' observer); returns the grants."""
     all_grants = {
-        k: g for k, g in grants(scenario).items() if nodes is None or k in nodes or k == OBSERVER
+        k: g
+        for k, g in grants(scenario).items()
+        if nodes is None or k in nodes or k in (OBSERVER, OPERATOR)
     }
     enclaves = out / "keystore" / "enclaves"
     enclaves.mkdir(parents=True, exist_ok=True)

@@ -72,7 +72,8 @@ def run_scenario(
     (:mod:`cotransport_sim.bag`; raises :class:`ConfigError` if it cannot). ``observer`` is
     called with the episode after each step (the live view); it must only read it."""
     episode = Episode(scenario, seed)
-    recorder = _InProcessBag(episode, bag) if bag is not None else None
+    duration = scenario.timing.duration_s if duration_s is None else duration_s
+    recorder = _InProcessBag(episode, bag, duration) if bag is not None else None
     episode.on_rejection = lambda message: print(f"warning: {message}", file=sys.stderr)
     oracle = None
     if scenario.controller.kind == "centralized_oracle":
@@ -90,7 +91,6 @@ def run_scenario(
         if cfg.takes_cmd_vel and n in controllers
     }
     previous: dict[str, Wrench | None] = dict.fromkeys(controllers)
-    duration = scenario.timing.duration_s if duration_s is None else duration_s
     steps = round(duration * scenario.timing.control_hz)
     bar = progress_bar(steps, unit="step", desc="run", show=progress)
     t0 = time.perf_counter()
@@ -132,7 +132,7 @@ def run_scenario(
 class _InProcessBag:
     """The in-process run's bag: the messages the ROS system would carry, step by step."""
 
-    def __init__(self, episode: Episode, path: str | Path) -> None:
+    def __init__(self, episode: Episode, path: str | Path, duration_s: float) -> None:
         try:
             from cotransport_sim.bag import StepMessages, open_bag
         except ImportError as e:
@@ -141,7 +141,7 @@ class _InProcessBag:
             ) from None
 
         self.episode = episode
-        self.messages = StepMessages(episode)
+        self.messages = StepMessages(episode, duration_s)
         self.bag = open_bag(path, "--record")
         self.names = episode.scenario.agent_names()
         if not episode.world.kinematic:

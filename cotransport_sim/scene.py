@@ -15,6 +15,8 @@ from cotransport_sim.world import SensorReading, World
 
 PATH_STEP_S = 0.1
 """Sampling of the desired path."""
+FORCE_SCALE_M_PER_N = 0.02
+"""Length of a drawn force arrow per newton (RViz and the live view)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -25,6 +27,8 @@ class AgentView:
     """The attachment midpoint, world frame (m)."""
     force: np.ndarray
     """The force it applied during the last control period, world frame (N)."""
+    force_tip: np.ndarray
+    """Where its force arrow ends: ``position + FORCE_SCALE_M_PER_N * force`` (m)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,10 +43,17 @@ class SceneView:
 
 
 def desired_path(scenario, duration_s: float) -> np.ndarray:
-    """The leader's trajectory sampled every :data:`PATH_STEP_S` over ``duration_s``."""
+    """The leader's trajectory sampled every :data:`PATH_STEP_S` over ``duration_s`` (empty for
+    a leader driven over cmd_vel)."""
     for cfg in scenario.agent_configs().values():
-        if cfg.role == "leader" and cfg.leader is not None and cfg.leader.trajectory is not None:
-            traj = make_trajectory(cfg.leader.trajectory)
+        lead = cfg.leader
+        if (
+            cfg.role == "leader"
+            and lead is not None
+            and lead.trajectory is not None
+            and not cfg.takes_cmd_vel  # a cmd_vel leader ignores its trajectory
+        ):
+            traj = make_trajectory(lead.trajectory)
             times = np.arange(0.0, duration_s + 0.5 * PATH_STEP_S, PATH_STEP_S)
             return np.array([traj(float(t))[0] for t in times], dtype=float).reshape(-1, 2)
     return np.zeros((0, 2))
@@ -65,18 +76,16 @@ class SceneBuilder:
         pose = (s.x, s.y, s.theta)
         mids = to_world(pose, np.array(self.midpoints).reshape(-1, 2))
         applied = world.applied()
-        agents = tuple(
-            AgentView(
-                name,
-                role,
-                mids[i],
-                np.array([applied[name].fx, applied[name].fy]) if name in applied else np.zeros(2),
+        agents = []
+        for i, (name, role) in enumerate(zip(self.names, self.roles, strict=True)):
+            w = applied.get(name)
+            force = np.array([w.fx, w.fy]) if w is not None else np.zeros(2)
+            agents.append(
+                AgentView(name, role, mids[i], force, mids[i] + FORCE_SCALE_M_PER_N * force)
             )
-            for i, (name, role) in enumerate(zip(self.names, self.roles, strict=True))
-        )
         hits = {}
         for name, r in readings.items():
             sensed = (r.odom.x, r.odom.y, r.odom.theta)
             parts = [scan_points(scan, sensed) for scan in r.scans]
             hits[name] = np.concatenate(parts) if parts else np.zeros((0, 2))
-        return SceneView(world.load_outline(), agents, hits, self.desired)
+        return SceneView(world.load_outline(), tuple(agents), hits, self.desired)

@@ -21,6 +21,9 @@ RESULT_FEATURE_UNSUPPORTED, RESULT_OK, RESULT_INCORRECT_STATE, RESULT_OPERATION_
 ALREADY_IN_TARGET_STATE, STATE_TRANSITION_ERROR, INCORRECT_TRANSITION = 101, 102, 103
 SCOPE_DEFAULT, SCOPE_TIME, SCOPE_STATE, SCOPE_SPAWNED, SCOPE_ALL = 0, 1, 2, 4, 255
 
+TRIGGER_SERVICES = ("pause", "resume", "step", "reset")
+"""The simulator's ``std_srvs/Trigger`` services (``~/<name>``)."""
+
 SERVICES = {
     "get_simulation_state": "GetSimulationState",
     "set_simulation_state": "SetSimulationState",
@@ -106,14 +109,19 @@ class SimulationControl:
         }
 
 
-def offer_simulation_interfaces(node: Any) -> SimulationControl | None:
+def offer_simulation_interfaces(node: Any, waiting_group: Any = None) -> SimulationControl | None:
     """Create the four services on ``node`` (``~/<name>``) if ``simulation_interfaces``
-    imports; else offer nothing and return ``None``."""
+    imports; else offer nothing and return ``None``. ``step_simulation`` waits for its steps,
+    so it goes into ``waiting_group`` (a reentrant callback group: a waiting callback must not
+    hold the group the wrench subscriptions and timers run in)."""
     try:
         import simulation_interfaces.srv as srv
     except ImportError:
         return None
     control = SimulationControl(node)
     for name, callback in control.callbacks().items():
-        node.create_service(getattr(srv, SERVICES[name]), f"~/{name}", callback)
+        group = waiting_group if name == "step_simulation" else None
+        node.create_service(
+            getattr(srv, SERVICES[name]), f"~/{name}", callback, callback_group=group
+        )
     return control

@@ -44,6 +44,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
@@ -94,7 +95,7 @@ from cotransport_sim.bag import BagRecorder, StepMessages, open_bag
 from cotransport_sim.episode import Episode
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import ConfigError, load_scenario
-from cotransport_sim.sim_control import offer_simulation_interfaces
+from cotransport_sim.sim_control import TRIGGER_SERVICES, offer_simulation_interfaces
 
 WATCHDOG_S = 0.02
 GRAPH_CHECK_S = 0.25
@@ -192,14 +193,19 @@ class SimNode(Node):
                 lambda msg, a=a: self._on_diagnostics(a, msg),
                 DIAGNOSTICS_QOS,
             )
-        for name, cb in (
-            ("pause", self._trigger(self.pause)),
-            ("resume", self._trigger(self.resume)),
-            ("step", self._srv_step),
-            ("reset", self._trigger(self.reset)),
-        ):
-            self.create_service(Trigger, f"~/{name}", cb)
-        self.sim_control = offer_simulation_interfaces(self)
+        # a step service waits (async) for its step: in a group of its own, reentrant, so that
+        # the wrenches and timers that take the step can run meanwhile
+        waiting = ReentrantCallbackGroup()
+        serve = {
+            "pause": self._trigger(self.pause),
+            "resume": self._trigger(self.resume),
+            "step": self._srv_step,
+            "reset": self._trigger(self.reset),
+        }
+        for name in TRIGGER_SERVICES:
+            group = waiting if name == "step" else None
+            self.create_service(Trigger, f"~/{name}", serve[name], callback_group=group)
+        self.sim_control = offer_simulation_interfaces(self, waiting)
         if self.sim_control is None:
             self.get_logger().info(
                 "simulation_interfaces is not installed: only the std_srvs/Trigger services "
@@ -427,6 +433,8 @@ class SimNode(Node):
                 if self.consecutive_missed[a] >= self.episode.scenario.sim.lost_after_missed_steps:
                     self._lose(a, f"no wrench for {self.consecutive_missed[a]} steps in a row")
             if not self.over:
+                if self.paused:
+                    self.step_budget -= 1  # this is the requested step, taken without them
                 self._advance()
         elif waited > 0.5 * self.timeout_s and not self.resent:
             self.resent = True

@@ -38,7 +38,9 @@ from typing import Any
 import numpy as np
 from matplotlib.colors import to_hex, to_rgba
 
+from cotransport_msgs_py.topics import WORLD_FRAME
 from cotransport_sim.episode import Episode
+from cotransport_sim.geometry import to_world
 from cotransport_sim.report import (
     DESIRED_COLOR,
     FOLLOWER_COLORS,
@@ -47,15 +49,14 @@ from cotransport_sim.report import (
     LOAD_COLOR,
 )
 from cotransport_sim.scenario import DEFAULT_CONFIG, ConfigError, Scenario, load_scenario
-from cotransport_sim.scene import SceneBuilder
+from cotransport_sim.scene import FORCE_SCALE_M_PER_N, SceneBuilder
 
 DEFAULT_PORT = 8765
 DEFAULT_RATE_HZ = 20.0
 HOST = "127.0.0.1"
 SCENE_TOPIC = "/view/scene"
 LOAD_TOPIC = "/view/load"
-FRAME = "world"
-FORCE_SCALE_M_PER_N = 0.01
+FRAME = WORLD_FRAME
 """Arrow length per newton of applied force."""
 FLUSH_S = 0.25
 """Wait after the last frame before the server stops (it drops what it has not sent)."""
@@ -276,7 +277,7 @@ class LiveView:
         scene = self.builder.view(episode.world, episode.readings)
         truth = episode.steps[-1].truth if episode.steps else episode.world.truth()
         s = truth.state
-        world_pts = self.protected @ _rot(s.theta).T + np.array([s.x, s.y])
+        world_pts = to_world((s.x, s.y, s.theta), self.protected)
         d = point_clearances(world_pts, episode.world.obstacle_segments())
         h_d = d**2 - self.delta_p**2
         if self.load_ch.has_sinks():
@@ -505,11 +506,6 @@ class LiveView:
             ],
         )
         return m.SceneUpdate(entities=ents)
-
-
-def _rot(theta: float) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([[c, -s], [s, c]])
 
 
 def _stamp(m, t_ns: int):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 
 import pytest
 
@@ -27,7 +28,11 @@ _REQUIRE_ROS = _ros_extra_installed() or os.environ.get("COTRANSPORT_REQUIRE_ROS
 
 def pytest_configure(config: pytest.Config) -> None:
     """Give this session its own ROS domain (held by a lock) and localhost-only discovery,
-    before any test initialises rclpy or starts a process."""
+    before any test initialises rclpy or starts a process. SIGINT gets Python's default
+    handler: a shell starts background jobs with SIGINT ignored, and the processes the tests
+    start (which must stop on Ctrl-C) would inherit that."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     global _LOCK
     domain, _LOCK = claim_domain_id()
     os.environ["ROS_DOMAIN_ID"] = str(domain)

@@ -18,6 +18,7 @@ ROS_ALLOWED = {
     "cotransport_agent/node.py",
     "cotransport_agent/cmd_vel_script.py",
     "cotransport_sim/sim_node.py",
+    "cotransport_sim/sim_control.py",  # simulation_interfaces, imported where it exists
     "cotransport_msgs_py/convert.py",
     "cotransport_msgs_py/qos.py",
 }

@@ -24,7 +24,7 @@ from cotransport_msgs_py.topics import (
 )
 from cotransport_sim import deploy
 from cotransport_sim.launch import write_params
-from cotransport_sim.scenario import load_scenario
+from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
@@ -249,3 +249,26 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, key):
     assert len(lines) == 1 and "Traceback" not in proc.stderr
     assert lines[0].startswith(f"config error: {key}")
     assert not (tmp_path / "c.yaml").exists() and not (tmp_path / "o").exists()
+
+
+def test_the_simulator_may_serve_its_trigger_and_simulation_interfaces_services():
+    """The image installs simulation_interfaces, so under Enforce the simulator's grant must
+    cover those four services too, or creating them would be refused."""
+    from cotransport_sim.deploy import grants
+    from cotransport_sim.sim_control import SERVICES, TRIGGER_SERVICES
+
+    sim = grants(load_scenario(DEFAULT_CONFIG))["cotransport_sim"]
+    own = {s.rsplit("/", 1)[1] for s in sim.reply if s.startswith("/cotransport_sim/")}
+    assert set(TRIGGER_SERVICES) | set(SERVICES) <= own
+    assert "step_simulation" in own and "step" in own
+
+
+def test_a_cmd_vel_leader_gets_an_operator_enclave_that_may_publish_only_its_cmd_vel():
+    from cotransport_sim.deploy import OPERATOR, grants
+
+    human = grants(load_scenario(CONFIG_DIR / "human_leader.yaml"))
+    op = human[OPERATOR]
+    assert op.publish == {"/leader/cmd_vel", "/rosout", "/parameter_events"}
+    assert op.subscribe == {"/clock"} and not op.reply and not op.request
+    assert "/leader/cmd_vel" in human["leader"].subscribe
+    assert OPERATOR not in grants(load_scenario(DEFAULT_CONFIG))  # no cmd_vel leader

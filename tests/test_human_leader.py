@@ -316,4 +316,5 @@ def test_the_script_publisher_drives_a_lockstep_run(processes, tmp_path):
     assert tool.wait(timeout=15) == 0, tool.stderr.read()
     traj = _trajectory(tmp_path / "trajectory.csv")
     t, vx = traj[:, 0], traj[:, 4]
-    assert vx[(t > 2.5) & (t <= 4.0)].mean() == pytest.approx(0.3, abs=0.02)
+    mean = vx[(t > 2.5) & (t <= 4.0)].mean()
+    assert mean == pytest.approx(0.3, abs=0.02), (mean, vx[::25])

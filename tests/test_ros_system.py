@@ -793,6 +793,13 @@ def test_realtime_reset_restarts_the_agents(processes, probe, tmp_path):
     early = [s for t, s in truth.items() if 400_000_000 <= t <= 1_000_000_000]
     assert early, sorted(truth)[:5]
     assert max(abs(s.vx) + abs(s.vy) for s in early) > 1e-3
+    # paused, ~/step waits for the tick that takes the step, which must still run meanwhile
+    assert call(probe, "pause").success
+    probe.until(lambda: False, 0.3)
+    held = probe.clock_ns
+    answer = call(probe, "step")
+    assert answer.success and answer.message.startswith("stepped to"), answer.message
+    assert probe.until(lambda: probe.clock_ns == held + 10_000_000, 5), (held, probe.clock_ns)
     launcher.send_signal(signal.SIGINT)
     assert wait_exit(launcher, 8.0) == 128 + signal.SIGINT
     m = json.loads((tmp_path / "metrics.json").read_text())

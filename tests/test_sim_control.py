@@ -100,7 +100,11 @@ def test_step_takes_the_count_only_while_paused_and_reset_resets():
 
 def test_the_services_are_offered_only_where_the_package_imports(monkeypatch):
     made = []
-    node = SimpleNamespace(create_service=lambda kind, name, cb: made.append((kind, name, cb)))
+
+    def create_service(kind, name, cb, callback_group=None):
+        made.append((kind, name, cb, callback_group))
+
+    node = SimpleNamespace(create_service=create_service)
     monkeypatch.setitem(sys.modules, "simulation_interfaces", None)  # not installed
     monkeypatch.delitem(sys.modules, "simulation_interfaces.srv", raising=False)
     assert sc.offer_simulation_interfaces(node) is None and made == []
@@ -110,9 +114,12 @@ def test_the_services_are_offered_only_where_the_package_imports(monkeypatch):
     pkg.srv = srv
     monkeypatch.setitem(sys.modules, "simulation_interfaces", pkg)
     monkeypatch.setitem(sys.modules, "simulation_interfaces.srv", srv)
-    control = sc.offer_simulation_interfaces(node)
+    waiting = object()
+    control = sc.offer_simulation_interfaces(node, waiting)
     assert control is not None
-    assert [(k.__name__, n) for k, n, _ in made] == [
+    # only the service that waits for its steps goes into the reentrant group
+    assert [g is waiting for *_, g in made] == [False, False, True, False]
+    assert [(k.__name__, n) for k, n, *_ in made] == [
         ("GetSimulationState", "~/get_simulation_state"),
         ("SetSimulationState", "~/set_simulation_state"),
         ("StepSimulation", "~/step_simulation"),
