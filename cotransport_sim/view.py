@@ -54,8 +54,8 @@ from cotransport_sim.scene import FORCE_SCALE_M_PER_N, SceneBuilder
 DEFAULT_PORT = 8765
 DEFAULT_RATE_HZ = 20.0
 HOST = "127.0.0.1"
-SCENE_TOPIC = "/view/scene"
-LOAD_TOPIC = "/view/load"
+VIEW_SCENE_CHANNEL = "/view/scene"
+VIEW_LOAD_CHANNEL = "/view/load"
 FRAME = WORLD_FRAME
 """Arrow length per newton of applied force."""
 FLUSH_S = 0.25
@@ -229,8 +229,8 @@ class LiveView:
                 "--view-port", f"cannot serve on {self.host}:{self.requested_port} ({e})"
             ) from None
         ctx = self.context
-        self.scene_ch = SceneUpdateChannel(SCENE_TOPIC, context=ctx)
-        self.load_ch = foxglove.Channel(LOAD_TOPIC, schema=LOAD_SCHEMA, context=ctx)
+        self.scene_ch = SceneUpdateChannel(VIEW_SCENE_CHANNEL, context=ctx)
+        self.load_ch = foxglove.Channel(VIEW_LOAD_CHANNEL, schema=LOAD_SCHEMA, context=ctx)
         self.agent_ch = {
             n: foxglove.Channel(agent_topic(n), schema=AGENT_SCHEMA, context=ctx)
             for n in self.names
@@ -563,7 +563,7 @@ def layout(scenario: Scenario) -> dict[str, Any]:
             "xAxisVal": "timestamp",
         }
 
-    topics = {SCENE_TOPIC: {"visible": True}}
+    topics = {VIEW_SCENE_CHANNEL: {"visible": True}}
     for n in names:
         topics[scans_topic(n)] = {
             "visible": True,
@@ -609,7 +609,7 @@ def layout(scenario: Scenario) -> dict[str, Any]:
                 "trust psi per follower", [series(agent_topic(n), "psi", n) for n in followers]
             ),
             "RawMessages!load": {
-                "topicPath": LOAD_TOPIC,
+                "topicPath": VIEW_LOAD_CHANNEL,
                 "diffEnabled": False,
                 "diffMethod": "custom",
                 "diffTopicPath": "",

@@ -21,8 +21,8 @@ foxglove = pytest.importorskip("foxglove")
 websockets_sync = pytest.importorskip("websockets.sync.client")
 
 from cotransport_sim.view import (  # noqa: E402
-    LOAD_TOPIC,
-    SCENE_TOPIC,
+    VIEW_LOAD_CHANNEL,
+    VIEW_SCENE_CHANNEL,
     LiveView,
     agent_topic,
     barrier_color,
@@ -124,19 +124,19 @@ def test_every_channel_is_advertised_with_its_schema(streamed):
     sc, channels, _, _ = streamed
     by_topic = {c["topic"]: c for c in channels.values()}
     names = sc.agent_names()
-    expected = {SCENE_TOPIC, LOAD_TOPIC}
+    expected = {VIEW_SCENE_CHANNEL, VIEW_LOAD_CHANNEL}
     expected |= {agent_topic(n) for n in names} | {scans_topic(n) for n in names}
     assert set(by_topic) == expected
-    assert by_topic[SCENE_TOPIC]["schemaName"] == "foxglove.SceneUpdate"
+    assert by_topic[VIEW_SCENE_CHANNEL]["schemaName"] == "foxglove.SceneUpdate"
     assert by_topic[scans_topic("leader")]["schemaName"] == "foxglove.PointCloud"
-    assert by_topic[LOAD_TOPIC]["encoding"] == "json"
+    assert by_topic[VIEW_LOAD_CHANNEL]["encoding"] == "json"
     schema = json.loads(by_topic[agent_topic("follower_1")]["schema"])
     assert {"force_n", "psi", "fx", "fy", "mz"} <= set(schema["properties"])
 
 
 def test_the_load_is_where_the_record_says_at_the_view_rate(streamed):
     _, _, got, rec = streamed
-    frames = got[LOAD_TOPIC]
+    frames = got[VIEW_LOAD_CHANNEL]
     assert len(frames) >= 0.9 * DURATION_S * 20
     stamps = np.array([s for s, _ in frames])
     assert np.all(np.diff(stamps)[:-1] >= 50_000_000 - 1)  # at most 20 Hz of sim time
@@ -172,7 +172,7 @@ def test_scans_are_the_recorded_hits_in_the_world_frame(streamed):
     sc, _, got, rec = streamed
     m = foxglove.messages
     data_field = _only_field(m.PointCloud(data=b"x").encode())
-    stamp = got[LOAD_TOPIC][len(got[LOAD_TOPIC]) // 2][0]
+    stamp = got[VIEW_LOAD_CHANNEL][len(got[VIEW_LOAD_CHANNEL]) // 2][0]
     k = _step_of(rec, stamp * 1e-9)
     clouds = []
     for name in sc.agent_names():
@@ -193,7 +193,7 @@ def test_scene_draws_the_load_outline_at_its_pose(streamed):
     points_f = _only_field(m.LinePrimitive(points=[m.Point3()]).encode())
     x_f = _only_field(m.Point3(x=1.0).encode())
     y_f = _only_field(m.Point3(y=1.0).encode())
-    stamp, payload = got[SCENE_TOPIC][-3]
+    stamp, payload = got[VIEW_SCENE_CHANNEL][-3]
     k = _step_of(rec, stamp * 1e-9)
     ents = {_fields(e)[id_f][0].decode(): _fields(e) for e in _fields(payload)[entities_f]}
     names = sc.agent_names()
@@ -270,7 +270,8 @@ def test_layout_file_is_current_and_names_the_channels():
     assert shipped == layout(sc)
     three_d = shipped["configById"]["3D!cotransport"]
     assert three_d["followTf"] == "world"
-    assert set(three_d["topics"]) == {SCENE_TOPIC} | {scans_topic(n) for n in sc.agent_names()}
+    scans = {scans_topic(n) for n in sc.agent_names()}
+    assert set(three_d["topics"]) == {VIEW_SCENE_CHANNEL} | scans
     plotted = {
         p["value"]
         for k, c in shipped["configById"].items()
@@ -279,7 +280,7 @@ def test_layout_file_is_current_and_names_the_channels():
     }
     assert {f"{agent_topic(n)}.force_n" for n in sc.agent_names()} <= plotted
     assert f"{agent_topic('follower_1')}.psi" in plotted
-    assert shipped["configById"]["RawMessages!load"]["topicPath"] == LOAD_TOPIC
+    assert shipped["configById"]["RawMessages!load"]["topicPath"] == VIEW_LOAD_CHANNEL
 
 
 def _free_port() -> int:
@@ -328,7 +329,7 @@ def test_a_ros_run_serves_the_same_view(processes, tmp_path):
             msg = json.loads(ws.recv(timeout=10))
             if msg["op"] == "advertise":
                 channels = {c["id"]: c["topic"] for c in msg["channels"]}
-        assert LOAD_TOPIC in channels.values() and SCENE_TOPIC in channels.values()
+        assert VIEW_LOAD_CHANNEL in channels.values() and VIEW_SCENE_CHANNEL in channels.values()
         subs = [{"id": i, "channelId": i} for i in channels]
         ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
         try:
@@ -336,7 +337,7 @@ def test_a_ros_run_serves_the_same_view(processes, tmp_path):
                 data = ws.recv(timeout=30)
                 if not isinstance(data, bytes) or data[0] != 0x01:  # 0x02: a time message
                     continue
-                if channels[struct.unpack_from("<I", data, 1)[0]] == LOAD_TOPIC:
+                if channels[struct.unpack_from("<I", data, 1)[0]] == VIEW_LOAD_CHANNEL:
                     loads.append(json.loads(data[13:]))
         except Exception as e:  # the run ended and the server closed
             assert "Closed" in type(e).__name__, e
