@@ -29,10 +29,15 @@ class CircleTrajectory(Strict):
 
     type: Literal["circle"]
     center: tuple[FiniteFloat, FiniteFloat] = (0.0, 0.0)
+    """Centre of the circle, world frame [m]."""
     radius: PositiveFloat
+    """Radius [m]."""
     period_s: PositiveFloat
+    """Time of one lap [s]."""
     phase: FiniteFloat = 0.0
+    """Angle phi at t = 0 [rad]."""
     direction: Literal["ccw", "cw"] = "ccw"
+    """Sense of travel: counter-clockwise (REP-103 positive) or clockwise."""
 
 
 class WaypointTrajectory(Strict):
@@ -40,6 +45,7 @@ class WaypointTrajectory(Strict):
 
     type: Literal["waypoints"]
     points: list[tuple[FiniteFloat, FiniteFloat, FiniteFloat]] = Field(min_length=2)
+    """``[t, x, y]`` rows: time [s] and world position [m], times strictly increasing."""
 
     @field_validator("points")
     @classmethod
@@ -72,9 +78,13 @@ class LeaderGains(Strict):
     driven by an operator's planar Twist (beyond the paper; docs/method.md)."""
 
     kp: tuple[NonNegFloat, NonNegFloat] = (40.0, 40.0)
+    """Position gains (x, y) of the PD force (20): F = -kp (p - p_d) - kd (v - v_d) [N/m]."""
     kd: tuple[NonNegFloat, NonNegFloat] = (30.0, 30.0)
+    """Velocity gains (x, y) of (20) [N s/m]."""
     k_theta: NonNegFloat = 20.0
+    """Heading gain of the moment (21) on the angle beta of (23) [N m/rad]."""
     k_omega: NonNegFloat = 15.0
+    """Yaw-rate damping of the moment (21) [N m s/rad]."""
     max_point_force_n: PositiveFloat | None = None
     """Actuator bound on each attachment point's force (N): the allocated input (24) is scaled
     into it."""
@@ -140,8 +150,11 @@ class EstimatorConfig(Strict):
     position_std: PositiveFloat = 0.01
     """Assumed odometry noise (m): the agent's sensor model, not the simulator's noise."""
     yaw_std: PositiveFloat = 0.005
+    """Assumed odometry yaw noise [rad]."""
     velocity_std: PositiveFloat = 0.02
+    """Assumed odometry velocity noise [m/s]."""
     omega_std: PositiveFloat = 0.02
+    """Assumed odometry yaw-rate noise [rad/s]."""
     others_accel_rw: PositiveFloat = 0.1
     """Random-walk intensity of the others' force, in load-acceleration units
     ((m/s^2)^2 per s; times m^2 for the force): the observer's bandwidth."""
@@ -150,6 +163,7 @@ class EstimatorConfig(Strict):
     velocity_rw: NonNegFloat = 1e-4
     """Random walk of the load velocity ((m/s)^2 per s): unmodelled effects."""
     omega_rw: NonNegFloat = 1e-4
+    """Random walk of the load yaw rate ((rad/s)^2 per s): unmodelled effects."""
     initial_others_accel_std: PositiveFloat = 5.0
     """Prior std of the others' wrench at the first step, in acceleration units."""
     stabilize_team: bool = True
@@ -186,6 +200,7 @@ class TrustConfig(Strict):
     """Dynamic trust, eqs. (45)-(49)."""
 
     enabled: bool = True
+    """``false``: no trust, psi = 1 (u = u_bar; the ``fig4a_no_trust`` ablation)."""
     initial: PositiveFloat | None = None
     """psi_i(h)[0]; ``None`` means n - 1 (at least 1), the paper's optimistic value."""
     tau_max: Annotated[float, Field(gt=0, lt=1)] = 0.2
@@ -254,10 +269,16 @@ class QPConfig(Strict):
     precision, about 15 times faster here); ``osqp``: the persistent ADMM problem with
     polishing (``eps_abs``, ``eps_rel``, ``max_iter``, ``polish`` apply to it only)."""
     max_constraints: Annotated[int, Field(ge=2, le=512)] = 64
+    """Most rows of the QP: h_v, h_omega and the nearest max_constraints - 2 distance
+    barriers."""
     eps_abs: PositiveFloat = 1e-9
+    """OSQP absolute tolerance [N]."""
     eps_rel: PositiveFloat = 1e-9
+    """OSQP relative tolerance."""
     max_iter: Annotated[int, Field(ge=10)] = 20000
+    """OSQP iteration limit."""
     polish: bool = True
+    """OSQP solution polishing (an active-set refinement of the ADMM result)."""
     slack_weights: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
         default_factory=lambda: dict(SLACK_WEIGHTS_DEFAULT)
     )
@@ -275,8 +296,11 @@ class PerceptionConfig(Strict):
     """Scan -> obstacle points -> clusters -> tracks (section IV-D)."""
 
     cluster_tolerance_m: PositiveFloat = 0.3
+    """Returns closer than this join one cluster (one obstacle) [m]."""
     track_gate_m: PositiveFloat = 0.5
+    """A cluster keeps a track's id if it comes this close to the track's last points [m]."""
     max_obstacles: Annotated[int, Field(ge=1, le=128)] = 12
+    """Most tracks kept (the nearest), each with one barrier per protected point."""
     nearest: Literal["surface", "points"] = "surface"
     """Obstacle point of a barrier: the nearest point of the scanned surface (the polyline
     through consecutive returns, continuous as the load moves) or the nearest return (the
@@ -302,20 +326,28 @@ class FollowerGains(Strict):
     """``false``: the assist law (25)-(26) alone, no QP and no trust (the ``no_safety``
     baseline: the communication-free follower of Force-ANTS, Wang and Schwager 2016)."""
     k_a: NonNegFloat = 20.0
+    """Magnitude of the assistive push along the load's motion, eq. (25) [N]."""
     v_smoothing: PositiveFloat = 0.05
     """F_d = k_a v / sqrt(|v|^2 + v_smoothing^2): eq. (25), smooth at v = 0."""
     delta_p: PositiveFloat = 0.5
+    """Safe distance of a protected point from an obstacle: h_d = |d|^2 - delta_p^2 (27) [m]."""
     delta_v: PositiveFloat = 1.0
+    """Speed limit of the load: h_v = delta_v^2 - |v|^2 (28) [m/s]."""
     delta_omega: PositiveFloat = 0.6
+    """Spin limit of the load: h_omega = delta_omega^2 - omega^2 (29) [rad/s]."""
     c1: PositiveFloat = 4.0
+    """Smallest |lambda_1| of the ECBF poles placed by (44): lambda_1 <= -c1 [1/s]."""
     c2: PositiveFloat = 8.0
+    """Smallest |lambda_2| of the ECBF poles placed by (44): lambda_2 <= -c2 [1/s]."""
     pole_limit: PositiveFloat = 50.0
     """Bound on |lambda| from eq. (44); keeps gains finite when a ratio blows up."""
     pole_rule: Literal["recursive", "paper"] = "recursive"
     """``recursive``: lambda_2 from y_1 = h_dot - lambda_1 h of (17)-(19) (what guarantees
     forward invariance); ``paper``: the literal h_ddot / h_dot of (44)."""
     alpha_v: PositiveFloat = 2.0
+    """Class-K gain of the speed barrier (relative degree 1): h_v_dot >= -alpha_v h_v [1/s]."""
     alpha_omega: PositiveFloat = 2.0
+    """Class-K gain of the spin barrier: h_omega_dot >= -alpha_omega h_omega [1/s]."""
     max_point_force_n: PositiveFloat | None = None
     """Actuator bound (beyond the paper) on each attachment point's force (N)."""
     estimator: EstimatorConfig = EstimatorConfig()
@@ -329,10 +361,15 @@ class LaserSpec(Strict):
     """A laser rangefinder mounted at ``mount = (x, y, yaw)`` in the load frame."""
 
     mount: tuple[FiniteFloat, FiniteFloat, FiniteFloat]
+    """Pose (x [m], y [m], yaw [rad]) of the laser in the load frame."""
     fov_deg: Annotated[float, Field(gt=0, le=360)] = 180.0
+    """Field of view, centred on the laser's x axis [deg]."""
     beams: Annotated[int, Field(ge=1, le=4096)] = 90
+    """Beams per scan, evenly spread over the field of view."""
     range_min: NonNegFloat = 0.05
+    """Shortest range it reports; closer returns read -inf (REP-117) [m]."""
     range_max: PositiveFloat = 5.0
+    """Longest range; a beam with no return reads +inf [m]."""
     noise_std: NonNegFloat | None = None
     """Gaussian range noise (m); ``None`` takes ``noise.laser_range_std``."""
 
