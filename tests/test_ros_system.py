@@ -290,14 +290,15 @@ def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, 
     assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
 
 
-def inject_each_step(probe, publish, limit: int | None = None) -> None:
+def inject_each_step(probe, publish, limit: int | None = None, ready=lambda: True) -> None:
     """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0
-    (at most ``limit`` times): an outside node injecting messages stamped from /clock."""
+    (at most ``limit`` times, from when ``ready()``, e.g. once discovery has matched the
+    publisher with its target): an outside node injecting messages stamped from /clock."""
     sent: set[int] = set()
 
     def on_clock(msg: Clock) -> None:
         t = time_ns(msg.clock)
-        if t > 0 and t not in sent and (limit is None or len(sent) < limit):
+        if t > 0 and t not in sent and (limit is None or len(sent) < limit) and ready():
             sent.add(t)
             publish(t, msg.clock)
 
@@ -338,7 +339,7 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         scan.ranges = [1.0] * 7
         pub.publish(scan)
 
-    inject_each_step(probe, malformed, limit=20)
+    inject_each_step(probe, malformed, limit=20, ready=lambda: pub.get_subscription_count() > 0)
     proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
     assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
     assert proc.returncode == 0, proc.stderr.read()
