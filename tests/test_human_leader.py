@@ -308,9 +308,12 @@ def test_the_script_publisher_drives_a_lockstep_run(processes, tmp_path):
     tool = processes.start(
         ["-m", "cotransport_agent.cmd_vel_script", "--script", str(CONFIG), "--ns", "/leader"]
     )
+    # a loaded machine can starve the publisher for a moment: a longer timeout than the
+    # scenario's keeps such a gap from reading as "stop" (the timeout has tests of its own)
     launcher = processes.start(
         ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--out", str(tmp_path),
-         "--no-report", "--quiet", "--duration", "4"]
+         "--no-report", "--quiet", "--duration", "4",
+         "--set", "controller.leader.cmd_vel_timeout_s=2.0"]
     )  # fmt: skip
     assert launcher.wait(timeout=90) == 0, launcher.stderr.read()
     assert tool.wait(timeout=15) == 0, tool.stderr.read()
