@@ -123,13 +123,14 @@ class StepMessages:
     def clock(self) -> tuple[str, Any]:
         return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
 
-    def step(self, agents: list[str]) -> list[tuple[str, Any]]:
-        """Everything published at the start of the current step, ``/clock`` last."""
+    def step(self, agents: list[str], scene: bool = True) -> list[tuple[str, Any]]:
+        """Everything published at the start of the current step, ``/clock`` last; the RViz
+        scene (when due) only with ``scene`` (someone reads it, or a bag records it)."""
         out = [m for a in agents for m in self.sensors(a)]
         out.append(self.truth())
         if self.obstacles_due():
             out.append(self.obstacles())
-        if len(self.episode.steps) % self.scene_every == 0:
+        if scene and len(self.episode.steps) % self.scene_every == 0:
             out.append(self.scene())
         out.append(self.clock())
         return out

@@ -104,12 +104,17 @@ class ObstacleField:
             self._offsets_at = t
         return self._offsets
 
+    def moving_segments(self, t: float) -> np.ndarray:
+        """The moving obstacles' segments ``(S, 2, 2)`` in the world frame at time ``t``."""
+        parts = [
+            local + pos
+            for local, (pos, _) in zip(self.moving_local, self.moving_offsets(t), strict=True)
+        ]
+        return np.concatenate(parts) if parts else np.zeros((0, 2, 2))
+
     def segments(self, t: float) -> np.ndarray:
         """Every obstacle segment ``(S, 2, 2)`` in the world frame at time ``t``."""
-        parts = [self.static_segments]
-        for local, (pos, _) in zip(self.moving_local, self.moving_offsets(t), strict=True):
-            parts.append(local + pos)
-        return np.concatenate(parts)
+        return np.concatenate([self.static_segments, self.moving_segments(t)])
 
     def shapes(self, t: float) -> list[ObstacleShape]:
         """Every obstacle at time ``t`` as the ``/obstacles`` markers carry it: static shapes

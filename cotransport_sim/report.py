@@ -59,6 +59,16 @@ def plot_report(rec: RunRecord, path: Path) -> None:
     fig.savefig(path, dpi=DPI, format="png")
 
 
+def map_axes(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float]) -> None:
+    """The map's frame: limits, equal scale, x/y labels in metres and a light grid."""
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+
+
 def _no_data(fig: Figure, rec: RunRecord) -> None:
     reason = f" ({rec.status_reason})" if rec.status_reason else ""
     fig.text(
@@ -204,10 +214,7 @@ class _Report:
             else:
                 self.colors[name] = FOLLOWER_COLORS[k % len(FOLLOWER_COLORS)]
                 k += 1
-        self.mid = {
-            name: 0.5 * (np.asarray(spec.attachments[0]) + np.asarray(spec.attachments[1]))
-            for name, spec in zip(self.names, sc.agents, strict=True)
-        }
+        self.mid = {name: spec.midpoint for name, spec in zip(self.names, sc.agents, strict=True)}
         self.outline = np.asarray(sc.load.vertices(), dtype=float)
         self.field = ObstacleField(sc.world)
         self.static = self.field.static_segments
@@ -444,13 +451,7 @@ class _Report:
                           zorder=9)
             )  # fmt: skip
             ax.text(x0, y1, f" ({label})", fontsize=8, ha="left", va="bottom", color="0.3")
-        (x0, x1), (y0, y1) = self._map_limits()
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(True, lw=0.3, alpha=0.5)
+        map_axes(ax, *self._map_limits())
         if not np.all(self.pose_ok):
             bad = int(np.count_nonzero(~self.pose_ok))
             _note(ax, f"{bad} step(s) with a non-finite load pose not drawn", "lower right")

@@ -14,6 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, NoReturn
 
+import numpy as np
 import pymunk
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -313,6 +314,13 @@ class AgentSpec(Strict):
     lasers: list[LaserSpec] = Field(default_factory=list)
     controller: dict[str, Any] = Field(default_factory=dict)
     """Overrides of ``controller.<role>`` for this agent only (deep-merged)."""
+
+    @property
+    def midpoint(self) -> np.ndarray:
+        """Where the agent is drawn: the midpoint of its attachments, load frame [m]."""
+        return 0.5 * (
+            np.asarray(self.attachments[0], float) + np.asarray(self.attachments[1], float)
+        )
 
     @field_validator("name")
     @classmethod

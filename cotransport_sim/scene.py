@@ -65,10 +65,7 @@ class SceneBuilder:
     def __init__(self, scenario, duration_s: float) -> None:
         self.names = scenario.agent_names()
         self.roles = [a.role for a in scenario.agents]
-        self.midpoints = [
-            0.5 * (np.asarray(a.attachments[0], float) + np.asarray(a.attachments[1], float))
-            for a in scenario.agents
-        ]
+        self.midpoints = [a.midpoint for a in scenario.agents]
         self.desired = desired_path(scenario, duration_s)
 
     def view(self, world: World, readings: dict[str, SensorReading]) -> SceneView:

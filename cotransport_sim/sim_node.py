@@ -293,7 +293,8 @@ class SimNode(Node):
     def _publish_step(self) -> None:
         """Step k: every agent's own sensor readings, ground truth, markers (while obstacles
         move) and the clock, last (a realtime agent's timer fires on it); recorded once."""
-        messages = self.messages.step(self.names)
+        watched = self.bag is not None or self.scene_pub.get_subscription_count() > 0
+        messages = self.messages.step(self.names, scene=watched)
         if self.tf_pub is not None:
             self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
         for topic, msg in messages:

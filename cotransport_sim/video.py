@@ -26,7 +26,14 @@ from matplotlib.patches import Polygon
 from PIL import Image
 
 from cotransport_sim.recording import RunRecord
-from cotransport_sim.report import DESIRED_COLOR, HIT_COLOR, LOAD_COLOR, PATH_COLOR, _Report
+from cotransport_sim.report import (
+    DESIRED_COLOR,
+    HIT_COLOR,
+    LOAD_COLOR,
+    PATH_COLOR,
+    _Report,
+    map_axes,
+)
 from cotransport_sim.scenario import ConfigError
 
 FORMATS = (".gif", ".mp4")
@@ -113,12 +120,7 @@ class SceneRenderer:
                 [], [], marker="^" if leader else "o", ms=7 if leader else 5.5, ls="none",
                 color=sc.colors[name], mec="white", mew=0.6, zorder=7,
             )  # fmt: skip
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(True, lw=0.3, alpha=0.5)
+        map_axes(ax, (x0, x1), (y0, y1))
         ax.set_title(rec.scenario.name, fontsize=11, loc="left")
         self.stamp = ax.text(
             0.99, 0.98, "", transform=ax.transAxes, ha="right", va="top", fontsize=10,

@@ -437,18 +437,9 @@ class LiveView:
             ]
             entity(f"agent/{a.name}", **prims)
         field = episode.world.obstacles
-        t = episode.world.t
-        moving = [
-            loc + pos
-            for loc, (pos, _) in zip(field.moving_local, field.moving_offsets(t), strict=True)
-        ]
         for eid, segs, rgba in (
             ("obstacles/static", field.static_segments, (0.0, 0.0, 0.0, 1.0)),
-            (
-                "obstacles/moving",
-                np.concatenate(moving) if moving else np.zeros((0, 2, 2)),
-                (0.35, 0.35, 0.35, 1.0),
-            ),
+            ("obstacles/moving", field.moving_segments(episode.world.t), (0.35, 0.35, 0.35, 1.0)),
         ):
             segs = np.asarray(segs, dtype=float).reshape(-1, 2, 2)
             if segs.size:

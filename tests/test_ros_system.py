@@ -305,6 +305,17 @@ def inject_each_step(probe, publish, limit: int | None = None, ready=lambda: Tru
     probe.node.create_subscription(Clock, CLOCK_TOPIC, on_clock, CLOCK_QOS)
 
 
+def completed_lockstep_metrics(processes, probe, out: Path, duration_s: float) -> dict:
+    """Launch a lockstep run of ``duration_s`` into ``out``, check that it completed, and
+    return its metrics."""
+    proc = processes.start(launch_args(out, "--duration", f"{duration_s:g}", "--mode", "lockstep"))
+    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
+    assert proc.returncode == 0, proc.stderr.read()
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    return m
+
+
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
@@ -313,11 +324,7 @@ def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, p
     inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t)))
     )
-    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
-    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
-    assert proc.returncode == 0, proc.stderr.read()
-    m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed"
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
     assert m["agents"]["follower_1"]["rejected_commands"] > 0
     assert m["rejected_commands"] == m["agents"]["follower_1"]["rejected_commands"]
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
@@ -340,11 +347,7 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         pub.publish(scan)
 
     inject_each_step(probe, malformed, limit=20, ready=lambda: pub.get_subscription_count() > 0)
-    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--mode", "lockstep"))
-    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
-    assert proc.returncode == 0, proc.stderr.read()
-    m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed"
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
     assert 0 < m["agents"]["follower_1"]["rejected_inputs"] <= 20
     assert m["agents"]["follower_2"]["rejected_inputs"] == 0
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
@@ -380,11 +383,7 @@ def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, t
     inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(50, 0, 0, t), frame_id="world"))
     )
-    proc = processes.start(launch_args(tmp_path, "--duration", "2", "--mode", "lockstep"))
-    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
-    assert proc.returncode == 0, proc.stderr.read()
-    m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed"
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 2.0)
     assert m["agents"]["follower_2"]["rejected_commands"] > 0
     rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
     np.testing.assert_array_equal(
