@@ -501,7 +501,11 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
     processes, probe, tmp_path
 ):
     """/scene_markers (RViz, reliable) during a lockstep run: one MarkerArray every 0.2 s of
-    simulation time, the load outline placed at the ground-truth pose of the same stamp."""
+    simulation time, the load outline placed at the ground-truth pose of the same stamp.
+
+    The scene is built only once a subscriber is matched, and the simulator waits for its agents,
+    not for this probe: the first scenes may go out before discovery reaches the probe. So the
+    test asks for an unbroken 5 Hz series from the first one received to the end of the run."""
     from visualization_msgs.msg import MarkerArray
 
     scenes, truth = {}, {}
@@ -516,14 +520,18 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
 
     probe.node.create_subscription(MarkerArray, "/scene_markers", on_scene, 10)
     probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 200)
-    proc = processes.start(launch_args(tmp_path, "--duration", "1"))
+    proc = processes.start(launch_args(tmp_path, "--duration", "2"))
     assert probe.until(lambda: proc.poll() is not None, 90)
     assert proc.returncode == 0, proc.stderr.read()
     probe.until(lambda: False, 0.3)
-    assert sorted(scenes) == [k * 200_000_000 for k in range(5)]
+    stamps = sorted(scenes)
+    assert len(stamps) >= 5 and stamps[-1] == 1_800_000_000
+    assert stamps == list(range(stamps[0], stamps[-1] + 1, 200_000_000))
     outline = np.array(load_scenario(DEFAULT_CONFIG).load.vertices())
-    for stamp, pts in scenes.items():
-        s = truth[stamp]
+    seen = [stamp for stamp in stamps if stamp in truth]
+    assert len(seen) >= 4
+    for stamp in seen:
+        pts, s = scenes[stamp], truth[stamp]
         c, si = math.cos(s.theta), math.sin(s.theta)
         want = outline @ np.array([[c, -si], [si, c]]).T + [s.x, s.y]
         np.testing.assert_allclose(pts[:-1], want, atol=1e-9)
