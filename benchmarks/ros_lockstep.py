@@ -178,17 +178,21 @@ def run_skeleton(
     lasers: int | None = None,
     beams: int = 360,
     timeout_s: float = 60.0,
+    lean: bool = False,
 ) -> dict[str, Any]:
-    """One skeleton run (``agents`` agent processes and the sim); the sim's JSON result."""
+    """One skeleton run (``agents`` agent processes and the sim); the sim's JSON result. With
+    ``lean`` its nodes have no default QoS-event handlers, as the real nodes
+    (:class:`~cotransport_msgs_py.lean.LeanNode`)."""
     from benchmarks.skeleton import team  # rclpy only when a skeleton runs
 
     group = _Group(ros_env(domain), logs)
+    flags = ["--lean"] * lean
     try:
         for name, laser in team(agents, lasers):
-            group.start(
-                name, ["-m", "benchmarks.skeleton", "agent", "--name", name, *(["--laser"] * laser)]
-            )
+            args = ["-m", "benchmarks.skeleton", "agent", "--name", name, *(["--laser"] * laser)]
+            group.start(name, [*args, *flags])
         args = ["-m", "benchmarks.skeleton", "sim", "--agents", str(agents), "--steps", str(steps)]
+        args += flags
         args += ["--beams", str(beams), "--startup-timeout", f"{max(5.0, timeout_s - 10.0):g}"]
         if lasers is not None:
             args += ["--lasers", str(lasers)]
@@ -212,6 +216,9 @@ def run(quick: bool) -> list[Row]:
         skel = run_skeleton(
             domain, 4, steps, Path(tmp) / "skeleton", timeout_s=20.0 if quick else 60.0
         )
+        lean = None
+        if not quick:
+            lean = run_skeleton(domain, 4, steps, Path(tmp) / "lean", timeout_s=60.0, lean=True)
     ratio = real["per_step_ms"] / skel["per_step_ms"]
     extra = {
         k: float(real[k])
@@ -238,7 +245,12 @@ def run(quick: bool) -> list[Row]:
             met=ratio <= 1.2,
             anchor=SKELETON,
             anchor_value=skel["per_step_ms"],
-            note=f"{ratio:.2f}× the skeleton ({real['steps']} steps each)",
+            note=f"{ratio:.2f}× the skeleton ({real['steps']} steps each)"
+            + (
+                f"; {real['per_step_ms'] / lean['per_step_ms']:.2f}× its lean variant"
+                if lean
+                else ""
+            ),
             extra={"ratio": ratio},
         ),
         Row(
@@ -249,6 +261,22 @@ def run(quick: bool) -> list[Row]:
             f"{skel['steps']} steps: {skel['per_step_ms']:.2f} ms per step "
             f"(median {skel['median_ms']:.2f}, p95 {skel['p95_ms']:.2f})",
             extra={k: float(skel[k]) for k in ("per_step_ms", "median_ms", "p95_ms", "wall_s")},
+        ),
+        *(
+            [
+                Row(
+                    f"{SKELETON}, lean endpoints as the real nodes: per step",
+                    lean["per_step_ms"],
+                    "ms",
+                    anchor=SKELETON,
+                    anchor_value=skel["per_step_ms"],
+                    note="no default QoS-event handlers (LeanNode): "
+                    f"{lean['per_step_ms'] / skel['per_step_ms']:.2f}× the skeleton's time",
+                    extra={k: float(lean[k]) for k in ("per_step_ms", "median_ms", "p95_ms")},
+                )
+            ]
+            if lean
+            else []
         ),
     ]
 

@@ -2,6 +2,7 @@
 
     python -m benchmarks.skeleton sim --agents 4 --lasers 3 --steps 1500 --beams 360
     python -m benchmarks.skeleton agent --name follower_1 --laser
+    (add --lean to every process for endpoints without rclpy's default QoS-event handlers)
 
 The sim node publishes, per step k (sim time k * period), every agent's ``/<agent>/odom``
 (nav_msgs/Odometry), ``/<agent>/scan`` (sensor_msgs/LaserScan, float32 ranges) for the agents
@@ -43,6 +44,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.stop import StopSignals
+from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LOCKSTEP_QOS
 
 TIME_SOURCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -185,16 +187,23 @@ class SkeletonAgent(Node):
         self.last_answer = stamp
 
 
+def lean(cls: type[Node], on: bool) -> type[Node]:
+    """``cls``, or with ``on`` its variant on :class:`~cotransport_msgs_py.lean.LeanNode` (no
+    default QoS-event handlers, as the real nodes)."""
+    return type(f"Lean{cls.__name__}", (cls, LeanNode), {}) if on else cls
+
+
 def run_sim(args: argparse.Namespace, stop: StopSignals) -> int:
     """The sim process; prints the JSON result line and returns the exit code."""
     members = team(args.agents, args.lasers)
     period_ns = round(args.period_ms * 1e6)
-    node = SkeletonSim(members, args.beams)
+    node = lean(SkeletonSim, args.lean)(members, args.beams)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     result: dict[str, object] = {
         "agents": args.agents,
         "lasers": sum(las for _, las in members),
+        "lean": args.lean,
         "beams": args.beams,
         "steps": 0,
     }
@@ -254,7 +263,7 @@ def run_sim(args: argparse.Namespace, stop: StopSignals) -> int:
 
 def run_agent(args: argparse.Namespace, stop: StopSignals) -> int:
     """One agent process, until a signal or ``/clock`` falls silent."""
-    node = SkeletonAgent(args.name, args.laser, args.work_us * 1e-6)
+    node = lean(SkeletonAgent, args.lean)(args.name, args.laser, args.work_us * 1e-6)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     started = time.monotonic()
@@ -296,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--work-us", type=float, default=100.0, help="busy wait per step (100 us)")
     a.add_argument("--idle-exit", type=float, default=3.0, help="exit after /clock is silent (s)")
     a.add_argument("--startup-timeout", type=float, default=60.0, help="exit if no /clock (s)")
+    for parser in (s, a):
+        parser.add_argument(
+            "--lean", action="store_true", help="no default QoS-event handlers (as the real nodes)"
+        )
     args = p.parse_args(argv)
     if args.role == "sim" and args.steps < 1:
         p.error("--steps must be >= 1")

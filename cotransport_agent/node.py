@@ -50,7 +50,6 @@ from rclpy.exceptions import (
     ParameterUninitializedException,
 )
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -73,7 +72,7 @@ from cotransport_agent.params import (
 )
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
-    diagnostics_to_msg,
+    diagnostics_batch_to_msg,
     laser_scan_to_scan,
     odometry_to_load_state,
     parameter_descriptor,
@@ -83,6 +82,7 @@ from cotransport_msgs_py.convert import (
     wrench_to_msg,
 )
 from cotransport_msgs_py.diagnostics_wire import level_of
+from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_QOS,
     COMMAND_QOS,
@@ -118,7 +118,8 @@ _TYPES = {
 _KEEP_STAMPS = 8
 ORPHAN_S = 3.0
 """An agent that has had no /clock this long (after a first one) exits."""
-ORPHAN_CHECK_S = 0.5
+HOUSEKEEPING_S = 0.1
+"""Period (wall clock) of the orphan check and of sending a partial diagnostics batch."""
 BUS_PERIOD_S = 1.0
 """Period (wall clock) of the summary on ``/diagnostics``."""
 
@@ -158,7 +159,7 @@ def warm_up(controller: Controller, config: AgentConfig) -> None:
     controller.reset()
 
 
-class AgentNode(Node):
+class AgentNode(LeanNode):
     """One agent. Raises :class:`ParameterError` for a bad parameter or namespace."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -198,6 +199,17 @@ class AgentNode(Node):
                 "diagnostics; off, a step's diagnostics carry the summary only.",
             )
         )
+        self.diagnostics_batch = self._declare(
+            ParamSpec(
+                "diagnostics_batch",
+                INTEGER,
+                10,
+                "Steps per message on ~/diagnostics (oldest first, each status with its "
+                "stamp_ns); a partial batch goes out once it is 0.1 s old (wall clock). "
+                "1: a message per step.",
+                low=1,
+            )
+        )
         values: dict[str, Any] = {}
         for spec in parameter_specs(values.get):
             values[spec.name] = self._declare(spec)
@@ -214,6 +226,8 @@ class AgentNode(Node):
         }
         self.beams = {f: las.beams for f, las in zip(self.frames, self.config.lasers, strict=True)}
         self.rejected_inputs = 0
+        self._diagnostics: list[tuple[int, dict[str, Any]]] = []
+        self._diagnostics_since = 0.0
 
         self._odom: dict[int, LoadState] = {}
         self._scans: dict[int, dict[str, Scan]] = {}
@@ -242,13 +256,29 @@ class AgentNode(Node):
             self.create_timer(1.0 / self.config.control_hz, self._on_timer)
         self.orphaned = False
         self._clock_at: float | None = None
-        self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
         self.create_timer(
-            ORPHAN_CHECK_S, self._check_simulator, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            HOUSEKEEPING_S, self._housekeeping, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
         self.get_logger().info(
             f"{self.config.role} {self.agent}: {len(self.frames)} laser(s), mode {self.mode}"
         )
+
+    def create_subscription(
+        self, msg_type: Any, topic: str, callback: Callable[[Any], None], *args: Any, **kwargs: Any
+    ) -> Any:
+        """Every subscription, and one thing more for rclpy's time source (``use_sim_time``):
+        its ``/clock`` callback also notes the arrival for :meth:`_check_simulator`, so that an
+        agent takes each clock message once (a second subscription cost a wake-up per step)."""
+        if msg_type is ClockMsg and topic == CLOCK_TOPIC and callback != self._on_clock:
+            set_time = callback
+
+            def callback(msg: ClockMsg) -> None:
+                self._on_clock(msg)
+                set_time(msg)
+
+        return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare(self, spec: ParamSpec) -> Any:
@@ -344,8 +374,9 @@ class AgentNode(Node):
         zero = Wrench(0.0, 0.0, 0.0, stamp)
         self._last_msg = wrench_to_msg(zero)
         self.wrench_pub.publish(self._last_msg)
-        diag = {"status": "rejected_input", "rejected_inputs": self.rejected_inputs}
-        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, diag))
+        self._note_diagnostics(
+            stamp, {"status": "rejected_input", "rejected_inputs": self.rejected_inputs}
+        )
         self.previous = zero
         self._last_stamp = stamp
 
@@ -415,6 +446,27 @@ class AgentNode(Node):
         self.bus_pub.publish(safety_summary_msg(self.agent, stamp, w))
         self._new_window()
 
+    # -- per-step diagnostics ------------------------------------------------------------------
+    def _note_diagnostics(self, stamp: int, diag: dict[str, Any]) -> None:
+        """Add a step's diagnostics to the batch; send it once it holds
+        ``diagnostics_batch`` steps."""
+        if not self._diagnostics:
+            self._diagnostics_since = time.monotonic()
+        self._diagnostics.append((stamp, diag))
+        if len(self._diagnostics) >= self.diagnostics_batch:
+            self.flush_diagnostics()
+
+    def flush_diagnostics(self) -> None:
+        """Send the steps' diagnostics not sent yet, if any."""
+        if self._diagnostics:
+            self.diag_pub.publish(diagnostics_batch_to_msg(self.agent, self._diagnostics))
+            self._diagnostics = []
+
+    def _housekeeping(self) -> None:
+        if self._diagnostics and time.monotonic() - self._diagnostics_since >= HOUSEKEEPING_S:
+            self.flush_diagnostics()
+        self._check_simulator()
+
     def _check_simulator(self) -> None:
         """Exit (``orphaned``) once no ``/clock`` has come for :data:`ORPHAN_S` after one did:
         the simulator publishes it at least every :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S`
@@ -433,6 +485,7 @@ class AgentNode(Node):
             return
         if self._last_stamp is not None and stamp < self._last_stamp:
             self.get_logger().info("sensor time went backwards: resetting the controller")
+            self.flush_diagnostics()  # the steps before the reset go out first
             self.controller.reset()
             self.previous = None
             self.cmd_vel = None
@@ -454,7 +507,7 @@ class AgentNode(Node):
         self.wrench_pub.publish(self._last_msg)
         diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
         diag["rejected_inputs"] = self.rejected_inputs
-        self.diag_pub.publish(diagnostics_to_msg(self.agent, stamp, diag))
+        self._note_diagnostics(stamp, diag)
         self.previous = wrench
         self._last_stamp = stamp
 
@@ -477,6 +530,8 @@ def main(argv: list[str] | None = None) -> int:
         while not stop.requested and not node.orphaned:
             executor.spin_once(timeout_sec=0.1)
     finally:
+        if rclpy.ok():
+            node.flush_diagnostics()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -23,7 +23,7 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cotransport_msgs_py.diagnostics_wire import decode_values, encode_values, level_of
+from cotransport_msgs_py.diagnostics_wire import STAMP_KEY, decode_values, encode_values, level_of
 from cotransport_msgs_py.obstacle_wire import (
     COLOR_MOVING,
     COLOR_STATIC,
@@ -199,20 +199,39 @@ def markers_to_obstacles(msg: MarkerArray) -> list[ObstacleShape]:
     return out
 
 
+def _status(agent: str, diagnostics: Mapping[str, Any], stamp_ns: int | None) -> DiagnosticStatus:
+    level, message = level_of(diagnostics)
+    values = [KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)]
+    if stamp_ns is not None:
+        if STAMP_KEY in diagnostics:
+            raise ValueError(f"{STAMP_KEY!r} is reserved for the step's sensor time")
+        values.append(KeyValue(key=STAMP_KEY, value=str(int(stamp_ns))))
+    return DiagnosticStatus(
+        level=bytes([level]), name=agent, hardware_id=agent, message=message, values=values
+    )
+
+
 def diagnostics_to_msg(
     agent: str, stamp_ns: int, diagnostics: Mapping[str, Any]
 ) -> DiagnosticArray:
     """One ``DiagnosticStatus`` named after ``agent``, stamped with the sensor time the command
     answered; every key is a KeyValue holding JSON (see :mod:`.diagnostics_wire`)."""
-    level, message = level_of(diagnostics)
-    status = DiagnosticStatus(
-        level=bytes([level]),
-        name=agent,
-        hardware_id=agent,
-        message=message,
-        values=[KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)],
+    return DiagnosticArray(header=_header(stamp_ns, ""), status=[_status(agent, diagnostics, None)])
+
+
+def diagnostics_batch_to_msg(
+    agent: str, steps: Sequence[tuple[int, Mapping[str, Any]]]
+) -> DiagnosticArray:
+    """Consecutive steps' diagnostics of ``agent`` in one message, as an agent node publishes
+    them (``diagnostics_batch`` steps per message: fewer messages per step, docs/ros.md): one
+    status per step, oldest first, each as in :func:`diagnostics_to_msg` plus a last KeyValue
+    ``stamp_ns`` (the step's sensor time, in ns); the header has the newest step's time."""
+    if not steps:
+        raise ValueError("a batch needs at least one step")
+    return DiagnosticArray(
+        header=_header(steps[-1][0], ""),
+        status=[_status(agent, diag, stamp) for stamp, diag in steps],
     )
-    return DiagnosticArray(header=_header(stamp_ns, ""), status=[status])
 
 
 def safety_summary_msg(agent: str, stamp_ns: int, window: Mapping[str, Any]) -> DiagnosticArray:
@@ -285,6 +304,27 @@ def msg_to_diagnostics(msg: DiagnosticArray) -> tuple[str, int, dict[str, Any]]:
         raise ValueError("expected exactly one DiagnosticStatus")
     st = msg.status[0]
     return st.name, time_ns(msg.header.stamp), decode_values((kv.key, kv.value) for kv in st.values)
+
+
+def msg_to_diagnostics_batch(msg: DiagnosticArray) -> list[tuple[str, int, dict[str, Any]]]:
+    """``[(agent, stamp_ns, diagnostics)]``, oldest first, of a message of
+    :func:`diagnostics_batch_to_msg` or (one status, no ``stamp_ns``: the header's time) of
+    :func:`diagnostics_to_msg`. Raises ``ValueError`` for an empty message, a status of several
+    without ``stamp_ns``, or a ``stamp_ns`` that is not a non-negative integer."""
+    if not msg.status:
+        raise ValueError("no DiagnosticStatus")
+    out = []
+    for st in msg.status:
+        diag = decode_values((kv.key, kv.value) for kv in st.values)
+        stamp = diag.pop(STAMP_KEY, None)
+        if stamp is None:
+            if len(msg.status) != 1:
+                raise ValueError(f"a status of a batch without {STAMP_KEY!r}")
+            stamp = time_ns(msg.header.stamp)
+        elif type(stamp) is not int or stamp < 0:
+            raise ValueError(f"{STAMP_KEY!r} must be a non-negative integer, not {stamp!r}")
+        out.append((st.name, stamp, diag))
+    return out
 
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1

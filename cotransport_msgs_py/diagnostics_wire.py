@@ -11,6 +11,8 @@ import json
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+STAMP_KEY = "stamp_ns"
+"""The KeyValue with a status's own sensor time, in a message of several steps."""
 OK, WARN, ERROR = 0, 1, 2
 """``diagnostic_msgs/DiagnosticStatus`` levels."""
 

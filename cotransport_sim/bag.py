@@ -6,8 +6,10 @@ step (each agent's ``odom`` and ``scan``, ``/load/odom``, ``/obstacles`` while o
 node publishes them and the in-process runner records the very same messages.
 :class:`BagRecorder` writes a rosbag2 bag with MCAP storage and the message definitions of ROS 2
 Jazzy (``rosbags``), so that ``ros2 bag info``, ``ros2 bag play`` and Foxglove read it. A bag
-holds one message per step on each sensor, wrench and diagnostics topic (re-sent sensors and
-second answers are not recorded), stamped with the simulation time.
+holds one message per step on each sensor and wrench topic, and each step's status once on each
+diagnostics topic (an agent node sends them in batches, ``diagnostics_batch`` steps per message;
+the in-process runner one per message); re-sent sensors and second answers are not recorded.
+Messages are stamped with the simulation time.
 
 Needs the ``ros`` extra (the message classes) and ``rosbags`` (the ``record`` extra).
 """

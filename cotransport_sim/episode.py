@@ -54,6 +54,9 @@ class Episode:
         self.readings = self.world.reset(self.scenario)
         self.steps: list[StepRecord] = []
         self.diagnostics: dict[int, dict[str, dict[str, Any]]] = {}
+        self.latest_diagnostics: dict[str, tuple[int, dict[str, Any]]] = {}
+        """Each agent's newest diagnostics as ``(stamp_ns, diagnostics)`` (over ROS they come
+        after their step, several steps at once)."""
         self.missed = dict.fromkeys(self.world.names, 0)
         self.late = dict.fromkeys(self.world.names, 0)
         self.rejected = dict.fromkeys(self.world.names, 0)
@@ -75,6 +78,9 @@ class Episode:
         if agent in self.missed:
             kept = {k: v for k, v in diagnostics.items() if k != "barriers"}
             self.diagnostics.setdefault(int(stamp_ns), {})[agent] = kept
+            newest = self.latest_diagnostics.get(agent)
+            if newest is None or stamp_ns >= newest[0]:
+                self.latest_diagnostics[agent] = (int(stamp_ns), kept)
 
     def screen(self, agent: str, wrench: Wrench) -> Wrench:
         """``wrench`` if it is a command ``agent`` can give, else zero for its step, counted in

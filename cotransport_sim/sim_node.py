@@ -48,7 +48,6 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -60,12 +59,13 @@ from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
-    msg_to_diagnostics,
+    msg_to_diagnostics_batch,
     msg_to_wrench,
     parameter_descriptor,
     range_text,
     tf_message_type,
 )
+from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_KEEPALIVE_S,
     CLOCK_QOS,
@@ -108,7 +108,7 @@ MAX_LAG_S = 0.1
 """Realtime: how far the simulation may fall behind the wall clock before it is re-anchored."""
 
 
-class SimNode(Node):
+class SimNode(LeanNode):
     """The simulator. Raises :class:`ConfigError` for a bad scenario or parameter."""
 
     def __init__(self, **kwargs: Any) -> None:
@@ -261,8 +261,8 @@ class SimNode(Node):
             ),
             "bag_dir": (
                 "",
-                "Record every topic, one message per step, into this new rosbag2 "
-                "(MCAP) folder; empty: no bag.",
+                "Record every topic, one message per step (diagnostics: as the agents batch "
+                "them), into this new rosbag2 (MCAP) folder; empty: no bag.",
                 None,
             ),
             "view_port": (0, "Serve the live Foxglove view on this localhost port; 0: off.", 0),
@@ -563,13 +563,17 @@ class SimNode(Node):
 
     # -- diagnostics ---------------------------------------------------------------------------
     def _on_diagnostics(self, topic_agent: str, msg: DiagnosticArray) -> None:
+        """One message of ``topic_agent``'s per-step diagnostics (one or several steps):
+        filed by step, recorded once, at its newest step's time."""
         try:
-            agent, stamp, diag = msg_to_diagnostics(msg)
+            steps = msg_to_diagnostics_batch(msg)
         except ValueError:
             return
-        if agent == topic_agent:
+        if any(agent != topic_agent for agent, _, _ in steps):
+            return
+        for agent, stamp, diag in steps:
             self.episode.note_diagnostics(agent, stamp, diag)
-            self._record([(diagnostics_topic(agent), msg)], stamp)
+        self._record([(diagnostics_topic(topic_agent), msg)], steps[-1][1])
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode

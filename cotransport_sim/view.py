@@ -295,12 +295,10 @@ class LiveView:
         return True
 
     def _remember_diagnostics(self, episode: Episode) -> None:
-        """Each agent's latest diagnostics (over ROS they may arrive after the step)."""
-        if not episode.steps:
-            return
-        for stamp in (episode.steps[-1].stamp_ns, episode.t_ns):
-            for n, d in episode.diagnostics.get(stamp, {}).items():
-                self._diag[n] = d
+        """Each agent's newest diagnostics (over ROS they arrive after their step, in
+        batches)."""
+        for n, (_, d) in episode.latest_diagnostics.items():
+            self._diag[n] = d
 
     def _load_json(self, episode: Episode, truth, h_d: np.ndarray) -> dict[str, Any]:
         s = truth.state

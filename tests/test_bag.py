@@ -1,5 +1,5 @@
-"""rosbag2 (MCAP) records: one message per step on every sensor, wrench and diagnostics topic,
-and the recorded ground truth equal to trajectory.csv."""
+"""rosbag2 (MCAP) records: one message per step on every sensor and wrench topic, one status per
+step on every diagnostics topic, and the recorded ground truth equal to trajectory.csv."""
 
 from __future__ import annotations
 
@@ -24,8 +24,9 @@ FOLLOWERS = [a for a in AGENTS if a != "leader"]
 
 
 def read_bag(path: Path):
-    """Per-topic message counts, and the /load/odom messages as (t, x, y) rows (the twist is in
-    the body frame, REP-105, so it is not compared here)."""
+    """Per-topic message counts (for a ``diagnostics`` topic: its statuses, one per step, however
+    batched), and the /load/odom messages as (t, x, y) rows (the twist is in the body frame,
+    REP-105, so it is not compared here)."""
     store = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
     counts: collections.Counter[str] = collections.Counter()
     truth = []
@@ -35,7 +36,10 @@ def read_bag(path: Path):
         # message definitions are in the bag (ros2 bag and Foxglove decode without the types)
         assert all(c.msgdef.data for c in reader.connections)
         for conn, t, raw in reader.messages():
-            counts[conn.topic] += 1
+            if conn.topic.endswith("/diagnostics"):
+                counts[conn.topic] += len(store.deserialize_cdr(raw, conn.msgtype).status)
+            else:
+                counts[conn.topic] += 1
             if conn.topic == "/load/odom":
                 m = store.deserialize_cdr(raw, conn.msgtype)
                 p = m.pose.pose.position

@@ -31,7 +31,12 @@ try:  # the message converters need the ROS message packages (no DDS is started)
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from cotransport_msgs_py.convert import diagnostics_to_msg, msg_to_diagnostics
+    from cotransport_msgs_py.convert import (
+        diagnostics_batch_to_msg,
+        diagnostics_to_msg,
+        msg_to_diagnostics,
+        msg_to_diagnostics_batch,
+    )
 
     HAVE_ROS = True
 except ImportError:  # pragma: no cover - depends on the environment
@@ -333,3 +338,50 @@ def test_leader_and_idle_diagnostics_survive_message(configs) -> None:
     assert back == {"status": "invalid_observation"}
     assert msg.status[0].level == bytes([ERROR])
     assert msg.status[0].message == "invalid_observation"
+
+
+# -- batches: several steps per message (what an agent node publishes) -------------------------
+@needs_ros
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(0, 2**31 * SECOND - 1),
+            st.dictionaries(keys.filter(lambda k: k != "stamp_ns"), scalars, max_size=4),
+        ),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_a_batch_round_trips_every_step_in_order_with_its_own_stamp(steps) -> None:
+    msg = diagnostics_batch_to_msg("follower_2", steps)
+    back = deserialize_message(serialize_message(msg), DiagnosticArray)
+    assert back.header.stamp.sec * SECOND + back.header.stamp.nanosec == steps[-1][0]
+    got = msg_to_diagnostics_batch(back)
+    assert [(a, stamp) for a, stamp, _ in got] == [("follower_2", t) for t, _ in steps]
+    for (_, _, diag), (_, want) in zip(got, steps, strict=True):
+        assert same(diag, normalise(want))
+
+
+@needs_ros
+def test_a_single_step_message_reads_as_a_batch_of_one_at_the_header_time() -> None:
+    msg = diagnostics_to_msg("leader", 7 * SECOND, {"status": "ok", "psi": 2.5})
+    assert msg_to_diagnostics_batch(msg) == [("leader", 7 * SECOND, {"status": "ok", "psi": 2.5})]
+
+
+@needs_ros
+def test_malformed_batches_are_refused() -> None:
+    with pytest.raises(ValueError, match="at least one"):
+        diagnostics_batch_to_msg("a", [])
+    with pytest.raises(ValueError, match="reserved"):
+        diagnostics_batch_to_msg("a", [(5, {"stamp_ns": 1})])
+    with pytest.raises(ValueError, match="no DiagnosticStatus"):
+        msg_to_diagnostics_batch(DiagnosticArray())
+    unstamped = diagnostics_to_msg("a", 5, {"status": "ok"}).status[0]
+    with pytest.raises(ValueError, match="without 'stamp_ns'"):
+        msg_to_diagnostics_batch(DiagnosticArray(status=[unstamped, unstamped]))
+    for bad in ("-1", "1.5", "true", "x"):
+        msg = diagnostics_batch_to_msg("a", [(5, {"status": "ok"})])
+        msg.status[0].values[-1].value = bad
+        with pytest.raises(ValueError, match="non-negative integer"):
+            msg_to_diagnostics_batch(msg)

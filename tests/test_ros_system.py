@@ -143,6 +143,12 @@ def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
         for b in AGENTS:
             if b != a:
                 assert not (published[a] & subscribed[b]), (a, b, published[a] & subscribed[b])
+        # one /clock subscription: rclpy's time source, which also tells it the simulator lives
+        clock_readers = [
+            (s.node_name, s.node_namespace)
+            for s in node.get_subscriptions_info_by_topic(CLOCK_TOPIC)
+        ]
+        assert clock_readers.count((AGENT_NODE, f"/{a}")) == 1, clock_readers
         # its wrench goes to the simulator alone
         readers = {
             (s.node_name, s.node_namespace)
@@ -268,6 +274,31 @@ def test_a_recorded_lockstep_launch_has_one_message_per_step(processes, tmp_path
     counts, truth = read_bag(bag)
     check_counts(counts, 500)
     np.testing.assert_array_equal(truth[1:], read_xy(tmp_path / "out" / "trajectory.csv"))
+    # the diagnostics travel in batches (diagnostics_batch: 10), every step once, in order
+    for a in AGENTS:
+        batches = diagnostics_batches(bag, f"/{a}/diagnostics")
+        assert [t for b in batches for t in b] == [k * 10_000_000 for k in range(500)], a
+        assert all(1 <= len(b) <= 10 for b in batches) and len(batches) <= 250, a
+
+
+def diagnostics_batches(bag, topic: str) -> list[list[int]]:
+    """The ``stamp_ns`` of every status, message by message, on a diagnostics topic of a bag."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    out = []
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = store.deserialize_cdr(raw, conn.msgtype)
+            out.append(
+                [
+                    int(next(kv.value for kv in st.values if kv.key == "stamp_ns"))
+                    for st in msg.status
+                ]
+            )
+    return out
 
 
 def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, probe, tmp_path):
