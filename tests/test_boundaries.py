@@ -21,6 +21,7 @@ ROS_ALLOWED = {
     "cotransport_sim/sim_control.py",  # simulation_interfaces, imported where it exists
     "cotransport_msgs_py/convert.py",
     "cotransport_msgs_py/qos.py",
+    "cotransport_msgs_py/lean.py",  # the nodes' base class
 }
 HARNESSES = (
     "cotransport_sim.run",
@@ -180,6 +181,7 @@ def test_allowed_ros_modules_really_use_ros() -> None:
     assert any(within(m, "rclpy") for m in files["cotransport_agent/node.py"][1])
     assert any(within(m, "rclpy") for m in files["cotransport_sim/sim_node.py"][1])
     assert any(within(m, "rclpy") for m in files["cotransport_msgs_py/qos.py"][1])
+    assert any(within(m, "rclpy") for m in files["cotransport_msgs_py/lean.py"][1])
     assert "diagnostic_msgs.msg" in files["cotransport_msgs_py/convert.py"][1]
 
 
