@@ -214,6 +214,9 @@ class TrustConfig(Strict):
     """``decreasing``: trust falls when the system turns out less safe than predicted (the
     paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""
     psi_min: PositiveFloat = 1.0
+    """Lower bound of psi. A follower applies its correction divided by psi (49): at 1 it
+    applies the whole correction itself, as if no teammate helped; below 1 it would apply more
+    than the correction."""
     psi_max: PositiveFloat | None = None
     """Upper bound of psi; ``None`` means n - 1 (at least psi_min): no agent trusts more
     teammates than it has."""

@@ -163,6 +163,8 @@ class PathMotion(Strict):
     speed: PositiveFloat
     """Speed along the path [m/s]."""
     mode: Literal["loop", "back_and_forth"] = "back_and_forth"
+    """After the last point: ``loop`` goes on to the first, ``back_and_forth`` retraces the
+    path."""
 
 
 Motion = Annotated[ConstantVelocity | PathMotion, Field(discriminator="type")]
@@ -309,6 +311,8 @@ class AgentSpec(Strict):
     name: str | None = None
     """Default: ``leader`` and ``follower_1`` ... ``follower_N`` in file order."""
     role: Literal["leader", "follower"]
+    """``leader`` (at most one: tracks the trajectory blindly) or ``follower`` (assists and
+    keeps the load safe)."""
     attachments: tuple[Point, Point]
     """r_{i,1}, r_{i,2} in the load frame (eqs. 6-8) [m]."""
     lasers: list[LaserSpec] = Field(default_factory=list)
@@ -461,6 +465,7 @@ class AgentFailure(Strict):
     at_s: NonNegFloat = 0.0
     """Time of the failure [s]."""
     mode: Literal["silent", "frozen"] = "silent"
+    """``silent``: zero from ``at_s`` on; ``frozen``: its last command before ``at_s`` held."""
 
 
 class Faults(Strict):
