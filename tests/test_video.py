@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import itertools
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -130,6 +131,27 @@ def test_mp4_goes_through_ffmpeg(tmp_path, monkeypatch):
     out = check_video_path(tmp_path / "run.mp4")
     assert render_video(rec, out, fps=20) == 6
     assert out.read_text() == "6"
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs a real ffmpeg on the PATH")
+def test_a_real_ffmpeg_writes_an_mp4_that_decodes_to_every_frame(tmp_path):
+    """Where ffmpeg exists (a system install, or the binary of the imageio-ffmpeg wheel): the
+    .mp4 decodes without an error, H.264 at the asked rate, one frame per 1/fps s."""
+    from cotransport_sim.run import run_scenario
+    from cotransport_sim.scenario import load_scenario
+
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=1.0)
+    out = check_video_path(tmp_path / "run.mp4")
+    assert render_video(rec, out, fps=20) == 20
+    probe = subprocess.run(
+        ["ffmpeg", "-v", "error", "-i", str(out), "-f", "framemd5", "-"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert probe.returncode == 0 and probe.stderr == "", probe.stderr
+    frames = [ln for ln in probe.stdout.splitlines() if ln and not ln.startswith("#")]
+    assert len(frames) == 20
+    info = subprocess.run(["ffmpeg", "-i", str(out)], capture_output=True, text=True, timeout=60)
+    assert "h264" in info.stderr and "20 fps" in info.stderr
 
 
 @pytest.mark.parametrize(
