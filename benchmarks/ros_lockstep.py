@@ -207,18 +207,38 @@ def run_skeleton(
     return result
 
 
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median ``per_step_ms`` (the upper middle of an even count)."""
+    return sorted(runs, key=lambda r: r["per_step_ms"])[len(runs) // 2]
+
+
 def run(quick: bool) -> list[Row]:
-    """The real system on config/default.yaml in lockstep against the skeleton, same steps."""
-    duration = 3.0 if quick else 15.0
+    """The real system on config/default.yaml in lockstep against the skeleton, same steps:
+    rounds of (real, skeleton, lean skeleton) one after the other, so that a drift of the
+    machine's speed touches all three alike; each row is the median round's run (quick: one
+    round, no lean skeleton)."""
+    duration = 3.0 if quick else 10.0
+    rounds = 1 if quick else 3
     steps = round(duration / CONTROL_PERIOD_S)
+    reals, skels, leans = [], [], []
     with claim_domain() as domain, tempfile.TemporaryDirectory(prefix="ros-lockstep-") as tmp:
-        real = run_launch(domain, duration, Path(tmp) / "launch", timeout_s=30.0 if quick else 90.0)
-        skel = run_skeleton(
-            domain, 4, steps, Path(tmp) / "skeleton", timeout_s=20.0 if quick else 60.0
-        )
-        lean = None
-        if not quick:
-            lean = run_skeleton(domain, 4, steps, Path(tmp) / "lean", timeout_s=60.0, lean=True)
+        for k in range(rounds):
+            out = Path(tmp) / f"round{k}"
+            reals.append(
+                run_launch(domain, duration, out / "launch", timeout_s=30.0 if quick else 90.0)
+            )
+            skels.append(
+                run_skeleton(domain, 4, steps, out / "skeleton", timeout_s=20.0 if quick else 60.0)
+            )
+            if not quick:
+                leans.append(
+                    run_skeleton(domain, 4, steps, out / "lean", timeout_s=60.0, lean=True)
+                )
+    real, skel = _median_run(reals), _median_run(skels)
+    lean = _median_run(leans) if leans else None
+    rounds_note = ", ".join(
+        f"{r['per_step_ms'] / s['per_step_ms']:.2f}" for r, s in zip(reals, skels, strict=True)
+    )
     ratio = real["per_step_ms"] / skel["per_step_ms"]
     extra = {
         k: float(real[k])
@@ -245,7 +265,8 @@ def run(quick: bool) -> list[Row]:
             met=ratio <= 1.2,
             anchor=SKELETON,
             anchor_value=skel["per_step_ms"],
-            note=f"{ratio:.2f}× the skeleton ({real['steps']} steps each)"
+            note=f"{ratio:.2f}× the skeleton (medians of {rounds} round(s) of "
+            f"{real['steps']} steps; each round's ratio: {rounds_note})"
             + (
                 f"; {real['per_step_ms'] / lean['per_step_ms']:.2f}× its lean variant"
                 if lean
