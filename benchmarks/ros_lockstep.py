@@ -14,6 +14,7 @@ import fcntl
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -236,10 +237,9 @@ def run(quick: bool) -> list[Row]:
                 )
     real, skel = _median_run(reals), _median_run(skels)
     lean = _median_run(leans) if leans else None
-    rounds_note = ", ".join(
-        f"{r['per_step_ms'] / s['per_step_ms']:.2f}" for r, s in zip(reals, skels, strict=True)
-    )
-    ratio = real["per_step_ms"] / skel["per_step_ms"]
+    ratios = [r["per_step_ms"] / s["per_step_ms"] for r, s in zip(reals, skels, strict=True)]
+    rounds_note = ", ".join(f"{x:.2f}" for x in ratios)
+    ratio = statistics.median(ratios)
     extra = {
         k: float(real[k])
         for k in ("sim_time_s", "wall_time_s", "steps", "launch_wall_s", "per_step_ms")
@@ -265,8 +265,8 @@ def run(quick: bool) -> list[Row]:
             met=ratio <= 1.2,
             anchor=SKELETON,
             anchor_value=skel["per_step_ms"],
-            note=f"{ratio:.2f}× the skeleton (medians of {rounds} round(s) of "
-            f"{real['steps']} steps; each round's ratio: {rounds_note})"
+            note=f"{ratio:.2f}× the skeleton: the median of {rounds} round(s) of "
+            f"{real['steps']} steps, each against the skeleton run after it ({rounds_note})"
             + (
                 f"; {real['per_step_ms'] / lean['per_step_ms']:.2f}× its lean variant"
                 if lean

@@ -40,9 +40,10 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, WrenchStamped
 from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (
     InvalidParameterTypeException,
@@ -72,7 +73,8 @@ from cotransport_agent.params import (
 )
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
-    diagnostics_batch_to_msg,
+    diagnostics_array,
+    diagnostics_status,
     laser_scan_to_scan,
     odometry_to_load_state,
     parameter_descriptor,
@@ -118,8 +120,9 @@ _TYPES = {
 _KEEP_STAMPS = 8
 ORPHAN_S = 3.0
 """An agent that has had no /clock this long (after a first one) exits."""
-HOUSEKEEPING_S = 0.1
-"""Period (wall clock) of the orphan check and of sending a partial diagnostics batch."""
+HOUSEKEEPING_S = 0.05
+"""Period (wall clock) of the orphan check and of sending a partial diagnostics batch (one
+``HOUSEKEEPING_S`` old: so each step's diagnostics leave within 0.1 s)."""
 BUS_PERIOD_S = 1.0
 """Period (wall clock) of the summary on ``/diagnostics``."""
 
@@ -205,7 +208,7 @@ class AgentNode(LeanNode):
                 INTEGER,
                 10,
                 "Steps per message on ~/diagnostics (oldest first, each status with its "
-                "stamp_ns); a partial batch goes out once it is 0.1 s old (wall clock). "
+                "stamp_ns); a partial batch goes out within 0.1 s (wall clock). "
                 "1: a message per step.",
                 low=1,
             )
@@ -226,7 +229,8 @@ class AgentNode(LeanNode):
         }
         self.beams = {f: las.beams for f, las in zip(self.frames, self.config.lasers, strict=True)}
         self.rejected_inputs = 0
-        self._diagnostics: list[tuple[int, dict[str, Any]]] = []
+        self._diagnostics: list[DiagnosticStatus] = []
+        self._diagnostics_stamp = 0
         self._diagnostics_since = 0.0
 
         self._odom: dict[int, LoadState] = {}
@@ -258,6 +262,7 @@ class AgentNode(LeanNode):
         self._clock_at: float | None = None
         if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+        self.add_on_set_parameters_callback(self._keep_use_sim_time)
         self.create_timer(
             HOUSEKEEPING_S, self._housekeeping, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
@@ -279,6 +284,16 @@ class AgentNode(LeanNode):
                 set_time(msg)
 
         return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+
+    def _keep_use_sim_time(self, params: list[Parameter]) -> SetParametersResult:
+        """``use_sim_time`` is fixed once the node runs, as every other parameter of an agent
+        (all read-only): its one ``/clock`` subscription, and with it the check that the
+        simulator lives, belong to the time source it started with."""
+        if any(p.name == "use_sim_time" for p in params):
+            return SetParametersResult(
+                successful=False, reason="use_sim_time is fixed at start-up (read-only)"
+            )
+        return SetParametersResult(successful=True)
 
     # -- parameters ----------------------------------------------------------------------------
     def _declare(self, spec: ParamSpec) -> Any:
@@ -448,19 +463,20 @@ class AgentNode(LeanNode):
 
     # -- per-step diagnostics ------------------------------------------------------------------
     def _note_diagnostics(self, stamp: int, diag: dict[str, Any]) -> None:
-        """Add a step's diagnostics to the batch; send it once it holds
-        ``diagnostics_batch`` steps."""
+        """Add a step's diagnostics, encoded now (the values as they are at this step), to the
+        batch; send it once it holds ``diagnostics_batch`` steps."""
         if not self._diagnostics:
             self._diagnostics_since = time.monotonic()
-        self._diagnostics.append((stamp, diag))
+        self._diagnostics.append(diagnostics_status(self.agent, diag, stamp))
+        self._diagnostics_stamp = stamp
         if len(self._diagnostics) >= self.diagnostics_batch:
             self.flush_diagnostics()
 
     def flush_diagnostics(self) -> None:
         """Send the steps' diagnostics not sent yet, if any."""
-        if self._diagnostics:
-            self.diag_pub.publish(diagnostics_batch_to_msg(self.agent, self._diagnostics))
-            self._diagnostics = []
+        batch, self._diagnostics = self._diagnostics, []
+        if batch:
+            self.diag_pub.publish(diagnostics_array(self._diagnostics_stamp, batch))
 
     def _housekeeping(self) -> None:
         if self._diagnostics and time.monotonic() - self._diagnostics_since >= HOUSEKEEPING_S:
@@ -531,7 +547,10 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.1)
     finally:
         if rclpy.ok():
-            node.flush_diagnostics()
+            try:
+                node.flush_diagnostics()
+            except Exception as e:
+                node.get_logger().warning(f"the last diagnostics were not sent: {e}")
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -199,12 +199,16 @@ def markers_to_obstacles(msg: MarkerArray) -> list[ObstacleShape]:
     return out
 
 
-def _status(agent: str, diagnostics: Mapping[str, Any], stamp_ns: int | None) -> DiagnosticStatus:
+def diagnostics_status(
+    agent: str, diagnostics: Mapping[str, Any], stamp_ns: int | None = None
+) -> DiagnosticStatus:
+    """One step's ``DiagnosticStatus`` named after ``agent``: every key a KeyValue holding JSON
+    (see :mod:`.diagnostics_wire`); with ``stamp_ns``, one KeyValue more, last, ``stamp_ns``
+    (the step's sensor time, in ns), as in a batch. A key of the diagnostics that happens to be
+    named ``stamp_ns`` stays an ordinary value: only the last KeyValue is the stamp."""
     level, message = level_of(diagnostics)
     values = [KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)]
     if stamp_ns is not None:
-        if STAMP_KEY in diagnostics:
-            raise ValueError(f"{STAMP_KEY!r} is reserved for the step's sensor time")
         values.append(KeyValue(key=STAMP_KEY, value=str(int(stamp_ns))))
     return DiagnosticStatus(
         level=bytes([level]), name=agent, hardware_id=agent, message=message, values=values
@@ -214,9 +218,17 @@ def _status(agent: str, diagnostics: Mapping[str, Any], stamp_ns: int | None) ->
 def diagnostics_to_msg(
     agent: str, stamp_ns: int, diagnostics: Mapping[str, Any]
 ) -> DiagnosticArray:
-    """One ``DiagnosticStatus`` named after ``agent``, stamped with the sensor time the command
-    answered; every key is a KeyValue holding JSON (see :mod:`.diagnostics_wire`)."""
-    return DiagnosticArray(header=_header(stamp_ns, ""), status=[_status(agent, diagnostics, None)])
+    """One step's diagnostics as a message: a batch of one (:func:`diagnostics_batch_to_msg`),
+    stamped with the sensor time the command answered."""
+    return diagnostics_batch_to_msg(agent, [(stamp_ns, diagnostics)])
+
+
+def diagnostics_array(stamp_ns: int, statuses: Sequence[DiagnosticStatus]) -> DiagnosticArray:
+    """A batch of :func:`diagnostics_status` statuses (each with its ``stamp_ns``, oldest first)
+    as one message, the header at ``stamp_ns``, the newest step's time."""
+    if not statuses:
+        raise ValueError("a batch needs at least one step")
+    return DiagnosticArray(header=_header(stamp_ns, ""), status=list(statuses))
 
 
 def diagnostics_batch_to_msg(
@@ -228,9 +240,8 @@ def diagnostics_batch_to_msg(
     ``stamp_ns`` (the step's sensor time, in ns); the header has the newest step's time."""
     if not steps:
         raise ValueError("a batch needs at least one step")
-    return DiagnosticArray(
-        header=_header(steps[-1][0], ""),
-        status=[_status(agent, diag, stamp) for stamp, diag in steps],
+    return diagnostics_array(
+        steps[-1][0], [diagnostics_status(agent, diag, stamp) for stamp, diag in steps]
     )
 
 
@@ -299,31 +310,32 @@ def _plain(v: Any) -> str:
 
 
 def msg_to_diagnostics(msg: DiagnosticArray) -> tuple[str, int, dict[str, Any]]:
-    """``(agent, stamp_ns, diagnostics)`` of :func:`diagnostics_to_msg`'s message."""
+    """``(agent, stamp_ns, diagnostics)`` of :func:`diagnostics_to_msg`'s message (a batch of
+    exactly one step)."""
     if len(msg.status) != 1:
         raise ValueError("expected exactly one DiagnosticStatus")
-    st = msg.status[0]
-    return st.name, time_ns(msg.header.stamp), decode_values((kv.key, kv.value) for kv in st.values)
+    return msg_to_diagnostics_batch(msg)[0]
 
 
 def msg_to_diagnostics_batch(msg: DiagnosticArray) -> list[tuple[str, int, dict[str, Any]]]:
     """``[(agent, stamp_ns, diagnostics)]``, oldest first, of a message of
-    :func:`diagnostics_batch_to_msg` or (one status, no ``stamp_ns``: the header's time) of
-    :func:`diagnostics_to_msg`. Raises ``ValueError`` for an empty message, a status of several
-    without ``stamp_ns``, or a ``stamp_ns`` that is not a non-negative integer."""
+    :func:`diagnostics_batch_to_msg` (or of another node: one status whose last KeyValue is not
+    ``stamp_ns`` takes the header's time). Raises ``ValueError`` for an empty message, a
+    status of several without its ``stamp_ns``, or one that is not a non-negative integer."""
     if not msg.status:
         raise ValueError("no DiagnosticStatus")
     out = []
     for st in msg.status:
-        diag = decode_values((kv.key, kv.value) for kv in st.values)
-        stamp = diag.pop(STAMP_KEY, None)
-        if stamp is None:
-            if len(msg.status) != 1:
-                raise ValueError(f"a status of a batch without {STAMP_KEY!r}")
+        values = list(st.values)
+        if values and values[-1].key == STAMP_KEY:
+            stamp = decode_values([(STAMP_KEY, values.pop().value)])[STAMP_KEY]
+            if type(stamp) is not int or stamp < 0:
+                raise ValueError(f"{STAMP_KEY!r} must be a non-negative integer, not {stamp!r}")
+        elif len(msg.status) == 1:
             stamp = time_ns(msg.header.stamp)
-        elif type(stamp) is not int or stamp < 0:
-            raise ValueError(f"{STAMP_KEY!r} must be a non-negative integer, not {stamp!r}")
-        out.append((st.name, stamp, diag))
+        else:
+            raise ValueError(f"a status of a batch without {STAMP_KEY!r}")
+        out.append((st.name, stamp, decode_values((kv.key, kv.value) for kv in values)))
     return out
 
 

@@ -12,7 +12,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 STAMP_KEY = "stamp_ns"
-"""The KeyValue with a status's own sensor time, in a message of several steps."""
+"""The last KeyValue of a status in a batch: that step's sensor time [ns]."""
 OK, WARN, ERROR = 0, 1, 2
 """``diagnostic_msgs/DiagnosticStatus`` levels."""
 

@@ -104,6 +104,8 @@ SETTLE_S = 0.3
 """Wait after every agent is matched before the first step (discovery of the other side)."""
 DRAIN_S = 1.0
 """Lockstep: at the end, how long to wait at most for the last diagnostics to arrive."""
+REALTIME_DRAIN_S = 0.3
+"""Realtime: the same wait (an agent sends a partial batch of diagnostics within 0.1 s)."""
 MAX_LAG_S = 0.1
 """Realtime: how far the simulation may fall behind the wall clock before it is re-anchored."""
 
@@ -557,7 +559,7 @@ class SimNode(LeanNode):
         self.truth_pub.publish(last[0][1])
         self._publish_clock(ep.t_ns)
         self._record(last, ep.t_ns)
-        self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else 0.2)
+        self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else REALTIME_DRAIN_S)
         self._answer_steps()
         self._answer_steps("the run ended")
 
@@ -572,13 +574,14 @@ class SimNode(LeanNode):
         if any(agent != topic_agent for agent, _, _ in steps):
             return
         for agent, stamp, diag in steps:
-            self.episode.note_diagnostics(agent, stamp, diag)
+            if stamp <= self.episode.t_ns:  # later: from a run before a reset
+                self.episode.note_diagnostics(agent, stamp, diag)
         self._record([(diagnostics_topic(topic_agent), msg)], steps[-1][1])
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode
-        expected = len(self.names) - len(ep.lost)
-        return all(len(ep.diagnostics.get(s.stamp_ns, {})) >= expected for s in ep.steps)
+        answering = set(self._answering())
+        return all(answering <= ep.diagnostics.get(s.stamp_ns, {}).keys() for s in ep.steps)
 
     # -- services --------------------------------------------------------------------------------
     # the operations behind the Trigger services and simulation_interfaces (sim_control.py)

@@ -235,8 +235,12 @@ def test_message_fields(diag: dict[str, Any], level: int, message: str) -> None:
         assert st_.name == "leader" and st_.hardware_id == "leader"
         assert st_.level == bytes([level])
         assert st_.message == message
-        assert [kv.key for kv in st_.values] == list(diag)
-        assert [kv.value for kv in st_.values] == [json.dumps(v) for v in diag.values()]
+        # every key as JSON, then the step's sensor time (ns) as the last KeyValue
+        assert [kv.key for kv in st_.values] == [*diag, "stamp_ns"]
+        assert [kv.value for kv in st_.values] == [
+            *(json.dumps(v) for v in diag.values()),
+            str(stamp_ns),
+        ]
 
 
 @needs_ros
@@ -347,13 +351,14 @@ def test_leader_and_idle_diagnostics_survive_message(configs) -> None:
     st.lists(
         st.tuples(
             st.integers(0, 2**31 * SECOND - 1),
-            st.dictionaries(keys.filter(lambda k: k != "stamp_ns"), scalars, max_size=4),
+            st.dictionaries(keys | st.just("stamp_ns"), scalars, max_size=4),
         ),
         min_size=1,
         max_size=12,
     )
 )
 def test_a_batch_round_trips_every_step_in_order_with_its_own_stamp(steps) -> None:
+    """A controller's own ``stamp_ns`` key survives: only the last KeyValue is the stamp."""
     msg = diagnostics_batch_to_msg("follower_2", steps)
     back = deserialize_message(serialize_message(msg), DiagnosticArray)
     assert back.header.stamp.sec * SECOND + back.header.stamp.nanosec == steps[-1][0]
@@ -367,17 +372,19 @@ def test_a_batch_round_trips_every_step_in_order_with_its_own_stamp(steps) -> No
 def test_a_single_step_message_reads_as_a_batch_of_one_at_the_header_time() -> None:
     msg = diagnostics_to_msg("leader", 7 * SECOND, {"status": "ok", "psi": 2.5})
     assert msg_to_diagnostics_batch(msg) == [("leader", 7 * SECOND, {"status": "ok", "psi": 2.5})]
+    msg.status[0].values = msg.status[0].values[:-1]  # another node's, with no stamp_ns
+    msg.header.stamp.sec = 9
+    assert msg_to_diagnostics_batch(msg) == [("leader", 9 * SECOND, {"status": "ok", "psi": 2.5})]
 
 
 @needs_ros
 def test_malformed_batches_are_refused() -> None:
     with pytest.raises(ValueError, match="at least one"):
         diagnostics_batch_to_msg("a", [])
-    with pytest.raises(ValueError, match="reserved"):
-        diagnostics_batch_to_msg("a", [(5, {"stamp_ns": 1})])
     with pytest.raises(ValueError, match="no DiagnosticStatus"):
         msg_to_diagnostics_batch(DiagnosticArray())
     unstamped = diagnostics_to_msg("a", 5, {"status": "ok"}).status[0]
+    unstamped.values = unstamped.values[:-1]  # as another node might send it
     with pytest.raises(ValueError, match="without 'stamp_ns'"):
         msg_to_diagnostics_batch(DiagnosticArray(status=[unstamped, unstamped]))
     for bad in ("-1", "1.5", "true", "x"):

@@ -55,9 +55,9 @@ def test_lean_endpoints_carry_messages_and_honour_explicit_event_callbacks(rclpy
     ex.add_node(receiver)
     try:
         assert len(list(receiver.waitables)) == 1  # the one handler asked for
-        assert spin_until(ex, lambda: pub.get_subscription_count() == 1, 10)
+        assert spin_until(ex, lambda: pub.get_subscription_count() == 1 and matched, 10)
         pub.publish(String(data="hello"))
-        assert spin_until(ex, lambda: got == ["hello"] and matched, 10), (got, matched)
+        assert spin_until(ex, lambda: got == ["hello"], 10), got
     finally:
         ex.shutdown()
         sender.destroy_node()

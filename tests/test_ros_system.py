@@ -40,7 +40,9 @@ pytestmark = pytest.mark.ros
 
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.srv import DescribeParameters  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.msg import ParameterType  # noqa: E402
+from rcl_interfaces.srv import DescribeParameters, SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
@@ -1124,6 +1126,19 @@ def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, p
     assert (tau.floating_point_range[0].from_value, tau.floating_point_range[0].to_value) == (0, 1)
     assert (beams.integer_range[0].from_value, beams.integer_range[0].to_value) == (1, 4096)
     assert c1.read_only and not c1.integer_range
+    # use_sim_time is fixed too: its /clock subscription tells the agent the simulator lives
+    setter = node.create_client(SetParameters, f"/follower_1/{AGENT_NODE}/set_parameters")
+    assert setter.wait_for_service(timeout_sec=10)
+    off = ParameterMsg(name="use_sim_time")
+    off.value.type, off.value.bool_value = ParameterType.PARAMETER_BOOL, False
+    future = setter.call_async(SetParameters.Request(parameters=[off]))
+    assert probe.until(future.done, 10)
+    (result,) = future.result().results
+    assert not result.successful and "use_sim_time is fixed" in result.reason
+    clock_readers = node.get_subscriptions_info_by_topic(CLOCK_TOPIC)
+    assert [(r.node_name, r.node_namespace) for r in clock_readers].count(
+        (AGENT_NODE, "/follower_1")
+    ) == 1
     agent.send_signal(signal.SIGINT)
     assert wait_exit(agent, 10) == 0
     err = agent.stderr.read()
