@@ -44,6 +44,7 @@ if __name__ == "__main__":  # a signal while the modules below load: exit quietl
         signal.signal(_sig, _exit_on_signal)
 
 import argparse
+import dataclasses
 import os
 import pickle
 import subprocess
@@ -105,20 +106,30 @@ def _dump_params(path: Path, node: str, params: dict[str, Any]) -> None:
     )
 
 
+@dataclass(frozen=True)
+class SimOutputs:
+    """What the simulator node writes or serves besides its record."""
+
+    bag: Path | None = None
+    """A new folder for a rosbag2 (MCAP) bag of every topic."""
+    view: tuple[int, float] | None = None
+    """The live Foxglove view: (port, frames per simulated second)."""
+    progress_file: Path | None = None
+    """Where it keeps its step count (the launcher's progress bar)."""
+
+
 def write_params(
     scenario: Scenario,
     out: Path,
     mode: str,
     duration_s: float,
-    bag: Path | None = None,
+    *,
     namespace: str = "/",
-    view: tuple[int, float] | None = None,
-    progress_file: Path | None = None,
+    outputs: SimOutputs = SimOutputs(),
 ) -> dict[str, Path]:
     """The resolved scenario and one params file per node, keyed by the node's full name under
-    the team ``namespace``; returns ``{node label: file}``. ``view``: the simulator serves the
-    live Foxglove view on this (port, frames per simulated second); ``progress_file``: it keeps
-    its step count there (the launcher's progress bar)."""
+    the team ``namespace``; returns ``{node label: file}``."""
+    bag, view, progress_file = outputs.bag, outputs.view, outputs.progress_file
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
     scenario_file.write_text(
@@ -261,8 +272,9 @@ def launch(
     try:
         try:
             code, failure = _run(
-                scenario, out, mode, duration_s, domain_id, echo, stop, bag, namespace, view,
-                progress=bar,
+                scenario, out, mode, duration_s,
+                domain_id=domain_id, echo=echo, stop=stop, namespace=namespace,
+                outputs=SimOutputs(bag=bag, view=view), progress=bar,
             )  # fmt: skip
         finally:
             bar.close()
@@ -325,20 +337,18 @@ def _run(
     out: Path,
     mode: str,
     duration_s: float,
+    *,
     domain_id: int | None,
     echo: IO[str] | None,
     stop: StopSignals,
-    bag: Path | None = None,
-    namespace: str = "/",
-    view: tuple[int, float] | None = None,
-    progress: StepFileProgress | None = None,
+    namespace: str,
+    outputs: SimOutputs,
+    progress: StepFileProgress,
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
-    shown = progress is not None and progress.shown
-    files = write_params(
-        scenario, out, mode, duration_s, bag, namespace, view,
-        progress.path if shown else None,
-    )  # fmt: skip
+    if progress.shown:
+        outputs = dataclasses.replace(outputs, progress_file=progress.path)
+    files = write_params(scenario, out, mode, duration_s, namespace=namespace, outputs=outputs)
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     children = [
@@ -389,8 +399,7 @@ def _run(
                 stop_all([sim, *agents])
                 code = 1
                 break
-            if progress is not None:
-                progress.poll()
+            progress.poll()
             time.sleep(0.05)
     finally:
         stop_all(children)
