@@ -22,6 +22,7 @@ from typing import Any
 
 from cotransport_msgs_py.convert import (
     clock_msg,
+    fill_odometry,
     load_state_to_odometry,
     obstacles_to_markers,
     scan_to_laser_scan,
@@ -67,25 +68,28 @@ class StepMessages:
         self.has_lasers = {
             name: bool(a.lasers) for name, a in zip(sc.agent_names(), sc.agents, strict=True)
         }
+        self._odometry: dict[str, Any] = {}
+        self._truth: Any = None
 
     def sensors(self, agent: str) -> list[tuple[str, Any]]:
-        """``agent``'s own odometry and scans of the current step."""
+        """``agent``'s own odometry and scans of the current step (the odometry message is
+        refilled: publish or record it before the next call)."""
         r = self.episode.readings[agent]
-        out: list[tuple[str, Any]] = [
-            (
-                odom_topic(agent),
-                load_state_to_odometry(
-                    r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
-                ),
+        odom = self._odometry.get(agent)
+        if odom is None:
+            odom = self._odometry[agent] = load_state_to_odometry(
+                r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
             )
-        ]
+        out: list[tuple[str, Any]] = [(odom_topic(agent), fill_odometry(odom, r.odom, r.stamp_ns))]
         if self.has_lasers[agent]:
             out += [(scan_topic(agent), scan_to_laser_scan(s, self.scan_time)) for s in r.scans]
         return out
 
     def truth(self) -> tuple[str, Any]:
         ep = self.episode
-        return LOAD_ODOM_TOPIC, load_state_to_odometry(ep.world.state(), ep.t_ns)
+        if self._truth is None:
+            self._truth = load_state_to_odometry(ep.world.state(), ep.t_ns)
+        return LOAD_ODOM_TOPIC, fill_odometry(self._truth, ep.world.state(), ep.t_ns)
 
     def obstacles(self) -> tuple[str, Any]:
         ep = self.episode
@@ -126,10 +130,15 @@ class StepMessages:
         return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
 
     def step(self, agents: list[str], scene: bool = True) -> list[tuple[str, Any]]:
-        """Everything published at the start of the current step, ``/clock`` last; the RViz
-        scene (when due) only with ``scene`` (someone reads it, or a bag records it)."""
-        out = [m for a in agents for m in self.sensors(a)]
-        out.append(self.truth())
+        """Everything published at the start of the current step: every agent's
+        :meth:`sensors`, then :meth:`for_tools`, ``/clock`` last."""
+        return [m for a in agents for m in self.sensors(a)] + self.for_tools(scene)
+
+    def for_tools(self, scene: bool = True) -> list[tuple[str, Any]]:
+        """The step's ground truth, the obstacles (while they move, when due), the RViz scene
+        (when due, and only with ``scene``: someone reads it, or a bag records it), and
+        ``/clock``, last."""
+        out = [self.truth()]
         if self.obstacles_due():
             out.append(self.obstacles())
         if scene and len(self.episode.steps) % self.scene_every == 0:

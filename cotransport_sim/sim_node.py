@@ -293,14 +293,21 @@ class SimNode(LeanNode):
 
     # -- publishing one step -------------------------------------------------------------------
     def _publish_step(self) -> None:
-        """Step k: every agent's own sensor readings, ground truth, markers (while obstacles
-        move) and the clock, last (a realtime agent's timer fires on it); recorded once."""
-        watched = self.bag is not None or self.scene_pub.get_subscription_count() > 0
-        messages = self.messages.step(self.names, scene=watched)
+        """Step k: every agent's own sensor readings, each agent's sent as soon as built (it
+        can start on them while the rest is built), then ground truth, markers (while
+        obstacles move) and the clock, last (a realtime agent's timer fires on it); recorded
+        once, in that order."""
         if self.tf_pub is not None:
             self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
-        for topic, msg in messages:
+        messages = []
+        for a in self.names:
+            for topic, msg in self.messages.sensors(a):
+                self.publishers_by_topic[topic].publish(msg)
+                messages.append((topic, msg))
+        watched = self.bag is not None or self.scene_pub.get_subscription_count() > 0
+        for topic, msg in self.messages.for_tools(scene=watched):
             self.publishers_by_topic[topic].publish(msg)
+            messages.append((topic, msg))
         self._clock_sent_at = self.sent_at = time.monotonic()
         self._record(messages, self.episode.t_ns)
 
