@@ -57,7 +57,6 @@ HOST = "127.0.0.1"
 VIEW_SCENE_CHANNEL = "/view/scene"
 VIEW_LOAD_CHANNEL = "/view/load"
 FRAME = WORLD_FRAME
-"""Arrow length per newton of applied force."""
 FLUSH_S = 0.25
 """Wait after the last frame before the server stops (it drops what it has not sent)."""
 INSTALL_HINT = "the live view needs foxglove-sdk: pip install -e '.[view]'"
@@ -201,7 +200,6 @@ class LiveView:
                 k += 1
         self._next_ns = 0
         self._last_sent_ns: int | None = None
-        self._diag: dict[str, dict[str, Any]] = {}
         self.server = None
         self._episode: Episode | None = None
         self.frames = 0
@@ -264,10 +262,9 @@ class LiveView:
         if self.server is None:
             return False
         self._episode = episode
-        self._remember_diagnostics(episode)
         t_ns = episode.t_ns
         if self._last_sent_ns is not None and t_ns < self._last_sent_ns:  # the episode was reset
-            self._next_ns, self._last_sent_ns, self._diag = 0, None, {}
+            self._next_ns, self._last_sent_ns = 0, None
         if t_ns == self._last_sent_ns or (not force and t_ns < self._next_ns):
             return False
         self._next_ns = t_ns + self.period_ns
@@ -294,11 +291,11 @@ class LiveView:
             self.scene_ch.log(self._scene(episode, scene, world_pts, h_d, t_ns), log_time=t_ns)
         return True
 
-    def _remember_diagnostics(self, episode: Episode) -> None:
-        """Each agent's newest diagnostics (over ROS they arrive after their step, in
-        batches)."""
-        for n, (_, d) in episode.latest_diagnostics.items():
-            self._diag[n] = d
+    @staticmethod
+    def _newest(episode: Episode, name: str) -> dict[str, Any]:
+        """``name``'s newest diagnostics (over ROS they arrive after their step, in batches)."""
+        newest = episode.latest_diagnostics.get(name)
+        return newest[1] if newest is not None else {}
 
     def _load_json(self, episode: Episode, truth, h_d: np.ndarray) -> dict[str, Any]:
         s = truth.state
@@ -320,7 +317,7 @@ class LiveView:
 
     def _agent_json(self, episode: Episode, name: str, t_ns: int) -> dict[str, Any]:
         w = episode.world.applied().get(name)
-        d = self._diag.get(name, {})
+        d = self._newest(episode, name)
         fx, fy, mz = (w.fx, w.fy, w.mz) if w is not None else (0.0, 0.0, 0.0)
         out = {
             "t": t_ns * 1e-9,
@@ -467,9 +464,9 @@ class LiveView:
             ]
         target = next(
             (
-                self._diag[n].get("p_d")
+                self._newest(episode, n).get("p_d")
                 for n in self.names
-                if self.roles[n] == "leader" and n in self._diag
+                if self.roles[n] == "leader" and n in episode.latest_diagnostics
             ),
             None,
         )
