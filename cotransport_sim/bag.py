@@ -17,6 +17,7 @@ Needs the ``ros`` extra (the message classes) and ``rosbags`` (the ``record`` ex
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -129,10 +130,13 @@ class StepMessages:
     def clock(self) -> tuple[str, Any]:
         return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
 
-    def step(self, agents: list[str], scene: bool = True) -> list[tuple[str, Any]]:
-        """Everything published at the start of the current step: every agent's
-        :meth:`sensors`, then :meth:`for_tools`, ``/clock`` last."""
-        return [m for a in agents for m in self.sensors(a)] + self.for_tools(scene)
+    def step(self, agents: list[str], scene: bool = True) -> Iterator[tuple[str, Any]]:
+        """Everything published at the start of the current step, built as it is taken: every
+        agent's :meth:`sensors` in turn (so a publisher can send one agent's while the next
+        are built), then :meth:`for_tools`, ``/clock`` last."""
+        for a in agents:
+            yield from self.sensors(a)
+        yield from self.for_tools(scene)
 
     def for_tools(self, scene: bool = True) -> list[tuple[str, Any]]:
         """The step's ground truth, the obstacles (while they move, when due), the RViz scene
@@ -178,7 +182,7 @@ class BagRecorder:
         self._writer.write(conn, int(t_ns), self._serialize(msg))
         self.counts[topic] += 1
 
-    def write_all(self, messages: list[tuple[str, Any]], t_ns: int) -> None:
+    def write_all(self, messages: Iterable[tuple[str, Any]], t_ns: int) -> None:
         for topic, msg in messages:
             self.write(topic, msg, t_ns)
 

@@ -299,13 +299,9 @@ class SimNode(LeanNode):
         once, in that order."""
         if self.tf_pub is not None:
             self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
-        messages = []
-        for a in self.names:
-            for topic, msg in self.messages.sensors(a):
-                self.publishers_by_topic[topic].publish(msg)
-                messages.append((topic, msg))
         watched = self.bag is not None or self.scene_pub.get_subscription_count() > 0
-        for topic, msg in self.messages.for_tools(scene=watched):
+        messages = []
+        for topic, msg in self.messages.step(self.names, scene=watched):
             self.publishers_by_topic[topic].publish(msg)
             messages.append((topic, msg))
         self._clock_sent_at = self.sent_at = time.monotonic()
