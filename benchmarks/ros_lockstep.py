@@ -216,8 +216,8 @@ def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def run(quick: bool) -> list[Row]:
     """The real system on config/default.yaml in lockstep against the skeleton, same steps:
     rounds of (real, skeleton, lean skeleton) one after the other, so that a drift of the
-    machine's speed touches all three alike; each row is the median round's run (quick: one
-    round, no lean skeleton)."""
+    machine's speed touches all three alike; each row is the median round's run, each ratio
+    the median of the rounds' ratios (quick: one round, no lean skeleton)."""
     duration = 3.0 if quick else 10.0
     rounds = 1 if quick else 3
     steps = round(duration / CONTROL_PERIOD_S)
@@ -240,6 +240,13 @@ def run(quick: bool) -> list[Row]:
     ratios = [r["per_step_ms"] / s["per_step_ms"] for r, s in zip(reals, skels, strict=True)]
     rounds_note = ", ".join(f"{x:.2f}" for x in ratios)
     ratio = statistics.median(ratios)
+    lean_ratio = (
+        statistics.median(
+            [r["per_step_ms"] / x["per_step_ms"] for r, x in zip(reals, leans, strict=True)]
+        )
+        if leans
+        else None
+    )
     extra = {
         k: float(real[k])
         for k in ("sim_time_s", "wall_time_s", "steps", "launch_wall_s", "per_step_ms")
@@ -267,11 +274,7 @@ def run(quick: bool) -> list[Row]:
             anchor_value=skel["per_step_ms"],
             note=f"{ratio:.2f}× the skeleton: the median of {rounds} round(s) of "
             f"{real['steps']} steps, each against the skeleton run after it ({rounds_note})"
-            + (
-                f"; {real['per_step_ms'] / lean['per_step_ms']:.2f}× its lean variant"
-                if lean
-                else ""
-            ),
+            + (f"; {lean_ratio:.2f}× its lean variant" if lean_ratio is not None else ""),
             extra={"ratio": ratio},
         ),
         Row(
