@@ -198,9 +198,10 @@ def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, 
     /diagnostics stay global, the graph still shows no agent talking to another, and the
     lockstep run equals the in-process one."""
     ns = "/team_a"
-    launcher = processes.start(launch_args(tmp_path, "--duration", "2", "--namespace", ns))
+    # 8 s of simulation: the graph is read while the nodes run (about 4 s at 2x real time)
+    launcher = processes.start(launch_args(tmp_path, "--duration", "8", "--namespace", ns))
     expected = {(SIM_NODE, ns)} | {(AGENT_NODE, f"{ns}/{a}") for a in AGENTS}
-    assert probe.until(lambda: expected <= probe.nodes(), 30), probe.nodes()
+    assert probe.until(lambda: expected <= probe.nodes(), 30), (probe.nodes(), launcher.poll())
     assert probe.until(lambda: probe.clock_ns > 100_000_000, 30), "the run did not start"
     node = probe.node
     for a in AGENTS:
@@ -225,7 +226,7 @@ def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, 
     assert wait_exit(launcher, 60) == 0, launcher.stderr.read()
     assert "%|" not in launcher.stderr.read()  # no progress bar: stderr is not a terminal
     ros = read_trajectory(tmp_path / "trajectory.csv")
-    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=8.0)
     np.testing.assert_array_equal(ros, np.column_stack([rec.t, rec.states]))
 
 
