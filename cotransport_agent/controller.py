@@ -37,7 +37,9 @@ from cotransport_agent.qp import SafetyQP, scale_into_octagon
 from cotransport_agent.robust import row_margins
 from cotransport_agent.trajectory import make_trajectory
 from cotransport_agent.trust import TrustBank, apply_trust
-from cotransport_msgs_py.types import LoadState, Wrench
+from cotransport_msgs_py.topics import laser_frame
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
+from cotransport_msgs_py.wire import period_ns
 
 
 class Controller(Protocol):
@@ -354,3 +356,46 @@ def make_controller(config: AgentConfig) -> Controller:
 
         return AssistFollower(config)
     return FollowerController(config)
+
+
+WARM_UP_STEPS = 8
+"""Control periods of the made-up approach that :func:`warm_up` steps a controller through."""
+
+
+def _wall_ranges(laser: Any, distance: float) -> np.ndarray:
+    """float32 ranges of a straight wall ``distance`` ahead of ``laser``, seen by the beams
+    within 60 degrees of its axis; ``+inf`` beyond them and beyond the range."""
+    angles = laser.angle_min + laser.angle_increment * np.arange(laser.beams)
+    cos = np.cos(angles)
+    ranges = np.full(laser.beams, np.inf)
+    seen = cos > 0.5
+    ranges[seen] = distance / cos[seen]
+    ranges[ranges > laser.range_max] = np.inf
+    return ranges.astype(np.float32)
+
+
+def warm_up(controller: Controller, config: AgentConfig) -> None:
+    """Step ``controller`` through a made-up approach (the load moving at 0.2 m/s, a wall
+    ahead of each laser, :data:`WARM_UP_STEPS` periods), then reset it, so that every compiled
+    kernel of a step with obstacles in view (perception, estimation, barriers, trust, the QP)
+    is loaded before the agent subscribes. On a machine's first run numba compiles them, for
+    seconds: longer than the simulator waits for a lockstep answer."""
+    period = period_ns(config.control_hz)
+    for k in range(WARM_UP_STEPS):
+        t_ns = k * period
+        state = LoadState(0.2 * t_ns * 1e-9, 0.0, 0.0, 0.2, 0.0, 0.0)
+        scans = tuple(
+            Scan(
+                frame_id=laser_frame(config.name, i),
+                stamp_ns=t_ns,
+                ranges=_wall_ranges(las, min(1.5, 0.8 * las.range_max) - 0.2 * t_ns * 1e-9),
+                angle_min=las.angle_min,
+                angle_increment=las.angle_increment,
+                range_min=las.range_min,
+                range_max=las.range_max,
+                mount=tuple(las.mount),
+            )
+            for i, las in enumerate(config.lasers)
+        )
+        controller.step(Observation(config.name, t_ns, state, scans))
+    controller.reset()

@@ -38,7 +38,6 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, WrenchStamped
@@ -57,7 +56,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.config import AgentConfig
-from cotransport_agent.controller import Controller, make_controller
+from cotransport_agent.controller import Controller, make_controller, warm_up
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.params import (
     BOOL,
@@ -123,6 +122,9 @@ ORPHAN_S = 3.0
 HOUSEKEEPING_S = 0.05
 """Period (wall clock) of the orphan check and of sending a partial diagnostics batch (one
 ``HOUSEKEEPING_S`` old: so each step's diagnostics leave within 0.1 s)."""
+STALL_S = 1.0
+"""A gap this long between two orphan checks (every :data:`HOUSEKEEPING_S`) means that this
+process was busy itself, not that the simulator fell silent."""
 BUS_PERIOD_S = 1.0
 """Period (wall clock) of the summary on ``/diagnostics``."""
 
@@ -138,28 +140,6 @@ def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as e:
         raise ParameterError("controller_factory", f"cannot load {spec!r} ({e})") from None
-
-
-def warm_up(controller: Controller, config: AgentConfig) -> None:
-    """Step ``controller`` once on a made-up observation, then reset it, so that its compiled
-    kernels are loaded before the first real step (loading them takes a few hundred ms, which
-    the first lockstep answer would otherwise pay)."""
-    scans = tuple(
-        Scan(
-            frame_id=laser_frame(config.name, k),
-            stamp_ns=0,
-            ranges=np.full(las.beams, np.inf, dtype=np.float32),
-            angle_min=las.angle_min,
-            angle_increment=las.angle_increment,
-            range_min=las.range_min,
-            range_max=las.range_max,
-            mount=tuple(las.mount),
-        )
-        for k, las in enumerate(config.lasers)
-    )
-    state = LoadState(0.0, 0.0, 0.0, 0.1, 0.0, 0.0)
-    controller.step(Observation(config.name, 0, state, scans))
-    controller.reset()
 
 
 class AgentNode(LeanNode):
@@ -260,6 +240,7 @@ class AgentNode(LeanNode):
             self.create_timer(1.0 / self.config.control_hz, self._on_timer)
         self.orphaned = False
         self._clock_at: float | None = None
+        self._checked_at: float | None = None
         if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
         self.add_on_set_parameters_callback(self._keep_use_sim_time)
@@ -486,8 +467,16 @@ class AgentNode(LeanNode):
     def _check_simulator(self) -> None:
         """Exit (``orphaned``) once no ``/clock`` has come for :data:`ORPHAN_S` after one did:
         the simulator publishes it at least every :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S`
-        while it runs (paused or waiting included), so it is gone."""
-        if self._clock_at is not None and time.monotonic() - self._clock_at > ORPHAN_S:
+        while it runs (paused or waiting included), so it is gone. The silence counts only while
+        this process runs: after it stalled itself (no check for :data:`STALL_S`: a long step, a
+        first compile, SIGSTOP) the count starts again, as the ``/clock`` that waited meanwhile
+        is taken after this timer."""
+        now = time.monotonic()
+        stalled = self._checked_at is not None and now - self._checked_at > STALL_S
+        self._checked_at = now
+        if stalled and self._clock_at is not None:
+            self._clock_at = now
+        if self._clock_at is not None and now - self._clock_at > ORPHAN_S:
             self.get_logger().warning(
                 f"no /clock for {ORPHAN_S:g} s: the simulator is gone; exiting"
             )

@@ -65,6 +65,7 @@ from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import (
     add_run_arguments,
     default_out_dir,
+    precompile_kernels,
     scenario_from_args,
     summary,
     write_video,
@@ -358,6 +359,9 @@ def _run(
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
     code, failure = 0, ""
+    took = precompile_kernels(scenario)
+    if took > 2.0 and echo is not None:
+        print(f"launch: compiled the kernels in {took:.1f} s (once per machine)", file=echo)
     try:
         for c in [*agents, sim]:
             if stop.signum is None:

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from cotransport_agent.config import AgentConfig
-from cotransport_agent.controller import Controller, make_controller
+from cotransport_agent.controller import Controller, make_controller, warm_up
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.scripted_operator import ScriptedOperator
 from cotransport_msgs_py.odom_wire import through_odometry
@@ -127,6 +127,27 @@ def run_scenario(
         if recorder is not None:
             recorder.close()
     return episode.record(time.perf_counter() - t0)
+
+
+def precompile_kernels(scenario: Scenario) -> float:
+    """Compile, or load from numba's on-disk cache, the kernels that ``scenario``'s nodes use:
+    two steps of its world and lasers, and :func:`~cotransport_agent.controller.warm_up` of
+    each kind of agent (role, lasers or none, operator input). Returns the seconds it took.
+
+    The launcher calls it before it starts the nodes. On a machine's first run compiling takes
+    seconds; done here once, the nodes then load the cache, instead of each compiling the same
+    kernels at once with the simulator's first lockstep steps waiting past their timeouts."""
+    t0 = time.perf_counter()
+    episode = Episode(scenario, 0)
+    for _ in range(2):
+        episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
+    kinds: set[tuple[str, bool, bool]] = set()
+    for cfg in scenario.agent_configs().values():
+        kind = (cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel)
+        if kind not in kinds:
+            kinds.add(kind)
+            warm_up(make_controller(cfg), cfg)
+    return time.perf_counter() - t0
 
 
 class _InProcessBag:

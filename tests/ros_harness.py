@@ -85,7 +85,7 @@ class Processes:
     def start(self, args: list[str], **kw) -> subprocess.Popen:
         proc = subprocess.Popen(
             [sys.executable, *args],
-            env=self.env(),
+            env=self.env(**kw.pop("env", {})),
             cwd=kw.pop("cwd", REPO),
             stdout=kw.pop("stdout", subprocess.PIPE),
             stderr=kw.pop("stderr", subprocess.PIPE),

@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 
 from cotransport_agent.config import AgentConfig
-from cotransport_agent.controller import FollowerController, LeaderController, make_controller
+from cotransport_agent.controller import (
+    FollowerController,
+    LeaderController,
+    make_controller,
+    warm_up,
+)
 from cotransport_agent.observation import Observation
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
 from cotransport_sim.lidar import Laser
@@ -356,3 +361,21 @@ def test_follower_reset_forgets_history(configs):
     ctrl.reset()
     c = ctrl.step(Observation(cfg.name, 2 * SECOND, LoadState(0, 0, 0, 0.2, 0, 0)))
     assert c.diagnostics["others"] == [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("config", [DEFAULT_CONFIG, "config/team.yaml"])
+def test_a_warmed_up_controller_steps_exactly_as_a_fresh_one(config):
+    """The agent nodes (and the launcher) warm every controller up on made-up steps before the
+    first real one: after its reset, the closed loop is the same bit for bit."""
+    from cotransport_sim.run import run_scenario
+
+    def warmed(cfg: AgentConfig):
+        controller = make_controller(cfg)
+        warm_up(controller, cfg)
+        return controller
+
+    sc = load_scenario(config, {"noise.odom.velocity_std": 0.02})
+    fresh = run_scenario(sc, duration_s=1.5, seed=3)
+    again = run_scenario(sc, duration_s=1.5, seed=3, factory=warmed)
+    np.testing.assert_array_equal(fresh.states, again.states)
+    assert [a.forces for a in fresh.agents.values()] == [a.forces for a in again.agents.values()]

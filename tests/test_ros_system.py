@@ -193,6 +193,25 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
             assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
 
 
+def test_a_first_run_with_no_compiled_kernels_misses_no_lockstep_step(processes, tmp_path):
+    """A machine's first run (here an empty ``NUMBA_CACHE_DIR``) compiles every numba kernel,
+    for seconds: the launcher compiles them once before it starts the nodes, so that no agent
+    answers a lockstep step late, and the run equals the in-process one."""
+    out = tmp_path / "run"
+    cache = {"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    proc = processes.start(launch_args(out, "--duration", "1", "--mode", "lockstep"), env=cache)
+    assert wait_exit(proc, 300) == 0, proc.stderr.read()
+    assert any((tmp_path / "numba-cache").rglob("*.nbi")), "nothing was compiled into the cache"
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["status"] == "completed"
+    for name, a in m["agents"].items():
+        assert a["missed_commands"] == 0 and a["late_commands"] == 0, (name, a)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=1.0)
+    np.testing.assert_array_equal(
+        read_trajectory(out / "trajectory.csv"), np.column_stack([rec.t, rec.states])
+    )
+
+
 def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, tmp_path):
     """``--namespace /team_a``: every node and contract topic moves under /team_a, /clock and
     /diagnostics stay global, the graph still shows no agent talking to another, and the
@@ -326,19 +345,21 @@ def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, 
     assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
 
 
-def inject_each_step(probe, publish, limit: int | None = None, ready=lambda: True) -> None:
-    """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0
-    (at most ``limit`` times, from when ``ready()``, e.g. once discovery has matched the
-    publisher with its target): an outside node injecting messages stamped from /clock."""
+def inject_each_step(probe, publish) -> set[int]:
+    """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0:
+    an outside node injecting messages stamped from /clock. Returns the set of times sent to,
+    filled as the run goes. Every step is injected, so discovery matching the probe late
+    under load costs only the first few."""
     sent: set[int] = set()
 
     def on_clock(msg: Clock) -> None:
         t = time_ns(msg.clock)
-        if t > 0 and t not in sent and (limit is None or len(sent) < limit) and ready():
+        if t > 0 and t not in sent:
             sent.add(t)
             publish(t, msg.clock)
 
     probe.node.create_subscription(Clock, CLOCK_TOPIC, on_clock, CLOCK_QOS)
+    return sent
 
 
 def completed_lockstep_metrics(processes, probe, out: Path, duration_s: float) -> dict:
@@ -382,9 +403,9 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         scan.ranges = [1.0] * 7
         pub.publish(scan)
 
-    inject_each_step(probe, malformed, limit=20, ready=lambda: pub.get_subscription_count() > 0)
+    sent = inject_each_step(probe, malformed)
     m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
-    assert 0 < m["agents"]["follower_1"]["rejected_inputs"] <= 20
+    assert 0 < m["agents"]["follower_1"]["rejected_inputs"] <= len(sent)
     assert m["agents"]["follower_2"]["rejected_inputs"] == 0
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
@@ -677,6 +698,32 @@ def test_a_wedged_agent_is_declared_lost_after_missed_steps(processes, probe, tm
     assert lost["agent"] == "follower_3" and "3 steps in a row" in lost["reason"]
     assert m["agents"]["follower_3"]["missed_commands"] == 3
     assert processes.running() == []
+
+
+def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
+    processes, probe, tmp_path
+):
+    """An agent stopped for 4 s (SIGSTOP: a debugger, a first compile, a swapped-out machine),
+    longer than the silence that means a dead simulator, within the lockstep timeout (10 s
+    here, DDS may take a heartbeat to resend what the stopped process missed) does not take the
+    simulator's silence meanwhile for its death: resumed, it answers the step it owes, and the
+    run completes with no step missed."""
+    timeout = ["--set", "sim.lockstep_timeout_s=10"]
+    launcher = processes.start(
+        launch_args(tmp_path, "--duration", "2", "--mode", "lockstep", *timeout)
+    )
+    assert probe.until(lambda: probe.clock_ns > 500_000_000, 60), "the run did not start"
+    (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    os.kill(victim, signal.SIGSTOP)
+    try:
+        probe.until(lambda: False, 4.0)
+    finally:
+        os.kill(victim, signal.SIGCONT)
+    assert wait_exit(launcher, 60.0) == 0, launcher.stderr.read()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["status"] == "completed" and m["steps"] == 200
+    assert m["agents"]["follower_2"]["missed_commands"] == 0
+    assert m["lost_agents"] == []
 
 
 def test_agents_exit_by_themselves_when_the_simulator_dies(processes, probe, tmp_path):
