@@ -1,6 +1,7 @@
 """In-process closed loop: the simulator core and every agent's controller in one process.
 
     python -m cotransport_sim.run --config config/default.yaml --out DIR [--duration S] [--seed N]
+    python -m cotransport_sim.run --compile-only     # numba's cache, once per machine or image
 
 Each controller receives only its own :class:`~cotransport_agent.observation.Observation`, built
 from its own sensor reading passed through the same wire encodings the ROS system uses, so the
@@ -324,6 +325,12 @@ def main(argv: list[str] | None = None) -> int:
         help="with --view: simulated seconds per wall-clock second (default 1, so that it can "
         "be watched; 0: as fast as it runs)",
     )
+    p.add_argument(
+        "--compile-only",
+        action="store_true",
+        help="compile the scenario's numba kernels into their cache, and run nothing (an image "
+        "build, or before the first launch on a machine)",
+    )
     args = p.parse_args(argv)
     try:
         scenario, duration = scenario_from_args(args)
@@ -331,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ConfigError("--view-speed", "must be a number >= 0")
     except ConfigError as e:
         exit_config_error(e)
+    if args.compile_only:
+        print(f"compiled the kernels in {precompile_kernels(scenario):.1f} s")
+        return 0
     view = None
     try:
         if args.view:

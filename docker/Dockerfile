@@ -26,6 +26,8 @@ COPY . .
 # The README's system-ROS install (PyPI for what apt lacks or has too old: pydantic 2, numba,
 # osqp, daqp, pymunk...); the ROS wheels (the `ros` extra) are not installed.
 RUN pip install --break-system-packages -e ".[dev]"
+# numba compiles the kernels into __pycache__ here, once, not in each container's first run
+RUN python3 -m cotransport_sim.run --compile-only
 # The ROS package (package.xml, setup.py data files, launch/): ros2 run and ros2 launch.
 RUN source /opt/ros/jazzy/setup.bash \
     && colcon build --symlink-install --base-paths /cotransport/src \

@@ -272,3 +272,16 @@ def test_a_cmd_vel_leader_gets_an_operator_enclave_that_may_publish_only_its_cmd
     assert op.subscribe == {"/clock"} and not op.reply and not op.request
     assert "/leader/cmd_vel" in human["leader"].subscribe
     assert OPERATOR not in grants(load_scenario(DEFAULT_CONFIG))  # no cmd_vel leader
+
+
+def test_the_image_compiles_the_kernels_at_build_with_a_command_that_runs():
+    """The image's containers start with numba's cache filled: the build runs the in-process
+    runner's ``--compile-only``, which compiles and exits without running a scene."""
+    (cmd,) = [r for r in _run_lines(DOCKERFILE) if "--compile-only" in r]
+    argv = cmd.split()
+    assert argv[:3] == ["python3", "-m", "cotransport_sim.run"], cmd
+    done = subprocess.run(
+        [sys.executable, *argv[1:]], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("compiled the kernels in "), done.stdout
