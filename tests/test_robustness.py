@@ -130,3 +130,16 @@ def test_each_trust_and_qp_option_runs_past_the_first_wall_safely(option):
         assert max(rows) == 8  # the nearest 6 h_d pairs kept, beside h_v and h_omega
     else:
         assert max(rows) > 8
+
+
+UNSEEN = sorted((CONFIG_DIR.parent / "docs" / "sweeps" / "scenes").glob("*.yaml"))
+
+
+@pytest.mark.parametrize("scene", UNSEEN, ids=[p.stem for p in UNSEEN])
+def test_scenes_never_tuned_on_are_safe_at_l2(scene):
+    """docs/sweeps/scenes: other loads (a hexagon, a 2 m bar, a triangle, a 1.2 m square), masses
+    (5 to 60 kg), team sizes (3 to 10) and obstacle layouts, with the defaults unchanged; each
+    run is long enough to come within 0.5 m of its first obstacle (at 2-8 s)."""
+    m = metrics(L2, duration=12.0, seed=1, config=scene)
+    assert is_safe(m), safety_failures(m)
+    assert m["min_clearance_m"] < 0.5

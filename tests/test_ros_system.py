@@ -710,7 +710,7 @@ def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
     run completes with no step missed."""
     timeout = ["--set", "sim.lockstep_timeout_s=10"]
     launcher = processes.start(
-        launch_args(tmp_path, "--duration", "2", "--mode", "lockstep", *timeout)
+        launch_args(tmp_path, "--duration", "4", "--mode", "lockstep", *timeout)
     )
     assert probe.until(lambda: probe.clock_ns > 500_000_000, 60), "the run did not start"
     (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
@@ -721,7 +721,7 @@ def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
         os.kill(victim, signal.SIGCONT)
     assert wait_exit(launcher, 60.0) == 0, launcher.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed" and m["steps"] == 200
+    assert m["status"] == "completed" and m["steps"] == 400
     assert m["agents"]["follower_2"]["missed_commands"] == 0
     assert m["lost_agents"] == []
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The sweeps behind docs/robustness.md. Each is resumable: rerun after an interruption.
-# Usage: bash docs/sweeps/robustness.sh [OUT_ROOT]   (default runs/robustness); about 40 min
+# Usage: bash docs/sweeps/robustness.sh [OUT_ROOT]   (default runs/robustness); about 50 min
 # on 2 cores.
 set -euo pipefail
 out="${1:-runs/robustness}"
@@ -41,3 +41,11 @@ sweep --grid noise.odom.velocity_std=0.005,0.01,0.02,0.04 --seeds 2 --out "$out/
 sweep --grid noise.odom.omega_std=0.005,0.01,0.02,0.04 --seeds 2 --out "$out/noise-omega"
 sweep --grid noise.odom.position_std=0.005,0.01,0.02,0.04 --seeds 2 --out "$out/noise-position"
 sweep --grid noise.laser_range_std=0.01,0.02,0.04,0.08 --seeds 2 --out "$out/noise-laser"
+# 7. scenes the method was never tuned on (docs/sweeps/scenes): other loads, masses, team sizes
+#    and obstacle layouts, at L0, L2 and L3
+for lv in L0 L2 L3; do
+  for scene in docs/sweeps/scenes/*.yaml; do
+    # shellcheck disable=SC2086
+    sweep --config "$scene" --seeds 3 ${!lv:-} --out "$out/unseen-$lv/$(basename "$scene" .yaml)"
+  done
+done

@@ -13,3 +13,6 @@ for s in teams-L0 teams-L2 mass-L0 mass-L2 c1c2 alpha rate noise-velocity noise-
   noise-position noise-laser; do
   echo "### $s"; t "$out/$s"
 done
+for lv in L0 L2 L3; do
+  echo "### unseen scenes at $lv"; t "$out"/unseen-"$lv"/*
+done
