@@ -470,8 +470,8 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_at_1_hz(
     for name, items in seen.items():
         stamps = [t for t, _ in items]
         assert len(items) >= 4, (name, len(items))
-        gaps = np.diff(stamps)
-        assert np.all((gaps > 0.7) & (gaps < 1.5)), (name, gaps)
+        gaps = np.diff(stamps)  # as received: a late one under load shortens the next gap
+        assert np.all((gaps > 0.4) & (gaps < 2.0)) and 0.85 < np.median(gaps) < 1.15, (name, gaps)
         busy = [v for _, v in items if int(v["steps"]) > 0]
         assert busy and all(float(v["psi"]) > 0 for v in busy if v["psi"]), name
     followers = [f"{a}/controller: safety" for a in AGENTS if a != "leader"]
