@@ -12,7 +12,10 @@ its safety status), 2 for a bad configuration.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -130,24 +133,67 @@ def run_scenario(
     return episode.record(time.perf_counter() - t0)
 
 
-def precompile_kernels(scenario: Scenario) -> float:
+_AGENT_DIR = Path(warm_up.__code__.co_filename).parent
+
+
+def _compiled_marker() -> Path:
+    """Where :func:`precompile_kernels` notes what it compiled: beside numba's cache."""
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    root = Path(cache) if cache else _AGENT_DIR / "__pycache__"
+    return root / "cotransport-kernels.json"
+
+
+def _sources_stamp() -> dict[str, Any]:
+    """What the compiled kernels depend on: numba, Python and every module's source (numba
+    recompiles a kernel whose file changed)."""
+    import numba
+
+    files = sorted(f for d in (_AGENT_DIR, Path(__file__).parent) for f in d.glob("*.py"))
+    return {
+        "numba": numba.__version__,
+        "python": sys.version,
+        "sources": [[str(f), f.stat().st_mtime_ns, f.stat().st_size] for f in files],
+    }
+
+
+def _agent_kind(cfg: AgentConfig) -> list[Any]:
+    return [cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel]
+
+
+def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
     """Compile, or load from numba's on-disk cache, the kernels that ``scenario``'s nodes use:
     two steps of its world and lasers, and :func:`~cotransport_agent.controller.warm_up` of
-    each kind of agent (role, lasers or none, operator input). Returns the seconds it took.
+    each kind of agent (role, lasers or none, operator input) not done before. Returns the
+    seconds it took.
 
     The launcher calls it before it starts the nodes. On a machine's first run compiling takes
     seconds; done here once, the nodes then load the cache, instead of each compiling the same
-    kernels at once with the simulator's first lockstep steps waiting past their timeouts."""
+    kernels at once with the simulator's first lockstep steps waiting past their timeouts.
+    A note beside the cache (the sources and numba it was done for, and the kinds of agent
+    done) makes a call return at once when it has nothing new to do, unless ``force``."""
     t0 = time.perf_counter()
+    marker = _compiled_marker()
+    stamp = _sources_stamp()
+    kinds = [_agent_kind(c) for c in scenario.agent_configs().values()]
+    done: list[list[Any]] = []
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        noted = json.loads(marker.read_text())
+        if noted == {**stamp, "kinds": noted["kinds"]}:
+            done = list(noted["kinds"])
+    if not force and all(k in done for k in kinds):
+        return time.perf_counter() - t0
     episode = Episode(scenario, 0)
     for _ in range(2):
         episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
-    kinds: set[tuple[str, bool, bool]] = set()
+    if force:
+        done = []
     for cfg in scenario.agent_configs().values():
-        kind = (cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel)
-        if kind not in kinds:
-            kinds.add(kind)
+        if _agent_kind(cfg) not in done:
+            done.append(_agent_kind(cfg))
             warm_up(make_controller(cfg), cfg)
+    with contextlib.suppress(OSError):  # a read-only cache: compiled, not noted
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps({**stamp, "kinds": done}))
     return time.perf_counter() - t0
 
 
@@ -339,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         exit_config_error(e)
     if args.compile_only:
-        print(f"compiled the kernels in {precompile_kernels(scenario):.1f} s")
+        print(f"compiled the kernels in {precompile_kernels(scenario, force=True):.1f} s")
         return 0
     view = None
     try:

@@ -379,3 +379,32 @@ def test_a_warmed_up_controller_steps_exactly_as_a_fresh_one(config):
     again = run_scenario(sc, duration_s=1.5, seed=3, factory=warmed)
     np.testing.assert_array_equal(fresh.states, again.states)
     assert [a.forces for a in fresh.agents.values()] == [a.forces for a in again.agents.values()]
+
+
+def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path, monkeypatch):
+    """The launcher's precompile step notes what it did beside numba's cache: a second launch
+    of the same sources does nothing, a new kind of agent (a cmd_vel leader) is warmed up alone,
+    and a changed source (numba recompiles it) or ``force`` does it all again."""
+    import json
+
+    from cotransport_sim import run
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    warmed: list[str] = []
+    real = run.warm_up
+    monkeypatch.setattr(run, "warm_up", lambda c, cfg: warmed.append(cfg.name) or real(c, cfg))
+    default = load_scenario(DEFAULT_CONFIG)
+    run.precompile_kernels(default)
+    assert warmed == ["leader", "follower_1"]  # the followers are all of one kind
+    run.precompile_kernels(default)
+    assert warmed == ["leader", "follower_1"]
+    run.precompile_kernels(load_scenario("config/human_leader.yaml"))
+    assert warmed[2:] == ["leader"]
+    run.precompile_kernels(default, force=True)
+    assert warmed[3:] == ["leader", "follower_1"]
+    marker = tmp_path / "cotransport-kernels.json"
+    noted = json.loads(marker.read_text())
+    noted["sources"][0][1] += 1
+    marker.write_text(json.dumps(noted))
+    run.precompile_kernels(default)
+    assert warmed[5:] == ["leader", "follower_1"]
