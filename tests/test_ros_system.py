@@ -413,13 +413,15 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, tmp_path, mode):
     """REP-2003: the simulator publishes sensor data reliable, so a reliable subscriber (RViz's
-    default, most tools) receives odom, scan and /load/odom in realtime mode as in lockstep."""
+    default, most tools) receives odom, scan and /load/odom in realtime mode as in lockstep
+    (a reliable reader never matches a best-effort writer). It receives from when discovery
+    has matched it, which under load may be well into a 1 s lockstep run, to the last step."""
     from sensor_msgs.msg import LaserScan
 
-    got = {"odom": 0, "scan": 0, "truth": 0}
+    got: dict[str, list[int]] = {"odom": [], "scan": [], "truth": []}
 
     def count(key):
-        return lambda msg: got.__setitem__(key, got[key] + 1)
+        return lambda msg: got[key].append(time_ns(msg.header.stamp))
 
     node = probe.node
     node.create_subscription(Odometry, odom_topic("follower_1"), count("odom"), LOCKSTEP_QOS)
@@ -429,7 +431,10 @@ def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, 
     assert probe.until(lambda: proc.poll() is not None, 90)
     assert proc.returncode == 0, proc.stderr.read()
     probe.until(lambda: False, 0.3)
-    assert got["odom"] > 100 and got["scan"] > 100 and got["truth"] > 100, got
+    counts = {k: len(v) for k, v in got.items()}
+    assert all(n >= 20 for n in counts.values()), counts
+    assert got["odom"][-1] == got["scan"][-1] == 1_990_000_000, counts
+    assert got["truth"][-1] == 2_000_000_000, counts
 
 
 def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, tmp_path):
@@ -653,9 +658,12 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
 
 def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, probe, tmp_path):
     """``--on-agent-exit continue``: kill -9 of follower_2 mid-run; the run completes with its
-    wrench at zero, the outputs are written, ``lost_agents`` names it, nothing is left."""
+    wrench at zero, the outputs are written, ``lost_agents`` names it, nothing is left. (The
+    simulator learns of the death from the ROS graph, once DDS liveliness expires, or after
+    ``sim.lost_after_missed_steps`` timed-out steps, as here: 3 of 0.5 s.)"""
+    sets = ["--set", "sim.lockstep_timeout_s=0.5", "--set", "sim.lost_after_missed_steps=3"]
     launcher = processes.start(
-        launch_args(tmp_path, "--duration", "4", "--on-agent-exit", "continue")
+        launch_args(tmp_path, "--duration", "4", "--on-agent-exit", "continue", *sets)
     )
     assert probe.until(lambda: probe.clock_ns > 1_000_000_000, 60), "the run did not start"
     victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
