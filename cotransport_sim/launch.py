@@ -359,9 +359,13 @@ def _run(
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
     code, failure = 0, ""
-    took = precompile_kernels(scenario)
-    if took > 2.0 and echo is not None:
-        print(f"launch: compiled the kernels in {took:.1f} s (once per machine)", file=echo)
+    try:
+        took = precompile_kernels(scenario)
+    except Exception as e:  # the nodes compile what they use themselves
+        print(f"launch: warning: the kernels were not precompiled ({e})", file=sys.stderr)
+    else:
+        if took > 2.0 and echo is not None:
+            print(f"launch: compiled the kernels in {took:.1f} s (once per machine)", file=echo)
     try:
         for c in [*agents, sim]:
             if stop.signum is None:
