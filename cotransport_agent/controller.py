@@ -374,6 +374,13 @@ def _wall_ranges(laser: Any, distance: float) -> np.ndarray:
     return ranges.astype(np.float32)
 
 
+def _wall_distance(laser: Any, k: int) -> float:
+    """The made-up wall's distance at warm-up step ``k``: closing in, within the range."""
+    low, high = laser.range_min, laser.range_max
+    start = min(1.5, low + 0.8 * (high - low))
+    return max(start * (1.0 - 0.5 * k / WARM_UP_STEPS), low + 0.5 * (start - low))
+
+
 def warm_up(controller: Controller, config: AgentConfig) -> None:
     """Step ``controller`` through a made-up approach (the load moving at 0.2 m/s, a wall
     ahead of each laser, :data:`WARM_UP_STEPS` periods), then reset it, so that every compiled
@@ -388,7 +395,7 @@ def warm_up(controller: Controller, config: AgentConfig) -> None:
             Scan(
                 frame_id=laser_frame(config.name, i),
                 stamp_ns=t_ns,
-                ranges=_wall_ranges(las, min(1.5, 0.8 * las.range_max) - 0.2 * t_ns * 1e-9),
+                ranges=_wall_ranges(las, _wall_distance(las, k)),
                 angle_min=las.angle_min,
                 angle_increment=las.angle_increment,
                 range_min=las.range_min,

@@ -65,6 +65,7 @@ from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.run import (
     add_run_arguments,
     default_out_dir,
+    kernels_to_compile,
     precompile_kernels,
     scenario_from_args,
     summary,
@@ -333,6 +334,36 @@ def node_commands(
     return out
 
 
+def _precompile(scenario: Scenario, stop: StopSignals, echo: IO[str] | None) -> None:
+    """Compile the kernels before the nodes start, when numba's cache lacks them
+    (:func:`~cotransport_sim.run.precompile_kernels`), in a thread, so that a signal meanwhile
+    stops the launch at once. A failure is a warning: the nodes compile what they use."""
+    try:
+        if not kernels_to_compile(scenario):
+            return
+    except Exception as e:
+        print(f"launch: warning: the kernels were not precompiled ({e})", file=sys.stderr)
+        return
+    if echo is not None:
+        print("launch: compiling the kernels (once per machine; about 20 s on 2 cores)", file=echo)
+    done = threading.Event()
+    took: list[float] = []
+
+    def work() -> None:
+        try:
+            took.append(precompile_kernels(scenario))
+        except Exception as e:
+            print(f"launch: warning: the kernels were not precompiled ({e})", file=sys.stderr)
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="precompile", daemon=True).start()
+    while not done.wait(0.05) and stop.signum is None:
+        pass
+    if took and echo is not None:
+        print(f"launch: compiled the kernels in {took[0]:.1f} s", file=echo)
+
+
 def _run(
     scenario: Scenario,
     out: Path,
@@ -359,13 +390,7 @@ def _run(
     sim = next(c for c in children if c.label == SIM_NODE)
     agents = [c for c in children if c is not sim]
     code, failure = 0, ""
-    try:
-        took = precompile_kernels(scenario)
-    except Exception as e:  # the nodes compile what they use themselves
-        print(f"launch: warning: the kernels were not precompiled ({e})", file=sys.stderr)
-    else:
-        if took > 2.0 and echo is not None:
-            print(f"launch: compiled the kernels in {took:.1f} s (once per machine)", file=echo)
+    _precompile(scenario, stop, echo)
     try:
         for c in [*agents, sim]:
             if stop.signum is None:

@@ -134,6 +134,7 @@ def run_scenario(
 
 
 _AGENT_DIR = Path(warm_up.__code__.co_filename).parent
+_SIM_DIR = Path(__file__).parent
 
 
 def _compiled_marker() -> Path:
@@ -143,21 +144,55 @@ def _compiled_marker() -> Path:
     return root / "cotransport-kernels.json"
 
 
-def _sources_stamp() -> dict[str, Any]:
-    """What the compiled kernels depend on: numba, Python and every module's source (numba
-    recompiles a kernel whose file changed)."""
-    import numba
+def _cache_present() -> bool:
+    """Whether numba's cache holds kernels of both packages (it is per source directory, or
+    under ``NUMBA_CACHE_DIR``)."""
+    cache = os.environ.get("NUMBA_CACHE_DIR")
+    if cache:
+        return any(Path(cache).rglob("*.nbi"))
+    return all(any((d / "__pycache__").glob("*.nbi")) for d in (_AGENT_DIR, _SIM_DIR))
 
-    files = sorted(f for d in (_AGENT_DIR, Path(__file__).parent) for f in d.glob("*.py"))
+
+def _sources_stamp() -> dict[str, Any]:
+    """What numba's cached kernels depend on: numba, Python, the CPU that numba compiles for
+    (its cache is keyed by it) and every module's source (numba recompiles a changed file)."""
+    import numba
+    from numba.core.registry import cpu_target
+
+    files = sorted(f for d in (_AGENT_DIR, _SIM_DIR) for f in d.glob("*.py"))
     return {
         "numba": numba.__version__,
         "python": sys.version,
+        "cpu": [str(x) for x in cpu_target.target_context.codegen().magic_tuple()],
         "sources": [[str(f), f.stat().st_mtime_ns, f.stat().st_size] for f in files],
     }
 
 
 def _agent_kind(cfg: AgentConfig) -> list[Any]:
     return [cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel]
+
+
+def _noted_kinds(stamp: dict[str, Any]) -> list[list[Any]]:
+    """The kinds of agent noted as done for ``stamp``; none if the note is missing, for other
+    sources, or not one (any content is read safely)."""
+    try:
+        noted = json.loads(_compiled_marker().read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(noted, dict) or {k: v for k, v in noted.items() if k != "kinds"} != stamp:
+        return []
+    kinds = noted.get("kinds")
+    if not isinstance(kinds, list):
+        return []
+    return [k for k in kinds if isinstance(k, list) and len(k) == 3]
+
+
+def kernels_to_compile(scenario: Scenario) -> bool:
+    """Whether :func:`precompile_kernels` has work for ``scenario``: numba's cache lacks the
+    kernels, or the note beside it is for other sources, another CPU, or other kinds of agent."""
+    done = _noted_kinds(_sources_stamp())
+    kinds = [_agent_kind(c) for c in scenario.agent_configs().values()]
+    return not _cache_present() or not all(k in done for k in kinds)
 
 
 def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
@@ -169,32 +204,35 @@ def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
     The launcher calls it before it starts the nodes. On a machine's first run compiling takes
     seconds; done here once, the nodes then load the cache, instead of each compiling the same
     kernels at once with the simulator's first lockstep steps waiting past their timeouts.
-    A note beside the cache (the sources and numba it was done for, and the kinds of agent
-    done) makes a call return at once when it has nothing new to do, unless ``force``."""
+    A note beside the cache (the sources, numba and CPU it was done for, and the kinds of
+    agent done) makes a call return at once when it has nothing new to do, unless ``force``."""
     t0 = time.perf_counter()
-    marker = _compiled_marker()
-    stamp = _sources_stamp()
-    kinds = [_agent_kind(c) for c in scenario.agent_configs().values()]
-    done: list[list[Any]] = []
-    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-        noted = json.loads(marker.read_text())
-        if noted == {**stamp, "kinds": noted["kinds"]}:
-            done = list(noted["kinds"])
-    if not force and all(k in done for k in kinds):
+    if not force and not kernels_to_compile(scenario):
         return time.perf_counter() - t0
+    stamp = _sources_stamp()
+    done = [] if force or not _cache_present() else _noted_kinds(stamp)
     episode = Episode(scenario, 0)
     for _ in range(2):
         episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
-    if force:
-        done = []
     for cfg in scenario.agent_configs().values():
         if _agent_kind(cfg) not in done:
             done.append(_agent_kind(cfg))
             warm_up(make_controller(cfg), cfg)
-    with contextlib.suppress(OSError):  # a read-only cache: compiled, not noted
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        marker.write_text(json.dumps({**stamp, "kinds": done}))
+    _note(stamp, done)
     return time.perf_counter() - t0
+
+
+def _note(stamp: dict[str, Any], kinds: list[list[Any]]) -> None:
+    """Write the note atomically, merged with what another launch noted meanwhile; with a
+    read-only cache, nothing is noted (the next launch does the step again)."""
+    marker = _compiled_marker()
+    merged = kinds + [k for k in _noted_kinds(stamp) if k not in kinds]
+    tmp = marker.with_name(f".{marker.name}.{os.getpid()}.tmp")
+    with contextlib.suppress(OSError):
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps({**stamp, "kinds": merged}))
+        os.replace(tmp, marker)
+    tmp.unlink(missing_ok=True)
 
 
 class _InProcessBag:

@@ -384,12 +384,15 @@ def test_a_warmed_up_controller_steps_exactly_as_a_fresh_one(config):
 def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path, monkeypatch):
     """The launcher's precompile step notes what it did beside numba's cache: a second launch
     of the same sources does nothing, a new kind of agent (a cmd_vel leader) is warmed up alone,
-    and a changed source (numba recompiles it) or ``force`` does it all again."""
+    and a changed source (numba recompiles it), an emptied cache or ``force`` does it all
+    again; a torn note is no note."""
     import json
 
     from cotransport_sim import run
 
-    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # the note goes there
+    cache = {"present": True}  # numba itself keeps its cache where it was at import
+    monkeypatch.setattr(run, "_cache_present", lambda: cache["present"])
     warmed: list[str] = []
     real = run.warm_up
     monkeypatch.setattr(run, "warm_up", lambda c, cfg: warmed.append(cfg.name) or real(c, cfg))
@@ -408,3 +411,13 @@ def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path
     marker.write_text(json.dumps(noted))
     run.precompile_kernels(default)
     assert warmed[5:] == ["leader", "follower_1"]
+    cache["present"] = False
+    run.precompile_kernels(default)
+    assert warmed[7:] == ["leader", "follower_1"]
+    cache["present"] = True
+    marker.write_text(marker.read_text()[:40])
+    run.precompile_kernels(default)
+    assert warmed[9:] == ["leader", "follower_1"]
+    assert not list(tmp_path.glob(".*.tmp"))
+    run.precompile_kernels(default)
+    assert len(warmed) == 11
