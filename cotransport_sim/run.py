@@ -187,12 +187,20 @@ def _noted_kinds(stamp: dict[str, Any]) -> list[list[Any]]:
     return [k for k in kinds if isinstance(k, list) and len(k) == 3]
 
 
+def _done_kinds(scenario: Scenario, force: bool) -> tuple[dict[str, Any], list[list[Any]]] | None:
+    """``(stamp, kinds of agent already done)`` when :func:`precompile_kernels` has work for
+    ``scenario`` (numba's cache lacks the kernels, or the note beside it is for other sources,
+    another CPU or other kinds of agent; always with ``force``), else ``None``."""
+    stamp = _sources_stamp()
+    done = [] if force or not _cache_present() else _noted_kinds(stamp)
+    if all(_agent_kind(c) in done for c in scenario.agent_configs().values()):
+        return None
+    return stamp, done
+
+
 def kernels_to_compile(scenario: Scenario) -> bool:
-    """Whether :func:`precompile_kernels` has work for ``scenario``: numba's cache lacks the
-    kernels, or the note beside it is for other sources, another CPU, or other kinds of agent."""
-    done = _noted_kinds(_sources_stamp())
-    kinds = [_agent_kind(c) for c in scenario.agent_configs().values()]
-    return not _cache_present() or not all(k in done for k in kinds)
+    """Whether :func:`precompile_kernels` has work for ``scenario``."""
+    return _done_kinds(scenario, force=False) is not None
 
 
 def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
@@ -207,10 +215,10 @@ def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
     A note beside the cache (the sources, numba and CPU it was done for, and the kinds of
     agent done) makes a call return at once when it has nothing new to do, unless ``force``."""
     t0 = time.perf_counter()
-    if not force and not kernels_to_compile(scenario):
+    plan = _done_kinds(scenario, force)
+    if plan is None:
         return time.perf_counter() - t0
-    stamp = _sources_stamp()
-    done = [] if force or not _cache_present() else _noted_kinds(stamp)
+    stamp, done = plan
     episode = Episode(scenario, 0)
     for _ in range(2):
         episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
