@@ -4,7 +4,8 @@
 
 Every number is measured in this run on this machine, the anchors too, so the ratios hold
 whatever the machine. ``--quick`` (about a minute) only proves that every benchmark runs: CI
-runs it; its numbers are rougher. Sections: follower, lasers, inprocess, ros, scaling.
+runs it; its numbers are rougher. Sections: follower, lasers, diagnostics, inprocess, ros,
+scaling.
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict
 
-from benchmarks import follower, inprocess, lasers, ros_lockstep
+from benchmarks import diagnostics, follower, inprocess, lasers, ros_lockstep
 from benchmarks.common import Row
 
 SECTIONS: dict[str, Callable[[bool], list[Row]]] = {
     "follower": follower.run,
     "lasers": lasers.run,
+    "diagnostics": diagnostics.run,
     "inprocess": inprocess.run,
     "ros": ros_lockstep.run,
     "scaling": lambda quick: inprocess.run_scaling(quick) + ros_lockstep.run_scaling(quick),

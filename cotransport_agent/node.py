@@ -39,7 +39,7 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
@@ -72,8 +72,6 @@ from cotransport_agent.params import (
 )
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
-    diagnostics_array,
-    diagnostics_status,
     laser_scan_to_scan,
     odometry_to_load_state,
     parameter_descriptor,
@@ -82,7 +80,8 @@ from cotransport_msgs_py.convert import (
     time_ns,
     wrench_to_msg,
 )
-from cotransport_msgs_py.diagnostics_wire import level_of
+from cotransport_msgs_py.diagnostics_cdr import BatchWriter
+from cotransport_msgs_py.diagnostics_wire import level_of, status_fields
 from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_QOS,
@@ -209,7 +208,7 @@ class AgentNode(LeanNode):
         }
         self.beams = {f: las.beams for f, las in zip(self.frames, self.config.lasers, strict=True)}
         self.rejected_inputs = 0
-        self._diagnostics: list[DiagnosticStatus] = []
+        self._diagnostics = BatchWriter()
         self._diagnostics_stamp = 0
         self._diagnostics_since = 0.0
 
@@ -444,20 +443,20 @@ class AgentNode(LeanNode):
 
     # -- per-step diagnostics ------------------------------------------------------------------
     def _note_diagnostics(self, stamp: int, diag: dict[str, Any]) -> None:
-        """Add a step's diagnostics, encoded now (the values as they are at this step), to the
-        batch; send it once it holds ``diagnostics_batch`` steps."""
+        """Add a step's diagnostics, encoded now (the values as they are at this step, straight
+        to the message's CDR bytes: :mod:`~cotransport_msgs_py.diagnostics_cdr`), to the batch;
+        send it once it holds ``diagnostics_batch`` steps."""
         if not self._diagnostics:
             self._diagnostics_since = time.monotonic()
-        self._diagnostics.append(diagnostics_status(self.agent, diag, stamp))
+        self._diagnostics.add(*status_fields(self.agent, diag, stamp))
         self._diagnostics_stamp = stamp
         if len(self._diagnostics) >= self.diagnostics_batch:
             self.flush_diagnostics()
 
     def flush_diagnostics(self) -> None:
         """Send the steps' diagnostics not sent yet, if any."""
-        batch, self._diagnostics = self._diagnostics, []
-        if batch:
-            self.diag_pub.publish(diagnostics_array(self._diagnostics_stamp, batch))
+        if self._diagnostics:
+            self.diag_pub.publish(self._diagnostics.take(self._diagnostics_stamp))
 
     def _housekeeping(self) -> None:
         if self._diagnostics and time.monotonic() - self._diagnostics_since >= HOUSEKEEPING_S:

@@ -23,7 +23,10 @@ from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cotransport_msgs_py.diagnostics_wire import STAMP_KEY, decode_values, encode_values, level_of
+from cotransport_msgs_py.diagnostics_cdr import batch_steps
+from cotransport_msgs_py.diagnostics_wire import (
+    status_fields,
+)
 from cotransport_msgs_py.obstacle_wire import (
     COLOR_MOVING,
     COLOR_STATIC,
@@ -218,16 +221,15 @@ def markers_to_obstacles(msg: MarkerArray) -> list[ObstacleShape]:
 def diagnostics_status(
     agent: str, diagnostics: Mapping[str, Any], stamp_ns: int | None = None
 ) -> DiagnosticStatus:
-    """One step's ``DiagnosticStatus`` named after ``agent``: every key a KeyValue holding JSON
-    (see :mod:`.diagnostics_wire`); with ``stamp_ns``, one KeyValue more, last, ``stamp_ns``
-    (the step's sensor time, in ns), as in a batch. A key of the diagnostics that happens to be
-    named ``stamp_ns`` stays an ordinary value: only the last KeyValue is the stamp."""
-    level, message = level_of(diagnostics)
-    values = [KeyValue(key=k, value=v) for k, v in encode_values(diagnostics)]
-    if stamp_ns is not None:
-        values.append(KeyValue(key=STAMP_KEY, value=str(int(stamp_ns))))
+    """One step's ``DiagnosticStatus`` of :func:`~.diagnostics_wire.status_fields` (each key a
+    KeyValue holding JSON, see :mod:`.diagnostics_wire`; with ``stamp_ns``, its last KeyValue)."""
+    level, name, message, hardware_id, values = status_fields(agent, diagnostics, stamp_ns)
     return DiagnosticStatus(
-        level=bytes([level]), name=agent, hardware_id=agent, message=message, values=values
+        level=bytes([level]),
+        name=name,
+        hardware_id=hardware_id,
+        message=message,
+        values=[KeyValue(key=k, value=v) for k, v in values],
     )
 
 
@@ -337,22 +339,13 @@ def msg_to_diagnostics_batch(msg: DiagnosticArray) -> list[tuple[str, int, dict[
     """``[(agent, stamp_ns, diagnostics)]``, oldest first, of a message of
     :func:`diagnostics_batch_to_msg` (or of another node: one status whose last KeyValue is not
     ``stamp_ns`` takes the header's time). Raises ``ValueError`` for an empty message, a
-    status of several without its ``stamp_ns``, or one that is not a non-negative integer."""
-    if not msg.status:
-        raise ValueError("no DiagnosticStatus")
-    out = []
-    for st in msg.status:
-        values = list(st.values)
-        if values and values[-1].key == STAMP_KEY:
-            stamp = decode_values([(STAMP_KEY, values.pop().value)])[STAMP_KEY]
-            if type(stamp) is not int or stamp < 0:
-                raise ValueError(f"{STAMP_KEY!r} must be a non-negative integer, not {stamp!r}")
-        elif len(msg.status) == 1:
-            stamp = time_ns(msg.header.stamp)
-        else:
-            raise ValueError(f"a status of a batch without {STAMP_KEY!r}")
-        out.append((st.name, stamp, decode_values((kv.key, kv.value) for kv in values)))
-    return out
+    status of several without its ``stamp_ns``, or one that is not a non-negative integer
+    (:func:`~cotransport_msgs_py.diagnostics_cdr.batch_steps`, which the simulator applies to
+    the serialized message)."""
+    return batch_steps(
+        time_ns(msg.header.stamp),
+        [(st.name, [(kv.key, kv.value) for kv in st.values]) for st in msg.status],
+    )
 
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1

@@ -175,11 +175,16 @@ class BagRecorder:
         self.closed = False
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
+        self.write_serialized(topic, _type_name(msg), self._serialize(msg), t_ns)
+
+    def write_serialized(self, topic: str, type_name: str, data: bytes, t_ns: int) -> None:
+        """A message already serialized (CDR, as taken from DDS) of type ``type_name``
+        (``pkg/msg/Type``)."""
         conn = self._connections.get(topic)
         if conn is None:
-            conn = self._writer.add_connection(topic, _type_name(msg), typestore=self._typestore)
+            conn = self._writer.add_connection(topic, type_name, typestore=self._typestore)
             self._connections[topic] = conn
-        self._writer.write(conn, int(t_ns), self._serialize(msg))
+        self._writer.write(conn, int(t_ns), bytes(data))
         self.counts[topic] += 1
 
     def write_all(self, messages: Iterable[tuple[str, Any]], t_ns: int) -> None:

@@ -59,12 +59,13 @@ from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
-    msg_to_diagnostics_batch,
     msg_to_wrench,
     parameter_descriptor,
     range_text,
     tf_message_type,
 )
+from cotransport_msgs_py.diagnostics_cdr import TYPE_NAME as DIAGNOSTICS_TYPE
+from cotransport_msgs_py.diagnostics_cdr import steps_from_cdr
 from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_KEEPALIVE_S,
@@ -194,6 +195,7 @@ class SimNode(LeanNode):
                 self._ns(diagnostics_topic(a)),
                 lambda msg, a=a: self._on_diagnostics(a, msg),
                 DIAGNOSTICS_QOS,
+                raw=True,
             )
         # a step service waits (async) for its step: in a group of its own, reentrant, so that
         # the wrenches and timers that take the step can run meanwhile
@@ -567,11 +569,12 @@ class SimNode(LeanNode):
         self._answer_steps("the run ended")
 
     # -- diagnostics ---------------------------------------------------------------------------
-    def _on_diagnostics(self, topic_agent: str, msg: DiagnosticArray) -> None:
-        """One message of ``topic_agent``'s per-step diagnostics (one or several steps):
-        filed by step, recorded once, at its newest step's time."""
+    def _on_diagnostics(self, topic_agent: str, data: bytes) -> None:
+        """One message of ``topic_agent``'s per-step diagnostics (one or several steps), taken
+        serialized and read without building message objects (:mod:`~cotransport_msgs_py.
+        diagnostics_cdr`): filed by step, recorded once, at its newest step's time."""
         try:
-            steps = msg_to_diagnostics_batch(msg)
+            steps = steps_from_cdr(data)
         except ValueError:
             return
         if any(agent != topic_agent for agent, _, _ in steps):
@@ -579,7 +582,10 @@ class SimNode(LeanNode):
         for agent, stamp, diag in steps:
             if stamp <= self.episode.t_ns:  # later: from a run before a reset
                 self.episode.note_diagnostics(agent, stamp, diag)
-        self._record([(diagnostics_topic(topic_agent), msg)], steps[-1][1])
+        if self.bag is not None:
+            self.bag.write_serialized(
+                self._ns(diagnostics_topic(topic_agent)), DIAGNOSTICS_TYPE, data, steps[-1][1]
+            )
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode

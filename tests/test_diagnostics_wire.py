@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from typing import Any
 
@@ -15,21 +16,27 @@ from hypothesis import strategies as st
 
 from cotransport_agent.controller import FollowerController, LeaderController
 from cotransport_agent.observation import Observation
+from cotransport_msgs_py.diagnostics_cdr import BatchWriter, read_batch, steps_from_cdr
 from cotransport_msgs_py.diagnostics_wire import (
     ERROR,
     OK,
     WARN,
+    decode_value,
     decode_values,
+    encode_value,
     encode_values,
     level_of,
+    status_fields,
 )
 from cotransport_msgs_py.types import LoadState
 from cotransport_sim.lidar import Laser
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 
 try:  # the message converters need the ROS message packages (no DDS is started)
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from builtin_interfaces.msg import Time
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
     from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import Header
 
     from cotransport_msgs_py.convert import (
         diagnostics_batch_to_msg,
@@ -392,3 +399,185 @@ def test_malformed_batches_are_refused() -> None:
         msg.status[0].values[-1].value = bad
         with pytest.raises(ValueError, match="non-negative integer"):
             msg_to_diagnostics_batch(msg)
+
+
+# -- the fast value codec: the very text and values of json ---------------------------------------
+def _json_or_text(v: str) -> Any:
+    try:
+        return json.loads(v)
+    except ValueError:
+        return v
+
+
+@given(json_values)
+def test_encode_value_is_json_dumps(v: Any) -> None:
+    assert encode_value(v) == json.dumps(v)
+
+
+@given(
+    st.lists(st.floats() | st.integers(), max_size=4).map(np.array) | st.floats().map(np.float64)
+)
+def test_encode_value_of_numpy_is_json_dumps_of_the_python_value(v: Any) -> None:
+    assert encode_value(v) == json.dumps(v.tolist())
+
+
+@given(
+    st.text(st.sampled_from("0123456789-+.eE aINfinityNtruefalsenul[]{}\"'_\u0663x"), max_size=12)
+    | json_values.map(json.dumps)
+)
+def test_decode_value_is_json_loads_or_the_text(text: str) -> None:
+    assert same(decode_value(text), _json_or_text(text))
+
+
+@pytest.mark.parametrize(
+    "text", ["1", "-0", "1.5", "-2.5e-3", "1E+400", "01", "1.", ".5", "+1", "1_000", " 1",
+             "\u0663", "Infinity", "-Infinity", "NaN", "nan", "inf", "true", "True", "null",
+             "9" * 5000]
+)  # fmt: skip
+def test_decode_value_on_the_edges_of_json_numbers(text: str) -> None:
+    assert same(decode_value(text), _json_or_text(text))
+
+
+# -- a batch written and read as CDR bytes, without message objects --------------------------------
+names = st.text(
+    st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=6
+)
+statuses = st.lists(
+    st.tuples(
+        st.integers(0, 255),
+        names,
+        names,
+        names,
+        st.lists(st.tuples(names, names), max_size=4),
+    ),
+    min_size=0,
+    max_size=5,
+)
+stamps = st.integers(0, 2**31 * SECOND - 1)
+
+
+def typed_array(stamp_ns: int, batch) -> Any:
+    return DiagnosticArray(
+        header=Header(stamp=Time(sec=stamp_ns // SECOND, nanosec=stamp_ns % SECOND)),
+        status=[
+            DiagnosticStatus(
+                level=bytes([lv]),
+                name=n,
+                message=m,
+                hardware_id=h,
+                values=[KeyValue(key=k, value=v) for k, v in kvs],
+            )
+            for lv, n, m, h, kvs in batch
+        ],
+    )
+
+
+def written(stamp_ns: int, batch) -> bytes:
+    w = BatchWriter()
+    for status in batch:
+        w.add(*status)
+    assert len(w) == len(batch)
+    return w.take(stamp_ns)
+
+
+def padding_is_zero(data: bytes, batch) -> bool:
+    """Every byte the layout does not fill (the alignment before each uint32) is zero."""
+    off = 4 + 8  # encapsulation, stamp
+    filled = bytearray(b"\x01" * len(data))
+
+    def skip_to_u32(off: int) -> int:
+        while (off - 4) % 4:
+            filled[off] = 0
+            off += 1
+        return off + 4
+
+    def string(off: int, s: str) -> int:
+        return skip_to_u32(off) + len(s.encode()) + 1
+
+    off = skip_to_u32(string(off, ""))
+    for _, n, m, h, kvs in batch:
+        off += 1
+        off = string(string(string(off, n), m), h)
+        off = skip_to_u32(off)
+        for k, v in kvs:
+            off = string(string(off, k), v)
+    assert off == len(data)
+    return all(b == 0 for b, f in zip(data, filled, strict=True) if f == 0)
+
+
+@needs_ros
+@settings(max_examples=60, deadline=None)
+@given(stamps, statuses)
+def test_a_written_batch_is_the_message_rclpy_serializes(stamp_ns: int, batch) -> None:
+    data = written(stamp_ns, batch)
+    reference = serialize_message(typed_array(stamp_ns, batch))
+    assert len(data) == len(reference)  # the same layout; rclpy leaves its padding unset
+    assert deserialize_message(data, DiagnosticArray) == typed_array(stamp_ns, batch)
+    assert padding_is_zero(data, batch)
+    assert read_batch(reference) == (stamp_ns, batch)
+    assert read_batch(data) == (stamp_ns, batch)
+
+
+@needs_ros
+@settings(max_examples=60, deadline=None)
+@given(stamps, st.lists(st.tuples(stamps, diagnostics), min_size=1, max_size=4), st.booleans())
+def test_the_simulator_reads_the_steps_that_the_typed_converter_reads(stamp_ns, steps, stamped):
+    """An agent's batch, or another node's status (no ``stamp_ns`` value): the same steps, or
+    the same error, from the serialized bytes as from the deserialized message."""
+    w = BatchWriter()
+    for t, diag in steps:
+        w.add(*status_fields("follower_1", diag, t if stamped else None))
+    data = w.take(stamp_ns)
+    try:
+        expected = msg_to_diagnostics_batch(deserialize_message(data, DiagnosticArray))
+    except ValueError as e:
+        with pytest.raises(ValueError, match=re.escape(str(e))):
+            steps_from_cdr(data)
+        return
+    assert same([list(s) for s in steps_from_cdr(data)], [list(s) for s in expected])
+
+
+@needs_ros
+@settings(max_examples=40, deadline=None)
+@given(stamps, statuses.filter(bool), st.data())
+def test_cut_or_corrupted_bytes_are_a_value_error(stamp_ns, batch, data) -> None:
+    good = written(stamp_ns, batch)
+    cut = good[: data.draw(st.integers(0, len(good) - 1))]
+    with pytest.raises(ValueError):
+        read_batch(cut)
+    at = data.draw(st.integers(4, len(good) - 1))
+    corrupted = good[:at] + bytes([good[at] ^ data.draw(st.integers(1, 255))]) + good[at + 1 :]
+    try:
+        read_batch(corrupted)  # may still be a (different) valid message
+    except ValueError:
+        pass
+
+
+@given(st.binary(max_size=200))
+def test_any_bytes_read_as_a_batch_or_a_value_error(data: bytes) -> None:
+    try:
+        stamp, batch = read_batch(data)
+    except ValueError:
+        return
+    assert isinstance(stamp, int) and isinstance(batch, list)
+
+
+def test_a_big_endian_message_is_refused() -> None:
+    data = bytearray(written(5, [(0, "a", "", "a", [("k", "1")])]))
+    data[1] = 0  # CDR_BE
+    with pytest.raises(ValueError, match="little-endian"):
+        read_batch(bytes(data))
+
+
+def test_a_status_level_is_one_octet() -> None:
+    with pytest.raises(ValueError, match="octet"):
+        BatchWriter().add(256, "a", "", "a", [])
+
+
+def test_the_writer_is_empty_after_a_take() -> None:
+    w = BatchWriter()
+    w.add(0, "a", "ok", "a", [("k", "1")])
+    first = w.take(10)
+    assert not w
+    w.add(0, "a", "ok", "a", [("k", "1")])
+    assert w.take(10) == first

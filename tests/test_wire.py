@@ -51,6 +51,7 @@ PURE_MODULES = (
     "cotransport_msgs_py.scan_wire",
     "cotransport_msgs_py.obstacle_wire",
     "cotransport_msgs_py.diagnostics_wire",
+    "cotransport_msgs_py.diagnostics_cdr",
 )
 _ROS_PROBE = """
 import json, sys

@@ -1,0 +1,178 @@
+"""A batch of per-step diagnostics as the CDR bytes of a ``diagnostic_msgs/DiagnosticArray``,
+written and read without building ROS message objects (pure, no ROS).
+
+Building the ~150 Python objects of a 10-step batch and converting them to and from C took an
+agent about 60 µs per step and the simulator about 50 (docs/performance.md). The bytes here are
+exactly those that rclpy's ``serialize_message`` makes of the same message (XCDR1, little
+endian; tests/test_diagnostics_wire.py checks it byte for byte), so an agent sends them with
+``Publisher.publish(bytes)`` and every ROS 2 tool sees ordinary ``DiagnosticArray`` messages;
+the simulator takes them with a raw subscription and :func:`read_batch`.
+
+Layout (offsets count from after the 4-byte encapsulation header; a string is its uint32 length
+with the NUL, 4-aligned, then its UTF-8 bytes and the NUL): ``header.stamp`` (int32 sec, uint32
+nanosec), ``header.frame_id`` (empty), the uint32 count of statuses, then each status: ``level``
+(one octet), ``name``, ``message``, ``hardware_id``, the uint32 count of its values and each
+value's ``key`` and ``value``.
+"""
+
+from __future__ import annotations
+
+import functools
+import struct
+from collections.abc import Sequence
+from typing import Any
+
+from cotransport_msgs_py.diagnostics_wire import STAMP_KEY, decode_value
+from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns
+
+ENCAPSULATION = b"\x00\x01\x00\x00"
+"""CDR, little endian (what rmw_fastrtps writes on every usual host)."""
+TYPE_NAME = "diagnostic_msgs/msg/DiagnosticArray"
+_BODY = 20
+"""Offset of the first status: stamp (8), empty frame_id (4 + 1), padding (3), count (4)."""
+_U32 = struct.Struct("<I")
+_HEAD = struct.Struct("<iIIB3xI")
+
+Status = tuple[int, str, str, str, list[tuple[str, str]]]
+"""``(level, name, message, hardware_id, [(key, value), ...])`` of one DiagnosticStatus."""
+
+
+_PAD = (b"", b"\0\0\0", b"\0\0", b"\0")
+"""The zero padding that brings an offset ``off`` to a multiple of 4: ``_PAD[off & 3]``."""
+
+
+def _string_chunk(s: str) -> bytes:
+    data = s.encode()
+    return _U32.pack(len(data) + 1) + data + b"\0"
+
+
+_name_chunk = functools.lru_cache(maxsize=1024)(_string_chunk)
+"""The chunk of a name, a key or a message: few distinct ones, used again every step."""
+
+
+class BatchWriter:
+    """Statuses appended one by one, taken as one message's bytes (:meth:`take`)."""
+
+    def __init__(self) -> None:
+        self._body = bytearray()
+        self.count = 0
+
+    def __len__(self) -> int:
+        return self.count
+
+    def add(
+        self,
+        level: int,
+        name: str,
+        message: str,
+        hardware_id: str,
+        values: Sequence[tuple[str, str]],
+    ) -> None:
+        """Append one status (``level`` 0-255; ``values`` as ``(key, value)`` strings)."""
+        if not 0 <= level <= 255:
+            raise ValueError(f"a status level is one octet, not {level}")
+        b = self._body
+        b.append(level)
+        for s in (name, message, hardware_id):
+            b += _PAD[(_BODY + len(b)) & 3]
+            b += _name_chunk(s)
+        b += _PAD[(_BODY + len(b)) & 3]
+        b += _U32.pack(len(values))
+        for k, v in values:
+            b += _PAD[(_BODY + len(b)) & 3]
+            b += _name_chunk(k)
+            b += _PAD[(_BODY + len(b)) & 3]
+            b += _string_chunk(v)
+        self.count += 1
+
+    def take(self, stamp_ns: int) -> bytes:
+        """The message of the statuses added since the last take, its header at ``stamp_ns``;
+        the writer is empty again."""
+        sec, nanosec = ns_to_stamp(stamp_ns)
+        out = ENCAPSULATION + _HEAD.pack(sec, nanosec, 1, 0, self.count) + self._body
+        self._body = bytearray()
+        self.count = 0
+        return out
+
+
+def _bad_string(data: bytes, off: int) -> ValueError:
+    (n,) = _U32.unpack_from(data, off)
+    if n < 1 or off + 3 + n >= len(data):
+        return ValueError(f"a string of length {n} at offset {off} overruns the message")
+    return ValueError(f"the string at offset {off} has no terminating NUL")
+
+
+def read_batch(data: bytes) -> tuple[int, list[Status]]:
+    """``(header stamp [ns], statuses)`` of a serialized ``DiagnosticArray``; ``ValueError``
+    for bytes that are not one (a big-endian message included: no usual host writes one)."""
+    data = bytes(data)
+    size = len(data)
+    unpack = _U32.unpack_from
+
+    def string(off: int) -> tuple[str, int]:
+        off += -off & 3  # 4-aligned after the 4-byte encapsulation: the same as from 0
+        (n,) = unpack(data, off)
+        nul = off + 3 + n
+        if n < 1 or nul >= size or data[nul]:
+            raise _bad_string(data, off)
+        return data[off + 4 : nul].decode(), nul + 1
+
+    try:
+        if data[:2] != ENCAPSULATION[:2]:
+            raise ValueError(f"not little-endian CDR (encapsulation {data[:4].hex()})")
+        sec, nanosec = struct.unpack_from("<iI", data, 4)
+        _, off = string(12)
+        off += -off & 3
+        (count,) = unpack(data, off)
+        off += 4
+        if count > size:
+            raise ValueError(f"{count} statuses cannot fit in {size} bytes")
+        statuses: list[Status] = []
+        for _ in range(count):
+            level = data[off]
+            name, off = string(off + 1)
+            message, off = string(off)
+            hardware_id, off = string(off)
+            off += -off & 3
+            (n,) = unpack(data, off)
+            off += 4
+            if n > size:
+                raise ValueError(f"{n} values cannot fit in {size} bytes")
+            values = []
+            for _ in range(n):
+                k, off = string(off)
+                v, off = string(off)
+                values.append((k, v))
+            statuses.append((level, name, message, hardware_id, values))
+    except (struct.error, IndexError) as e:
+        raise ValueError(f"a truncated DiagnosticArray: {e}") from None
+    return stamp_to_ns(sec, nanosec), statuses
+
+
+def batch_steps(header_ns: int, statuses: Sequence[tuple[str, Sequence[tuple[str, str]]]]):
+    """``[(agent, stamp_ns, diagnostics)]``, oldest first, of a batch's ``(name, values)``
+    statuses (see ``convert.msg_to_diagnostics_batch``, which shares it): each status's last
+    value ``stamp_ns`` is its step's time; a lone status without it takes ``header_ns``.
+    ``ValueError`` for no status, a status of several without its ``stamp_ns``, or a stamp that
+    is not a non-negative integer."""
+    if not statuses:
+        raise ValueError("no DiagnosticStatus")
+    out: list[tuple[str, int, dict[str, Any]]] = []
+    for name, values in statuses:
+        values = list(values)
+        if values and values[-1][0] == STAMP_KEY:
+            stamp = decode_value(values.pop()[1])
+            if type(stamp) is not int or stamp < 0:
+                raise ValueError(f"{STAMP_KEY!r} must be a non-negative integer, not {stamp!r}")
+        elif len(statuses) == 1:
+            stamp = header_ns
+        else:
+            raise ValueError(f"a status of a batch without {STAMP_KEY!r}")
+        out.append((name, stamp, {k: decode_value(v) for k, v in values}))
+    return out
+
+
+def steps_from_cdr(data: bytes) -> list[tuple[str, int, dict[str, Any]]]:
+    """:func:`batch_steps` of a serialized ``DiagnosticArray`` (:func:`read_batch`)."""
+    header_ns, statuses = read_batch(data)
+    return batch_steps(header_ns, [(s[1], s[4]) for s in statuses])
