@@ -806,18 +806,21 @@ def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, t
 
 
 def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(processes, tmp_path):
-    """SIGINT or SIGTERM to the launcher at 20 random moments of a short run (while it loads,
-    starts the nodes, runs, writes its outputs, or after): every child is down within 5 s, no
-    traceback, and the outputs are complete (status completed) or marked partial (status
-    aborted), never half written."""
+    """SIGINT or SIGTERM to the launcher at 12 random moments of a short run, one in each
+    twelfth of its first 8 s (while it loads, starts the nodes, runs, writes its outputs, or
+    after): every child is down within 5 s, no traceback, and the outputs are complete (status
+    completed) or marked partial (status aborted), never half written."""
     rng = np.random.default_rng(2026)
-    moments = np.sort(rng.uniform(0.0, 8.0, 20))
+    moments = (np.arange(12) + rng.uniform(0.0, 1.0, 12)) * (8.0 / 12)
+    outcomes = set()
     for k, at in enumerate(moments):
         out = tmp_path / f"run{k}"
         sig = signal.SIGINT if k % 2 == 0 else signal.SIGTERM
         args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration", "1.5"]
         proc = processes.start(args)  # with report.png: signals may land while it is drawn
-        time.sleep(float(at))
+        due = time.monotonic() + float(at)
+        while time.monotonic() < due and proc.poll() is None:
+            time.sleep(0.002)
         sent = time.monotonic()
         if proc.poll() is None:
             proc.send_signal(sig)
@@ -834,14 +837,17 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
         metrics = out / "metrics.json"
         if not metrics.exists():
             assert rc == 128 + sig  # stopped before it could write anything
+            outcomes.add("nothing written")
             continue
         m = json.loads(metrics.read_text())
+        outcomes.add(m["status"])
         assert m["status"] == ("completed" if rc == 0 else m["status"])
         assert m["status"] in ("completed", "aborted")
         rows = (out / "trajectory.csv").read_text().strip().splitlines()
         assert len(rows) == 1 + m["steps"]
         if (out / "report.png").exists():
             assert (out / "report.png").read_bytes()[:8] == PNG_MAGIC
+    assert {"nothing written", "aborted"} <= outcomes, outcomes  # the moments span the phases
 
 
 def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
