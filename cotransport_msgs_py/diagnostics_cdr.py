@@ -2,9 +2,10 @@
 written and read without building ROS message objects (pure, no ROS).
 
 Building the ~150 Python objects of a 10-step batch and converting them to and from C took an
-agent about 60 µs per step and the simulator about 50 (docs/performance.md). The bytes here are
-exactly those that rclpy's ``serialize_message`` makes of the same message (XCDR1, little
-endian; tests/test_diagnostics_wire.py checks it byte for byte), so an agent sends them with
+agent about 55 µs per step and the simulator about 55 (docs/performance.md). The bytes here are
+those that rclpy's ``serialize_message`` makes of the same message (XCDR1, little endian), but
+for the alignment padding, which rclpy leaves unset and these zero; tests/test_diagnostics_wire.py
+checks the layout and that rclpy reads them as that message. So an agent sends them with
 ``Publisher.publish(bytes)`` and every ROS 2 tool sees ordinary ``DiagnosticArray`` messages;
 the simulator takes them with a raw subscription and :func:`read_batch`.
 
