@@ -7,10 +7,11 @@ in batches of ``diagnostics_batch`` (10) steps as the agent node sends them."""
 from __future__ import annotations
 
 from benchmarks.common import Row, median_time
+from cotransport_agent.config import AgentConfig
+from cotransport_agent.controller import make_controller
 from cotransport_msgs_py.diagnostics_cdr import BatchWriter, steps_from_cdr
 from cotransport_msgs_py.diagnostics_wire import status_fields
-from cotransport_sim.episode import Episode
-from cotransport_sim.run import observation_for
+from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 
 BATCH = 10
@@ -18,26 +19,27 @@ AGENT = "follower_1"
 
 
 def follower_diagnostics(steps: int) -> list[tuple[int, dict]]:
-    """``(stamp_ns, summary diagnostics)`` of ``AGENT``'s first ``steps`` steps."""
-    from cotransport_agent.controller import make_controller
+    """``(stamp_ns, summary diagnostics)`` of ``AGENT``'s first ``steps`` steps of the closed
+    loop (:func:`~cotransport_sim.run.run_scenario`), as the agent node sends them."""
+    scenario = load_scenario(DEFAULT_CONFIG)
+    out: list[tuple[int, dict]] = []
 
-    episode = Episode(load_scenario(DEFAULT_CONFIG), None)
-    controllers = {n: make_controller(c) for n, c in episode.scenario.agent_configs().items()}
-    previous = dict.fromkeys(controllers)
-    out = []
-    for _ in range(steps):
-        wrenches = {}
-        for n, c in controllers.items():
-            reading = episode.readings[n]
-            cmd = c.step(observation_for(n, reading, previous[n]))
-            wrenches[n] = cmd.wrench
-            if n == AGENT:
-                diag = cmd.summary_diagnostics()
-                diag["rejected_inputs"] = 0
-                out.append((reading.stamp_ns, diag))
-        episode.step(wrenches)
-        previous = wrenches
-    return out
+    def factory(cfg: AgentConfig):
+        controller = make_controller(cfg)
+        if cfg.name != AGENT:
+            return controller
+        step = controller.step
+
+        def noted(obs):
+            cmd = step(obs)
+            out.append((obs.stamp_ns, {**cmd.summary_diagnostics(), "rejected_inputs": 0}))
+            return cmd
+
+        controller.step = noted
+        return controller
+
+    run_scenario(scenario, duration_s=steps / scenario.timing.control_hz, factory=factory)
+    return out[:steps]
 
 
 def run(quick: bool) -> list[Row]:

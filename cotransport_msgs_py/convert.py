@@ -24,9 +24,7 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from cotransport_msgs_py.diagnostics_cdr import batch_steps
-from cotransport_msgs_py.diagnostics_wire import (
-    status_fields,
-)
+from cotransport_msgs_py.diagnostics_wire import status_fields
 from cotransport_msgs_py.obstacle_wire import (
     COLOR_MOVING,
     COLOR_STATIC,
