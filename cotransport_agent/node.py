@@ -7,7 +7,9 @@ its configuration as typed, read-only parameters (:mod:`cotransport_agent.params
 attachment points and lasers, the load model, team size, its own role's gains and, for a leader,
 the trajectory), subscribes only to ``odom`` and ``scan`` in its namespace (and ``/clock``
 through ``use_sim_time``) and publishes ``wrench`` and, for tools, ``diagnostics``. It runs the
-same :class:`~cotransport_agent.controller.Controller` as the in-process runner.
+same :class:`~cotransport_agent.controller.Controller` as the in-process runner. It reads its
+sensors and writes its wrench as CDR bytes (:mod:`cotransport_msgs_py.step_cdr`: the same
+messages on the wire, without building message objects).
 
 A leader with ``leader.input: cmd_vel`` (and only such a leader) also subscribes to ``cmd_vel``
 in its namespace (``geometry_msgs/Twist``, reliable keep-last 10 as teleop_twist_keyboard
@@ -49,7 +51,6 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterUninitializedException,
 )
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -71,18 +72,10 @@ from cotransport_agent.params import (
     unknown_overrides,
 )
 from cotransport_agent.stop import StopSignals
-from cotransport_msgs_py.convert import (
-    laser_scan_to_scan,
-    odometry_to_load_state,
-    parameter_descriptor,
-    range_text,
-    safety_summary_msg,
-    time_ns,
-    wrench_to_msg,
-)
+from cotransport_msgs_py.convert import parameter_descriptor, range_text, safety_summary_msg
 from cotransport_msgs_py.diagnostics_cdr import BatchWriter
 from cotransport_msgs_py.diagnostics_wire import level_of, status_fields
-from cotransport_msgs_py.lean import LeanNode
+from cotransport_msgs_py.lean import LeanExecutor, LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_QOS,
     COMMAND_QOS,
@@ -90,6 +83,12 @@ from cotransport_msgs_py.qos import (
     MODES,
     command_qos,
     sensor_qos,
+)
+from cotransport_msgs_py.step_cdr import (
+    read_laser_scan,
+    read_odometry,
+    stamp_of,
+    wrench_bytes,
 )
 from cotransport_msgs_py.topics import (
     AGENT_NODE,
@@ -215,15 +214,15 @@ class AgentNode(LeanNode):
         self._odom: dict[int, LoadState] = {}
         self._scans: dict[int, dict[str, Scan]] = {}
         self._last_stamp: int | None = None
-        self._last_msg: WrenchStamped | None = None
+        self._last_msg: bytes | None = None
         self._due = False
         self.previous: Wrench | None = None
         self.period_ns = period_ns(self.config.control_hz)
 
         qos = sensor_qos(self.mode)
-        self.odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos)
+        self.odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos, raw=True)
         if self.frames:
-            self.create_subscription(LaserScan, "scan", self._on_scan, qos)
+            self.create_subscription(LaserScan, "scan", self._on_scan, qos, raw=True)
         self.cmd_vel: Twist2D | None = None
         if self.config.takes_cmd_vel:  # the leader's own input device; no follower has one
             self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, COMMAND_QOS)
@@ -314,8 +313,14 @@ class AgentNode(LeanNode):
                 self.get_logger().warning(f"{rel} is remapped to {got}; the simulator uses {want}")
 
     # -- sensors -------------------------------------------------------------------------------
-    def _on_odom(self, msg: Odometry) -> None:
-        state, stamp = odometry_to_load_state(msg)
+    # taken serialized and read without message objects (cotransport_msgs_py.step_cdr)
+    def _on_odom(self, data: bytes) -> None:
+        try:
+            fields = read_odometry(data)
+        except ValueError as e:
+            self._reject_input(stamp_of(data), f"a malformed Odometry ({e})")
+            return
+        state, stamp = fields.load_state(), fields.stamp_ns
         if not state.is_finite():
             self._reject_input(stamp, "odometry with a non-finite value")
             return
@@ -339,35 +344,40 @@ class AgentNode(LeanNode):
             return
         self.cmd_vel = cmd
 
-    def _on_scan(self, msg: LaserScan) -> None:
-        frame = msg.header.frame_id
-        stamp = time_ns(msg.header.stamp)
+    def _on_scan(self, data: bytes) -> None:
+        try:
+            fields = read_laser_scan(data)
+        except ValueError as e:
+            self._reject_input(stamp_of(data), f"a malformed LaserScan ({e})")
+            return
+        frame, stamp = fields.frame_id, fields.stamp_ns
         mount = self.mounts.get(frame)
         if mount is None:
             self._reject_input(stamp, f"a scan from frame {frame!r}, not one of {self.frames}")
             return
         beams = self.beams[frame]
-        if len(msg.ranges) not in (beams, 0):  # an empty scan is a dropout: no data this time
-            self._reject_input(stamp, f"a scan of {len(msg.ranges)} beams on {frame} ({beams})")
+        if len(fields.ranges) not in (beams, 0):  # an empty scan is a dropout: no data this time
+            self._reject_input(stamp, f"a scan of {len(fields.ranges)} beams on {frame} ({beams})")
             return
-        scan = laser_scan_to_scan(msg, mount)
+        scan = fields.scan(mount)
         self._scans.setdefault(scan.stamp_ns, {})[frame] = scan
         self._arrived(scan.stamp_ns)
 
-    def _reject_input(self, stamp: int, what: str) -> None:
+    def _reject_input(self, stamp: int | None, what: str) -> None:
         """A malformed sensor message: count it (``rejected_inputs`` in the diagnostics) and,
-        in lockstep, answer its step with zero, the safe command, instead of acting on it."""
+        in lockstep, answer its step (if its stamp can be read) with zero, the safe command,
+        instead of acting on it."""
         self.rejected_inputs += 1
+        when = "no stamp" if stamp is None else f"stamp {stamp * 1e-9:.3f} s"
         self.get_logger().warning(
-            f"rejected {what} (stamp {stamp * 1e-9:.3f} s): holding zero",
-            throttle_duration_sec=5.0,
+            f"rejected {what} ({when}): holding zero", throttle_duration_sec=5.0
         )
-        if self.mode != "lockstep" or stamp == self._last_stamp:
+        if self.mode != "lockstep" or stamp is None or stamp == self._last_stamp:
             return
         self._odom.pop(stamp, None)
         self._scans.pop(stamp, None)
         zero = Wrench(0.0, 0.0, 0.0, stamp)
-        self._last_msg = wrench_to_msg(zero)
+        self._last_msg = wrench_bytes(zero)
         self.wrench_pub.publish(self._last_msg)
         self._note_diagnostics(
             stamp, {"status": "rejected_input", "rejected_inputs": self.rejected_inputs}
@@ -507,7 +517,7 @@ class AgentNode(LeanNode):
         cmd = self.controller.step(obs)
         self._note_step(cmd)
         wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
-        self._last_msg = wrench_to_msg(wrench)
+        self._last_msg = wrench_bytes(wrench)
         self.wrench_pub.publish(self._last_msg)
         diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
         diag["rejected_inputs"] = self.rejected_inputs
@@ -528,8 +538,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"parameter error: {e}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
     try:
         while not stop.requested and not node.orphaned:
             executor.spin_once(timeout_sec=0.1)

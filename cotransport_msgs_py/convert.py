@@ -37,18 +37,7 @@ from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twis
 from cotransport_msgs_py.scan_wire import angle_max, to_float32
 from cotransport_msgs_py.topics import LOAD_ALIGNED_FRAME, LOAD_FRAME, WORLD_FRAME
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
-from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns, yaw_to_quaternion
-
-_INT32_MAX = 2**31 - 1
-
-
-def time_fields(t_ns: int) -> tuple[int, int]:
-    """``(sec, nanosec)`` of ``builtin_interfaces/Time`` for ``t_ns`` integer nanoseconds
-    (0 <= t < 2**31 s)."""
-    sec, nanosec = ns_to_stamp(t_ns)
-    if sec > _INT32_MAX:
-        raise ValueError(f"time {t_ns} ns overflows builtin_interfaces/Time.sec (int32)")
-    return sec, nanosec
+from cotransport_msgs_py.wire import stamp_to_ns, time_fields, yaw_to_quaternion
 
 
 def time_msg(t_ns: int) -> Time:

@@ -23,32 +23,25 @@ import struct
 from collections.abc import Sequence
 from typing import Any
 
+from cotransport_msgs_py.cdr import (
+    ENCAPSULATION,
+    PAD,
+    U32,
+    check_encapsulation,
+    name_chunk,
+    read_string,
+    string_chunk,
+)
 from cotransport_msgs_py.diagnostics_wire import STAMP_KEY, decode_value
 from cotransport_msgs_py.wire import ns_to_stamp, stamp_to_ns
 
-ENCAPSULATION = b"\x00\x01\x00\x00"
-"""CDR, little endian (what rmw_fastrtps writes on every usual host)."""
 TYPE_NAME = "diagnostic_msgs/msg/DiagnosticArray"
 _BODY = 20
 """Offset of the first status: stamp (8), empty frame_id (4 + 1), padding (3), count (4)."""
-_U32 = struct.Struct("<I")
 _HEAD = struct.Struct("<iIIB3xI")
 
 Status = tuple[int, str, str, str, list[tuple[str, str]]]
 """``(level, name, message, hardware_id, [(key, value), ...])`` of one DiagnosticStatus."""
-
-
-_PAD = (b"", b"\0\0\0", b"\0\0", b"\0")
-"""The zero padding that brings an offset ``off`` to a multiple of 4: ``_PAD[off & 3]``."""
-
-
-def _string_chunk(s: str) -> bytes:
-    data = s.encode()
-    return _U32.pack(len(data) + 1) + data + b"\0"
-
-
-_name_chunk = functools.lru_cache(maxsize=1024)(_string_chunk)
-"""The chunk of a name, a key or a message: few distinct ones, used again every step."""
 
 
 class BatchWriter:
@@ -75,15 +68,15 @@ class BatchWriter:
         b = self._body
         b.append(level)
         for s in (name, message, hardware_id):
-            b += _PAD[(_BODY + len(b)) & 3]
-            b += _name_chunk(s)
-        b += _PAD[(_BODY + len(b)) & 3]
-        b += _U32.pack(len(values))
+            b += PAD[(_BODY + len(b)) & 3]
+            b += name_chunk(s)
+        b += PAD[(_BODY + len(b)) & 3]
+        b += U32.pack(len(values))
         for k, v in values:
-            b += _PAD[(_BODY + len(b)) & 3]
-            b += _name_chunk(k)
-            b += _PAD[(_BODY + len(b)) & 3]
-            b += _string_chunk(v)
+            b += PAD[(_BODY + len(b)) & 3]
+            b += name_chunk(k)
+            b += PAD[(_BODY + len(b)) & 3]
+            b += string_chunk(v)
         self.count += 1
 
     def take(self, stamp_ns: int) -> bytes:
@@ -96,31 +89,15 @@ class BatchWriter:
         return out
 
 
-def _bad_string(data: bytes, off: int) -> ValueError:
-    (n,) = _U32.unpack_from(data, off)
-    if n < 1 or off + 3 + n >= len(data):
-        return ValueError(f"a string of length {n} at offset {off} overruns the message")
-    return ValueError(f"the string at offset {off} has no terminating NUL")
-
-
 def read_batch(data: bytes) -> tuple[int, list[Status]]:
     """``(header stamp [ns], statuses)`` of a serialized ``DiagnosticArray``; ``ValueError``
     for bytes that are not one (a big-endian message included: no usual host writes one)."""
     data = bytes(data)
     size = len(data)
-    unpack = _U32.unpack_from
-
-    def string(off: int) -> tuple[str, int]:
-        off += -off & 3  # 4-aligned after the 4-byte encapsulation: the same as from 0
-        (n,) = unpack(data, off)
-        nul = off + 3 + n
-        if n < 1 or nul >= size or data[nul]:
-            raise _bad_string(data, off)
-        return data[off + 4 : nul].decode(), nul + 1
-
+    unpack = U32.unpack_from
+    string = functools.partial(read_string, data)
     try:
-        if data[:2] != ENCAPSULATION[:2]:
-            raise ValueError(f"not little-endian CDR (encapsulation {data[:4].hex()})")
+        check_encapsulation(data, "DiagnosticArray")
         sec, nanosec = struct.unpack_from("<iI", data, 4)
         _, off = string(12)
         off += -off & 3

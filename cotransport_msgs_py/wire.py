@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 NS_PER_S = 1_000_000_000
+_INT32_MAX = 2**31 - 1
 
 
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -33,6 +34,15 @@ def ns_to_stamp(t_ns: int) -> tuple[int, int]:
     if t_ns < 0:
         raise ValueError("negative time")
     return divmod(int(t_ns), NS_PER_S)
+
+
+def time_fields(t_ns: int) -> tuple[int, int]:
+    """``(sec, nanosec)`` of ``builtin_interfaces/Time`` for ``t_ns`` integer nanoseconds
+    (0 <= t < 2**31 s)."""
+    sec, nanosec = ns_to_stamp(t_ns)
+    if sec > _INT32_MAX:
+        raise ValueError(f"time {t_ns} ns overflows builtin_interfaces/Time.sec (int32)")
+    return sec, nanosec
 
 
 def stamp_to_ns(sec: int, nanosec: int) -> int:

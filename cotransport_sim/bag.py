@@ -3,7 +3,9 @@
 :class:`StepMessages` builds, from the episode, every message the simulator node publishes in a
 step (each agent's ``odom`` and ``scan``, ``/load/odom``, ``/obstacles`` while obstacles move,
 ``/scene_markers`` at :data:`SCENE_HZ`, ``/clock``) with the wire contract's converters; the
-node publishes them and the in-process runner records the very same messages.
+node publishes them and the in-process runner records the very same messages. The odometry and
+scans, sent every step, are built as their CDR bytes (:class:`~cotransport_msgs_py.step_cdr.
+Serialized`, :mod:`cotransport_msgs_py.step_cdr`), the rest as message objects.
 :class:`BagRecorder` writes a rosbag2 bag with MCAP storage and the message definitions of ROS 2
 Jazzy (``rosbags``), so that ``ros2 bag info``, ``ros2 bag play`` and Foxglove read it. A bag
 holds one message per step on each sensor and wrench topic, and each step's status once on each
@@ -23,13 +25,17 @@ from typing import Any
 
 from cotransport_msgs_py.convert import (
     clock_msg,
-    fill_odometry,
-    load_state_to_odometry,
     obstacles_to_markers,
-    scan_to_laser_scan,
     scene_to_markers,
     serialize,
     transform_msg,
+)
+from cotransport_msgs_py.step_cdr import (
+    LASER_SCAN,
+    ODOMETRY,
+    Serialized,
+    laser_scan_bytes,
+    odometry_bytes,
 )
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
@@ -69,28 +75,24 @@ class StepMessages:
         self.has_lasers = {
             name: bool(a.lasers) for name, a in zip(sc.agent_names(), sc.agents, strict=True)
         }
-        self._odometry: dict[str, Any] = {}
-        self._truth: Any = None
 
-    def sensors(self, agent: str) -> list[tuple[str, Any]]:
-        """``agent``'s own odometry and scans of the current step (the odometry message is
-        refilled: publish or record it before the next call)."""
+    def sensors(self, agent: str) -> list[tuple[str, Serialized]]:
+        """``agent``'s own odometry and scans of the current step."""
         r = self.episode.readings[agent]
-        odom = self._odometry.get(agent)
-        if odom is None:
-            odom = self._odometry[agent] = load_state_to_odometry(
-                r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
-            )
-        out: list[tuple[str, Any]] = [(odom_topic(agent), fill_odometry(odom, r.odom, r.stamp_ns))]
+        odom = odometry_bytes(
+            r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
+        )
+        out = [(odom_topic(agent), Serialized(ODOMETRY, odom))]
         if self.has_lasers[agent]:
-            out += [(scan_topic(agent), scan_to_laser_scan(s, self.scan_time)) for s in r.scans]
+            out += [
+                (scan_topic(agent), Serialized(LASER_SCAN, laser_scan_bytes(s, self.scan_time)))
+                for s in r.scans
+            ]
         return out
 
-    def truth(self) -> tuple[str, Any]:
+    def truth(self) -> tuple[str, Serialized]:
         ep = self.episode
-        if self._truth is None:
-            self._truth = load_state_to_odometry(ep.world.state(), ep.t_ns)
-        return LOAD_ODOM_TOPIC, fill_odometry(self._truth, ep.world.state(), ep.t_ns)
+        return LOAD_ODOM_TOPIC, Serialized(ODOMETRY, odometry_bytes(ep.world.state(), ep.t_ns))
 
     def obstacles(self) -> tuple[str, Any]:
         ep = self.episode
@@ -131,9 +133,9 @@ class StepMessages:
         return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
 
     def step(self, agents: list[str], scene: bool = True) -> Iterator[tuple[str, Any]]:
-        """Everything published at the start of the current step, built as it is taken: every
-        agent's :meth:`sensors` in turn (so a publisher can send one agent's while the next
-        are built), then :meth:`for_tools`, ``/clock`` last."""
+        """Everything published at the start of the current step, in the simulator node's
+        order: every agent's :meth:`sensors` in turn, then :meth:`for_tools`, ``/clock``
+        last."""
         for a in agents:
             yield from self.sensors(a)
         yield from self.for_tools(scene)
@@ -175,7 +177,11 @@ class BagRecorder:
         self.closed = False
 
     def write(self, topic: str, msg: Any, t_ns: int) -> None:
-        self.write_serialized(topic, _type_name(msg), self._serialize(msg), t_ns)
+        """A message object, or a :class:`~cotransport_msgs_py.step_cdr.Serialized` one."""
+        if isinstance(msg, Serialized):
+            self.write_serialized(topic, msg.type_name, msg.data, t_ns)
+        else:
+            self.write_serialized(topic, _type_name(msg), self._serialize(msg), t_ns)
 
     def write_serialized(self, topic: str, type_name: str, data: bytes, t_ns: int) -> None:
         """A message already serialized (CDR, as taken from DDS) of type ``type_name``

@@ -131,8 +131,17 @@ class Episode:
         """``agent``'s command for the current step did not arrive (lockstep timeout)."""
         self.missed[agent] += 1
 
-    def step(self, wrenches: Mapping[str, Wrench]) -> dict[str, SensorReading]:
-        """Hold ``wrenches`` for one control period (missing agents apply zero) and record."""
+    def step(
+        self,
+        wrenches: Mapping[str, Wrench],
+        on_reading: Callable[[str, SensorReading], None] | None = None,
+    ) -> dict[str, SensorReading]:
+        """Hold ``wrenches`` for one control period (missing agents apply zero) and record.
+
+        ``on_reading(agent, reading)`` is called with each agent's new reading as soon as it is
+        made (in team order; :attr:`readings` holds the ones made so far, :attr:`done` is
+        already decided), so that a node can send it while the rest are made; the step is
+        recorded after the last."""
         if self.done:
             raise RuntimeError("the episode is over: reset() it")
         limits = self.scenario.run
@@ -140,15 +149,11 @@ class Episode:
         wrenches = {name: self.screen(name, w) for name, w in wrenches.items()}
         wrenches = self._agent_failures(wrenches, stamp)
         bad = _divergence(wrenches, limits.divergence_force_n)
-        self.readings = self.world.step(wrenches)
+        self.world.advance(wrenches)
         for name, w in wrenches.items():
             if w.stamp_ns != stamp:
                 self.late[name] += 1
         truth = self.world.truth()
-        moving = _moving_origins(self.world)
-        self.steps.append(
-            StepRecord(stamp, truth, self.world.applied(), moving, _hits(self.readings))
-        )
         if bad is None and not truth.state.is_finite():
             bad = "the load state is not finite"
         if bad is None and truth.speed > limits.divergence_speed_mps:
@@ -158,6 +163,15 @@ class Episode:
             self.done = True
         elif limits.stop_on_collision and truth.collisions:
             self.done = True
+        self.readings = {}
+        for name, reading in self.world.sense():
+            self.readings[name] = reading
+            if on_reading is not None:
+                on_reading(name, reading)
+        moving = _moving_origins(self.world)
+        self.steps.append(
+            StepRecord(stamp, truth, self.world.applied(), moving, _hits(self.readings))
+        )
         return self.readings
 
     def _agent_failures(self, wrenches: Mapping[str, Wrench], stamp: int) -> dict[str, Wrench]:

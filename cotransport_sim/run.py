@@ -265,11 +265,12 @@ class _InProcessBag:
         self.bag.write_all(self.messages.step(self.names), self.episode.t_ns)
 
     def command(self, agent: str, cmd, stamp_ns: int) -> None:
-        from cotransport_msgs_py.convert import diagnostics_to_msg, wrench_to_msg
+        from cotransport_msgs_py.convert import diagnostics_to_msg
+        from cotransport_msgs_py.step_cdr import WRENCH_STAMPED, Serialized, wrench_bytes
         from cotransport_msgs_py.topics import diagnostics_topic, wrench_topic
 
         w = cmd.wrench
-        msg = wrench_to_msg(Wrench(w.fx, w.fy, w.mz, stamp_ns))
+        msg = Serialized(WRENCH_STAMPED, wrench_bytes(Wrench(w.fx, w.fy, w.mz, stamp_ns)))
         self.bag.write(wrench_topic(agent), msg, stamp_ns)
         diag = diagnostics_to_msg(agent, stamp_ns, cmd.summary_diagnostics())
         self.bag.write(diagnostics_topic(agent), diag, stamp_ns)

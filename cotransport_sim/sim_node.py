@@ -47,7 +47,6 @@ from nav_msgs.msg import Odometry
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -59,14 +58,13 @@ from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     clock_msg,
-    msg_to_wrench,
     parameter_descriptor,
     range_text,
     tf_message_type,
 )
 from cotransport_msgs_py.diagnostics_cdr import TYPE_NAME as DIAGNOSTICS_TYPE
 from cotransport_msgs_py.diagnostics_cdr import steps_from_cdr
-from cotransport_msgs_py.lean import LeanNode
+from cotransport_msgs_py.lean import LeanExecutor, LeanNode
 from cotransport_msgs_py.qos import (
     CLOCK_KEEPALIVE_S,
     CLOCK_QOS,
@@ -76,6 +74,7 @@ from cotransport_msgs_py.qos import (
     SENSOR_PUBLISHER_QOS,
     command_qos,
 )
+from cotransport_msgs_py.step_cdr import WRENCH_STAMPED, Serialized, read_wrench_stamped
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
     LOAD_ALIGNED_FRAME,
@@ -109,6 +108,11 @@ REALTIME_DRAIN_S = 0.3
 """Realtime: the same wait (an agent sends a partial batch of diagnostics within 0.1 s)."""
 MAX_LAG_S = 0.1
 """Realtime: how far the simulation may fall behind the wall clock before it is re-anchored."""
+
+
+def _payload(msg: Any) -> Any:
+    """What a publisher sends: a message object, or the bytes of a :class:`Serialized` one."""
+    return msg.data if isinstance(msg, Serialized) else msg
 
 
 class SimNode(LeanNode):
@@ -184,8 +188,9 @@ class SimNode(LeanNode):
             a: self.create_subscription(
                 WrenchStamped,
                 self._ns(wrench_topic(a)),
-                lambda msg, a=a: self._on_wrench(a, msg),
+                lambda data, a=a: self._on_wrench(a, data),
                 command_qos(self.mode),
+                raw=True,
             )
             for a in self.names
         }
@@ -294,20 +299,30 @@ class SimNode(LeanNode):
         return out
 
     # -- publishing one step -------------------------------------------------------------------
-    def _publish_step(self) -> None:
-        """Step k: every agent's own sensor readings, each agent's sent as soon as built (it
-        can start on them while the rest is built), then ground truth, markers (while
+    def _send_sensors(self, agent: str, sent: list[tuple[str, Any]]) -> None:
+        """``agent``'s own sensor readings of this step, sent at once (the TF first, with the
+        first agent's); appended to ``sent``."""
+        if not sent and self.tf_pub is not None:
+            self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
+        for topic, msg in self.messages.sensors(agent):
+            self.publishers_by_topic[topic].publish(msg.data)
+            sent.append((topic, msg))
+
+    def _publish_step(self, sent: list[tuple[str, Any]] | None = None) -> None:
+        """Step k: every agent's own sensor readings (``sent``: those already sent as each
+        agent's reading was made, see :meth:`_advance`), then ground truth, markers (while
         obstacles move) and the clock, last (a realtime agent's timer fires on it); recorded
         once, in that order."""
-        if self.tf_pub is not None:
-            self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
+        if sent is None:
+            sent = []
+            for a in self.names:
+                self._send_sensors(a, sent)
         watched = self.bag is not None or self.scene_pub.get_subscription_count() > 0
-        messages = []
-        for topic, msg in self.messages.step(self.names, scene=watched):
-            self.publishers_by_topic[topic].publish(msg)
-            messages.append((topic, msg))
+        tools = self.messages.for_tools(scene=watched)
+        for topic, msg in tools:
+            self.publishers_by_topic[topic].publish(_payload(msg))
         self._clock_sent_at = self.sent_at = time.monotonic()
-        self._record(messages, self.episode.t_ns)
+        self._record(sent + tools, self.episode.t_ns)
 
     def _publish_clock(self, t_ns: int) -> None:
         self.clock_pub.publish(clock_msg(t_ns))
@@ -317,7 +332,7 @@ class SimNode(LeanNode):
         """Re-send ``agents``' sensors of this step (not recorded again)."""
         for a in agents:
             for topic, msg in self.messages.sensors(a):
-                self.publishers_by_topic[topic].publish(msg)
+                self.publishers_by_topic[topic].publish(msg.data)
 
     def _publish_obstacles(self) -> None:
         topic, msg = self.messages.obstacles()
@@ -448,17 +463,25 @@ class SimNode(LeanNode):
             self.resent = True
             self._publish_sensors([a for a in self.names if a not in self.pending])
 
-    def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
-        """A command from ``/<agent>/wrench`` (from whichever publisher): one stamped with no
-        step's time is refused and counted; a non-finite one, or one beyond the agent's bound,
-        answers its step with zero (``Episode.screen``)."""
-        w = msg_to_wrench(msg)
+    def _on_wrench(self, agent: str, data: bytes) -> None:
+        """A command from ``/<agent>/wrench`` (from whichever publisher), taken serialized and
+        read without a message object (:mod:`~cotransport_msgs_py.step_cdr`): one that is not
+        a WrenchStamped, or is stamped with no step's time, is refused and counted; a
+        non-finite one, or one beyond the agent's bound, answers its step with zero
+        (``Episode.screen``)."""
         ep = self.episode
         if agent in ep.lost:
             return  # a lost agent stays lost (zero) for the rest of the run
-        if msg.header.frame_id != LOAD_ALIGNED_FRAME:
-            ep.note_rejected(agent, f"frame_id {msg.header.frame_id!r}, not {LOAD_ALIGNED_FRAME!r}")
+        try:
+            fields = read_wrench_stamped(data)
+        except ValueError as e:
+            ep.note_rejected(agent, str(e))
             return
+        if fields.frame_id != LOAD_ALIGNED_FRAME:
+            ep.note_rejected(agent, f"frame_id {fields.frame_id!r}, not {LOAD_ALIGNED_FRAME!r}")
+            return
+        w = fields.wrench()
+        msg = Serialized(WRENCH_STAMPED, data)
         period = ep.world.control_period_ns
         if w.stamp_ns < 0 or w.stamp_ns % period or w.stamp_ns > ep.t_ns:
             ep.note_rejected(agent, f"stamped {w.stamp_ns * 1e-9:.9g} s, no step's time")
@@ -541,16 +564,26 @@ class SimNode(LeanNode):
         self.wall_origin = time.monotonic() - self.episode.t_ns * 1e-9
 
     def _advance(self) -> None:
+        """Take the step, sending each agent's sensors of the next as soon as its reading is
+        made (its agent starts on them while the simulator makes the rest and records the
+        step), unless this step ends the run."""
         ep = self.episode
         held = self.pending if self.mode == "lockstep" else self.latest
-        ep.step({a: held[a] for a in self.names if a in held})
+        last = self.steps + 1 >= self.total_steps
+        sent: list[tuple[str, Any]] = []
+
+        def send(agent: str, _reading: Any) -> None:
+            if not (last or ep.done):
+                self._send_sensors(agent, sent)
+
+        self._reset_wait()
+        ep.step({a: held[a] for a in self.names if a in held}, on_reading=send)
         if self.view is not None:
             self.view.publish(ep)
         if ep.done or self.steps >= self.total_steps:
             self._end()
             return
-        self._reset_wait()
-        self._publish_step()
+        self._publish_step(sent)
         if self.step_waiters:
             self._answer_steps()
 
@@ -561,7 +594,7 @@ class SimNode(LeanNode):
         self.pending = {}
         self.t_end = time.monotonic()
         last = [self.messages.truth(), self.messages.clock()]
-        self.truth_pub.publish(last[0][1])
+        self.truth_pub.publish(_payload(last[0][1]))
         self._publish_clock(ep.t_ns)
         self._record(last, ep.t_ns)
         self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else REALTIME_DRAIN_S)
@@ -582,10 +615,9 @@ class SimNode(LeanNode):
         for agent, stamp, diag in steps:
             if stamp <= self.episode.t_ns:  # later: from a run before a reset
                 self.episode.note_diagnostics(agent, stamp, diag)
-        if self.bag is not None:
-            self.bag.write_serialized(
-                self._ns(diagnostics_topic(topic_agent)), DIAGNOSTICS_TYPE, data, steps[-1][1]
-            )
+        self._record(
+            [(diagnostics_topic(topic_agent), Serialized(DIAGNOSTICS_TYPE, data))], steps[-1][1]
+        )
 
     def _diagnostics_complete(self) -> bool:
         ep = self.episode
@@ -737,8 +769,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"config error: {e}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
     try:
         while not node.finished and not stop.requested:
             executor.spin_once(timeout_sec=0.1)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -277,10 +277,13 @@ class World:
         return self.t_ns * 1e-9
 
     def step(self, wrenches: Mapping[str, Wrench]) -> dict[str, SensorReading]:
-        """Hold each agent's wrench for one control period and advance the physics.
+        """:meth:`advance`, then the sensor readings at the new time."""
+        self.advance(wrenches)
+        return self.readings()
 
-        Agents missing from ``wrenches`` apply zero. Returns the sensor readings at the new time.
-        """
+    def advance(self, wrenches: Mapping[str, Wrench]) -> None:
+        """Hold each agent's wrench for one control period and advance the physics (agents
+        missing from ``wrenches`` apply zero)."""
         unknown = set(wrenches) - set(self.names)
         if unknown:
             raise KeyError(f"unknown agents {sorted(unknown)}")
@@ -294,7 +297,6 @@ class World:
             self._step_substeps(fx, fy, mz)
         self.steps += 1
         self.t_ns = self.steps * self.control_period_ns
-        return self.readings()
 
     def _step_substeps(self, fx: float, fy: float, mz: float) -> None:
         t0 = self.t
@@ -371,31 +373,37 @@ class World:
             self._segments_at = self.t_ns
         return self._segments
 
-    def sensed_state(self, agent: str) -> LoadState:
-        """The load state as ``agent`` senses it: truth plus its own Gaussian noise draw."""
-        s = self.state()
+    def sensed_state(self, agent: str, truth: np.ndarray | None = None) -> LoadState:
+        """The load state as ``agent`` senses it: truth (``truth``: :meth:`state` as an array,
+        if already taken) plus its own Gaussian noise draw."""
+        s = self.state().as_array() if truth is None else truth
         n = self.scenario.noise.odom
         z = self.odom_rng[agent].standard_normal(6)
         std = np.array(
             [n.position_std, n.position_std, n.yaw_std, n.velocity_std, n.velocity_std, n.omega_std]
         )
-        return LoadState.from_array(s.as_array() + z * std)
+        return LoadState.from_array(s + z * std)
 
     def readings(self) -> dict[str, SensorReading]:
-        """Every agent's own sensor reading at the current time (each from its own streams)."""
+        """Every agent's own sensor reading at the current time."""
+        return dict(self.sense())
+
+    def sense(self) -> Iterator[tuple[str, SensorReading]]:
+        """``(agent, reading)`` of every agent at the current time, made one by one in team
+        order. Each agent's reading comes from its own random streams, so whether they are
+        taken at once or one by one (a node sends each as soon as it is made) changes
+        nothing."""
         s = self.state()
+        truth = s.as_array()
         pose = (s.x, s.y, s.theta)
         segs = self.obstacle_segments()
         if self.scenario.sim.load_occludes_lasers:
             outline = to_world(pose, self.vertices)
             segs = np.concatenate([segs, np.stack([outline, np.roll(outline, -1, 0)], 1)])
-        out = {}
         for name in self.names:
             scans = tuple(las.scan(pose, segs, self.t_ns) for las in self.lasers[name])
-            out[name] = SensorReading(self.t_ns, self.sensed_state(name), scans)
-            if self.faults.any:
-                out[name] = self._faulty(name, out[name])
-        return out
+            reading = SensorReading(self.t_ns, self.sensed_state(name, truth), scans)
+            yield name, self._faulty(name, reading) if self.faults.any else reading
 
     def applied(self) -> dict[str, Wrench]:
         """The wrenches held during the last control period."""

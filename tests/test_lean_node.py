@@ -62,3 +62,144 @@ def test_lean_endpoints_carry_messages_and_honour_explicit_event_callbacks(rclpy
         ex.shutdown()
         sender.destroy_node()
         receiver.destroy_node()
+
+
+class Both:
+    """Spins a lean executor and rclpy's in turn, one thread (a server and its client)."""
+
+    def __init__(self, *executors) -> None:
+        self.executors = executors
+
+    def spin_once(self, timeout_sec: float) -> None:
+        for ex in self.executors:
+            ex.spin_once(timeout_sec=timeout_sec / len(self.executors))
+
+
+def test_the_lean_executor_serves_subscriptions_timers_and_services(rclpy_context):
+    """What an agent node needs: messages (with their info when the callback asks), timers,
+    and services such as rclpy's parameter services, called from another node."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.executors import SingleThreadedExecutor
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    server = LeanNode("lean_server", context=rclpy_context)
+    server.declare_parameter("answer", 42)
+    other = LeanNode("lean_other", context=rclpy_context)
+    got, infos, ticks = [], [], []
+    server.create_subscription(String, "/lean_exec", lambda m: got.append(m.data), LOCKSTEP_QOS)
+    server.create_subscription(
+        String, "/lean_exec", lambda m, info: infos.append(info), LOCKSTEP_QOS
+    )
+    server.create_timer(0.01, lambda: ticks.append(1))
+    pub = other.create_publisher(String, "/lean_exec", LOCKSTEP_QOS)
+    client = other.create_client(GetParameters, "/lean_server/get_parameters")
+    lean = LeanExecutor(server)
+    plain = SingleThreadedExecutor(context=rclpy_context)
+    plain.add_node(other)
+    both = Both(lean, plain)
+    try:
+        assert spin_until(both, lambda: pub.get_subscription_count() == 2 and ticks, 10)
+        pub.publish(String(data="hello"))
+        assert spin_until(both, lambda: got == ["hello"] and len(infos) == 1, 10), (got, infos)
+        assert infos[0]["source_timestamp"] > 0
+        assert spin_until(both, client.service_is_ready, 10)
+        future = client.call_async(GetParameters.Request(names=["answer"]))
+        assert spin_until(both, future.done, 10)
+        assert future.result().values[0].integer_value == 42
+    finally:
+        lean.shutdown()
+        plain.shutdown()
+        server.destroy_node()
+        other.destroy_node()
+
+
+def test_the_lean_executor_runs_timers_before_subscriptions_and_sees_new_entities(
+    rclpy_context,
+):
+    """Within one wake-up, rclpy's order: a due timer before a message that came with it
+    (an agent's realtime step relies on it). An entity created after a spin counts from the
+    next one; a spin with nothing ready returns at its timeout."""
+    import time
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    node = LeanNode("lean_order", context=rclpy_context)
+    calls: list[str] = []
+    node.create_subscription(String, "/lean_order", lambda m: calls.append("sub"), LOCKSTEP_QOS)
+    pub = node.create_publisher(String, "/lean_order", LOCKSTEP_QOS)
+    lean = LeanExecutor(node)
+    try:
+        lean.spin_once(timeout_sec=0.01)
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=0.2)
+        assert calls == [] and 0.15 < time.monotonic() - t0 < 2.0
+        node.create_timer(0.05, lambda: calls.append("timer"))
+        pub.publish(String(data="x"))
+        time.sleep(0.1)  # both the timer and the message are ready now
+        lean.spin_once(timeout_sec=1.0)
+        assert calls == ["timer", "sub"]
+    finally:
+        lean.shutdown()
+        node.destroy_node()
+
+
+def test_the_lean_executor_refuses_clients_and_waitables(rclpy_context):
+    """Clients and waitables (QoS-event handlers) need rclpy's executor."""
+    from rcl_interfaces.srv import GetParameters
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    with_client = LeanNode("lean_client", context=rclpy_context)
+    with_client.create_client(GetParameters, "/nobody/get_parameters")
+    with_events = Node("lean_events", context=rclpy_context)
+    with_events.create_subscription(String, "/lean_refuse", lambda m: None, LOCKSTEP_QOS)
+    try:
+        for node in (with_client, with_events):
+            with pytest.raises(TypeError, match="clients or waitables"):
+                LeanExecutor(node).spin_once(timeout_sec=0.01)
+    finally:
+        with_client.destroy_node()
+        with_events.destroy_node()
+
+
+def test_an_async_service_answers_once_what_it_awaits_is_done(rclpy_context):
+    """As the simulator's ``~/step``: the callback awaits a future that another callback (here
+    a guard condition) completes later; the response goes out then, and not before."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.task import Future
+    from std_srvs.srv import Trigger
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    server = LeanNode("lean_async", context=rclpy_context)
+    other = LeanNode("lean_async_client", context=rclpy_context)
+    waiting: list[Future] = []
+
+    async def serve(req, res):
+        done = Future()
+        waiting.append(done)
+        res.message = await done
+        res.success = True
+        return res
+
+    server.create_service(Trigger, "/lean_async/wait", serve)
+    release = server.create_guard_condition(lambda: waiting[0].set_result("released"))
+    client = other.create_client(Trigger, "/lean_async/wait")
+    lean = LeanExecutor(server)
+    plain = SingleThreadedExecutor(context=rclpy_context)
+    plain.add_node(other)
+    both = Both(lean, plain)
+    try:
+        assert spin_until(both, client.service_is_ready, 10)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(both, lambda: bool(waiting), 10)
+        assert not spin_until(both, future.done, 0.3)  # still waiting
+        release.trigger()
+        assert spin_until(both, future.done, 10)
+        assert future.result().success and future.result().message == "released"
+    finally:
+        lean.shutdown()
+        plain.shutdown()
+        server.destroy_node()
+        other.destroy_node()

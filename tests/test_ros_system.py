@@ -410,25 +410,33 @@ def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, p
 
 
 def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, probe, tmp_path):
-    """An outside node publishes scans of the wrong beam count on /follower_1/scan: the agent
-    refuses them, answers those steps with zero and counts them; the run completes."""
+    """An outside node publishes scans of the wrong beam count on /follower_1/scan and bytes
+    cut short after the stamp (no LaserScan at all) on /follower_2/scan: each agent refuses
+    them, answers those steps with zero, counts and logs them; the run completes."""
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import LaserScan
 
     from cotransport_msgs_py.qos import sensor_qos
 
-    pub = probe.node.create_publisher(LaserScan, "/follower_1/scan", sensor_qos("lockstep"))
+    pubs = [
+        probe.node.create_publisher(LaserScan, f"/{a}/scan", sensor_qos("lockstep"))
+        for a in ("follower_1", "follower_2")
+    ]
 
     def malformed(t: int, clock) -> None:
         scan = LaserScan()
         scan.header.stamp = clock
         scan.header.frame_id = "follower_1/laser_0"
         scan.ranges = [1.0] * 7
-        pub.publish(scan)
+        pubs[0].publish(scan)
+        pubs[1].publish(serialize_message(scan)[:20])
 
     sent = inject_each_step(probe, malformed)
     m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
-    assert 0 < m["agents"]["follower_1"]["rejected_inputs"] <= len(sent)
-    assert m["agents"]["follower_2"]["rejected_inputs"] == 0
+    for a, what in (("follower_1", "a scan of 7 beams"), ("follower_2", "a malformed LaserScan")):
+        assert 0 < m["agents"][a]["rejected_inputs"] <= len(sent)
+        assert f"rejected {what}" in (tmp_path / "logs" / f"{a}.log").read_text()
+    assert m["agents"]["follower_3"]["rejected_inputs"] == 0
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
 

@@ -52,6 +52,8 @@ PURE_MODULES = (
     "cotransport_msgs_py.obstacle_wire",
     "cotransport_msgs_py.diagnostics_wire",
     "cotransport_msgs_py.diagnostics_cdr",
+    "cotransport_msgs_py.cdr",
+    "cotransport_msgs_py.step_cdr",
 )
 _ROS_PROBE = """
 import json, sys
