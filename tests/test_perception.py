@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.config import LaserSpec, PerceptionConfig
@@ -278,6 +278,11 @@ def scan_world_points(las: Laser, pose, segs) -> np.ndarray:
     base=fl(-math.pi, math.pi),
     obstacles=st.lists(st.tuples(fl(-0.3, 0.3), fl(1.8, 6.0)), min_size=1, max_size=4),
 )
+@example(  # two beams on the far obstacle's face tie for nearest
+    pose=(0.0, 0.0, 2.14491007200781),
+    base=0.0,
+    obstacles=[(0.0, 2.0), (0.0, 2.0), (-0.027061834038625776, 5.104293890577877), (0.0, 2.0)],
+)
 def test_nearest_points_match_brute_force(pose, base, obstacles):
     """Up to 4 round obstacles around the load at bearings >= pi/2 - 0.6 apart: separated,
     none overlapping the load, none hiding another."""
@@ -309,7 +314,10 @@ def test_nearest_points_match_brute_force(pose, base, obstacles):
         mine = pts[owner == which]
         dist = np.hypot(*(mine - prot[o.point]).T)
         assert o.distance == pytest.approx(dist.min(), abs=1e-5)
-        np.testing.assert_allclose(o.position, mine[np.argmin(dist)], atol=1e-5)
+        # the nearest point, or one as near within the tolerance (the scan's float32 ranges
+        # may break a tie between two beams on a face differently from the float64 ones here)
+        tied = mine[dist <= dist.min() + 1e-5]
+        assert np.hypot(*(tied - o.position).T).min() <= 1e-5
         assert o.distance == pytest.approx(float(np.hypot(*(o.position - prot[o.point]))))
     # nearest tracks first
     track_min = []
