@@ -33,7 +33,12 @@ from cotransport_msgs_py.obstacle_wire import (
     shape_to_strip,
     strip_to_shape,
 )
-from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twist
+from cotransport_msgs_py.odom_wire import (
+    decode_state,
+    diagonal_covariance,
+    encode_pose,
+    encode_twist,
+)
 from cotransport_msgs_py.scan_wire import angle_max, to_float32
 from cotransport_msgs_py.topics import LOAD_ALIGNED_FRAME, LOAD_FRAME, WORLD_FRAME
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
@@ -60,15 +65,6 @@ def _header(stamp_ns: int, frame_id: str) -> Header:
     return Header(stamp=time_msg(stamp_ns), frame_id=frame_id)
 
 
-def _diagonal(variance: Sequence[float] | None) -> np.ndarray:
-    cov = np.zeros(36)
-    if variance is not None:
-        if len(variance) != 6:
-            raise ValueError("variance needs 6 values (x, y, z, roll, pitch, yaw)")
-        cov[::7] = np.asarray(variance, dtype=np.float64)
-    return cov
-
-
 def load_state_to_odometry(
     state: LoadState,
     stamp_ns: int,
@@ -83,19 +79,10 @@ def load_state_to_odometry(
     diagonal ``pose_variance`` / ``twist_variance`` (x, y, z, roll, pitch, yaw) is given.
     """
     msg = Odometry(header=_header(stamp_ns, frame_id), child_frame_id=child_frame_id)
-    msg.pose.covariance = _diagonal(pose_variance)
-    msg.twist.covariance = _diagonal(twist_variance)
-    return fill_odometry(msg, state, stamp_ns)
-
-
-def fill_odometry(msg: Odometry, state: LoadState, stamp_ns: int) -> Odometry:
-    """``msg`` (of :func:`load_state_to_odometry`) now at ``state`` and ``stamp_ns``: its frames
-    and covariances stay. A message rebuilt every step costs about 25 µs in Python, refilled
-    about a third of that."""
+    msg.pose.covariance = np.array(diagonal_covariance(pose_variance))
+    msg.twist.covariance = np.array(diagonal_covariance(twist_variance))
     x, y, qx, qy, qz, qw = encode_pose(state)
     bx, by, wz = encode_twist(state)
-    stamp = msg.header.stamp
-    stamp.sec, stamp.nanosec = time_fields(stamp_ns)
     pose = msg.pose.pose
     pose.position.x, pose.position.y, pose.position.z = x, y, 0.0
     o = pose.orientation

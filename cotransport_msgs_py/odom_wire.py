@@ -11,6 +11,7 @@ body frame exactly. :mod:`cotransport_msgs_py.convert` calls these functions, he
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from cotransport_msgs_py.types import LoadState
 from cotransport_msgs_py.wire import quaternion_to_yaw, wire_yaw, yaw_to_quaternion
@@ -48,6 +49,18 @@ def decode_state(
     theta = quaternion_to_yaw(qx, qy, qz, qw)
     vx, vy = body_to_world(theta, bx, by)
     return LoadState(float(x), float(y), theta, vx, vy, float(wz))
+
+
+def diagonal_covariance(variance: Sequence[float] | None) -> tuple[float, ...]:
+    """The 36 row-major entries of a covariance with diagonal ``variance`` (x, y, z, roll,
+    pitch, yaw), all zero for ``None``."""
+    cov = [0.0] * 36
+    if variance is not None:
+        if len(variance) != 6:
+            raise ValueError("variance needs 6 values (x, y, z, roll, pitch, yaw)")
+        for i, v in enumerate(variance):
+            cov[7 * i] = float(v)
+    return tuple(cov)
 
 
 def through_odometry(state: LoadState) -> LoadState:

@@ -49,7 +49,12 @@ from cotransport_msgs_py.cdr import (
     pad8,
     read_string,
 )
-from cotransport_msgs_py.odom_wire import decode_state, encode_pose, encode_twist
+from cotransport_msgs_py.odom_wire import (
+    decode_state,
+    diagonal_covariance,
+    encode_pose,
+    encode_twist,
+)
 from cotransport_msgs_py.scan_wire import angle_max, to_float32
 from cotransport_msgs_py.topics import LOAD_ALIGNED_FRAME, LOAD_FRAME, WORLD_FRAME
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
@@ -156,16 +161,6 @@ def _stamp(stamp_ns: int) -> bytes:
     return STAMP.pack(*time_fields(stamp_ns))
 
 
-def _diagonal(variance: Sequence[float] | None) -> tuple[float, ...]:
-    cov = [0.0] * 36
-    if variance is not None:
-        if len(variance) != 6:
-            raise ValueError("variance needs 6 values (x, y, z, roll, pitch, yaw)")
-        for i, v in enumerate(variance):
-            cov[7 * i] = float(v)
-    return tuple(cov)
-
-
 @functools.lru_cache(maxsize=256)
 def _odometry_template(
     frame_id: str,
@@ -175,7 +170,8 @@ def _odometry_template(
 ) -> tuple[bytes, int]:
     """``(the message at stamp 0, zero pose and twist; offset of pose.pose)``."""
     strings, n = _head(frame_id, child_frame_id)
-    pose_cov, twist_cov = _diagonal(pose_variance), _diagonal(twist_variance)
+    pose_cov = diagonal_covariance(pose_variance)
+    twist_cov = diagonal_covariance(twist_variance)
     prefix = ENCAPSULATION + STAMP.pack(0, 0) + strings + pad8(n)
     doubles = _ODOM_DOUBLES.pack(*[0.0] * 7, *pose_cov, *[0.0] * 6, *twist_cov)
     return prefix + doubles, len(prefix)
@@ -255,21 +251,25 @@ def _truncated(type_name: str, e: Exception) -> ValueError:
     return ValueError(f"a truncated {type_name}: {e}")
 
 
+def _header(data: bytes) -> tuple[int, str, int]:
+    """``(stamp_ns, frame_id, offset after it)`` of a message that starts with a header."""
+    sec, nanosec = STAMP.unpack_from(data, HEADER)
+    frame_id, off = read_string(data, HEADER + STAMP.size)
+    return stamp_to_ns(sec, nanosec), frame_id, off
+
+
 def read_odometry(data: bytes) -> OdometryFields:
     """The fields of a serialized ``nav_msgs/Odometry``; ``ValueError`` for bytes that are
     not one."""
     data = bytes(data)
     check_encapsulation(data, "Odometry")
     try:
-        sec, nanosec = STAMP.unpack_from(data, HEADER)
-        frame_id, off = read_string(data, HEADER + STAMP.size)
+        stamp_ns, frame_id, off = _header(data)
         child_frame_id, off = read_string(data, off)
         v = _ODOM_DOUBLES.unpack_from(data, align8(off))
     except (struct.error, IndexError) as e:
         raise _truncated("Odometry", e) from None
-    return OdometryFields(
-        stamp_to_ns(sec, nanosec), frame_id, child_frame_id, v[:7], v[7:43], v[43:49], v[49:]
-    )
+    return OdometryFields(stamp_ns, frame_id, child_frame_id, v[:7], v[7:43], v[43:49], v[49:])
 
 
 def _floats(data: bytes, off: int, what: str) -> tuple[np.ndarray, int]:
@@ -286,15 +286,14 @@ def read_laser_scan(data: bytes) -> LaserScanFields:
     data = bytes(data)
     check_encapsulation(data, "LaserScan")
     try:
-        sec, nanosec = STAMP.unpack_from(data, HEADER)
-        frame_id, off = read_string(data, HEADER + STAMP.size)
+        stamp_ns, frame_id, off = _header(data)
         off += -off & 3
         fields = _SCAN_FIELDS.unpack_from(data, off)
         ranges, off = _floats(data, off + _SCAN_FIELDS.size, "ranges")
         intensities, _ = _floats(data, off, "intensities")
     except (struct.error, IndexError) as e:
         raise _truncated("LaserScan", e) from None
-    return LaserScanFields(stamp_to_ns(sec, nanosec), frame_id, *fields, ranges, intensities)
+    return LaserScanFields(stamp_ns, frame_id, *fields, ranges, intensities)
 
 
 def read_wrench_stamped(data: bytes) -> WrenchStampedFields:
@@ -303,12 +302,11 @@ def read_wrench_stamped(data: bytes) -> WrenchStampedFields:
     data = bytes(data)
     check_encapsulation(data, "WrenchStamped")
     try:
-        sec, nanosec = STAMP.unpack_from(data, HEADER)
-        frame_id, off = read_string(data, HEADER + STAMP.size)
+        stamp_ns, frame_id, off = _header(data)
         v = _TWIST.unpack_from(data, align8(off))
     except (struct.error, IndexError) as e:
         raise _truncated("WrenchStamped", e) from None
-    return WrenchStampedFields(stamp_to_ns(sec, nanosec), frame_id, v[:3], v[3:])
+    return WrenchStampedFields(stamp_ns, frame_id, v[:3], v[3:])
 
 
 def stamp_of(data: bytes) -> int | None:

@@ -304,9 +304,7 @@ class SimNode(LeanNode):
         first agent's); appended to ``sent``."""
         if not sent and self.tf_pub is not None:
             self.tf_pub.publish(self.tf_type(transforms=self.messages.transforms()))
-        for topic, msg in self.messages.sensors(agent):
-            self.publishers_by_topic[topic].publish(msg.data)
-            sent.append((topic, msg))
+        sent += self._publish_sensors([agent])
 
     def _publish_step(self, sent: list[tuple[str, Any]] | None = None) -> None:
         """Step k: every agent's own sensor readings (``sent``: those already sent as each
@@ -328,11 +326,15 @@ class SimNode(LeanNode):
         self.clock_pub.publish(clock_msg(t_ns))
         self._clock_sent_at = time.monotonic()
 
-    def _publish_sensors(self, agents: list[str]) -> None:
-        """Re-send ``agents``' sensors of this step (not recorded again)."""
+    def _publish_sensors(self, agents: list[str]) -> list[tuple[str, Any]]:
+        """Publish ``agents``' sensors of this step (a re-send too: the caller records them or
+        not); returns them as ``(topic, message)``."""
+        out = []
         for a in agents:
             for topic, msg in self.messages.sensors(a):
                 self.publishers_by_topic[topic].publish(msg.data)
+                out.append((topic, msg))
+        return out
 
     def _publish_obstacles(self) -> None:
         topic, msg = self.messages.obstacles()
