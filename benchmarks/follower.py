@@ -48,14 +48,25 @@ def record_observations(config: str, duration_s: float, overrides: dict | None =
     return log, configs
 
 
+EVICT_BYTES = 16 * 1024 * 1024
+"""Written between the steps of a cold replay: four times this machine's L2 cache per core."""
+
+
 def replay(
-    cfg: AgentConfig, observations: list[Observation], record: bool = False
+    cfg: AgentConfig,
+    observations: list[Observation],
+    record: bool = False,
+    evict: np.ndarray | None = None,
 ) -> tuple[list[float], list]:
     """Step times of a fresh follower over ``observations`` (s) and, with ``record``, the QPs
-    it solved (from a second, untimed pass)."""
+    it solved (from a second, untimed pass). With ``evict``, every element of that array is
+    written before each step (untimed), so that each step starts with cold caches, as it does
+    when other processes ran on the core in between."""
     ctrl = FollowerController(cfg)
     times = []
     for obs in observations:
+        if evict is not None:
+            evict += 1.0
         t0 = time.perf_counter()
         ctrl.step(obs)
         times.append(time.perf_counter() - t0)
@@ -220,4 +231,29 @@ def run(quick: bool) -> list[Row]:
             extra={"p90_us": p90, "mean_us": statistics.mean(all_times) * 1e6},
         )
     ]
+    rows.append(_cold_row(followers, 200 if quick else 600))
     return rows + qp_anchors(followers[0][0], problems)
+
+
+def _cold_row(followers: list, steps: int) -> Row:
+    """Steps with cold caches (:data:`EVICT_BYTES` written before each) against the same steps
+    warm: over ROS the simulator and the other agents run on the core between two steps of an
+    agent."""
+    evict = np.zeros(EVICT_BYTES // 8)
+    warm, cold = [], []
+    for cfg, observations in followers:
+        warm += replay(cfg, observations[:steps])[0]
+        cold += replay(cfg, observations[:steps], evict=evict)[0]
+    med, warm_us = statistics.median(cold) * 1e6, statistics.median(warm) * 1e6
+    times = cold
+    return Row(
+        f"follower control step, caches cold ({EVICT_BYTES >> 20} MiB written before each)",
+        med,
+        "µs",
+        anchor="the same steps warm",
+        anchor_value=warm_us,
+        note=f"{med / warm_us:.1f}× the warm median; {len(times)} steps (the first {steps} of "
+        "each follower): the cost of a step when other processes ran on the core in between, "
+        "as in the ROS lockstep run",
+        extra={"ratio": med / warm_us},
+    )

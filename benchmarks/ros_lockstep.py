@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config" / "default.yaml"
 DOMAIN_LOCK = "/tmp/cotransport-ros-domain-{}.lock"
 SKELETON = "bare lockstep skeleton (same fan-out)"
+LEAN_SKELETON = "lean skeleton (the real nodes' transport)"
 CONTROL_PERIOD_S = 0.01
 LAUNCH_STOP = ((6.0, signal.SIGTERM), (8.0, signal.SIGKILL))
 """After SIGINT: the launcher itself stops its nodes within 5 s."""
@@ -182,8 +183,8 @@ def run_skeleton(
     lean: bool = False,
 ) -> dict[str, Any]:
     """One skeleton run (``agents`` agent processes and the sim); the sim's JSON result. With
-    ``lean`` its nodes have no default QoS-event handlers, as the real nodes
-    (:class:`~cotransport_msgs_py.lean.LeanNode`)."""
+    ``lean`` its nodes have the real nodes' endpoints (``--lean``: LeanNode, LeanExecutor, the
+    step's messages as CDR bytes)."""
     from benchmarks.skeleton import team  # rclpy only when a skeleton runs
 
     group = _Group(ros_env(domain), logs)
@@ -217,7 +218,9 @@ def run(quick: bool) -> list[Row]:
     """The real system on config/default.yaml in lockstep against the skeleton, same steps:
     rounds of (real, skeleton, lean skeleton) one after the other, so that a drift of the
     machine's speed touches all three alike; each row is the median round's run, each ratio
-    the median of the rounds' ratios (quick: one round, no lean skeleton)."""
+    the median of the rounds' ratios (quick: one round). The lean skeleton moves the same
+    messages the way the real nodes do (LeanNode, LeanExecutor, CDR bytes) with the stand-in
+    work: the transport floor of the real system's design on this machine."""
     duration = 3.0 if quick else 10.0
     rounds = 1 if quick else 3
     steps = round(duration / CONTROL_PERIOD_S)
@@ -231,21 +234,17 @@ def run(quick: bool) -> list[Row]:
             skels.append(
                 run_skeleton(domain, 4, steps, out / "skeleton", timeout_s=20.0 if quick else 60.0)
             )
-            if not quick:
-                leans.append(
-                    run_skeleton(domain, 4, steps, out / "lean", timeout_s=60.0, lean=True)
+            leans.append(
+                run_skeleton(
+                    domain, 4, steps, out / "lean", timeout_s=20.0 if quick else 60.0, lean=True
                 )
-    real, skel = _median_run(reals), _median_run(skels)
-    lean = _median_run(leans) if leans else None
+            )
+    real, skel, lean = _median_run(reals), _median_run(skels), _median_run(leans)
     ratios = [r["per_step_ms"] / s["per_step_ms"] for r, s in zip(reals, skels, strict=True)]
     rounds_note = ", ".join(f"{x:.2f}" for x in ratios)
     ratio = statistics.median(ratios)
-    lean_ratio = (
-        statistics.median(
-            [r["per_step_ms"] / x["per_step_ms"] for r, x in zip(reals, leans, strict=True)]
-        )
-        if leans
-        else None
+    lean_ratio = statistics.median(
+        [r["per_step_ms"] / x["per_step_ms"] for r, x in zip(reals, leans, strict=True)]
     )
     extra = {
         k: float(real[k])
@@ -274,8 +273,8 @@ def run(quick: bool) -> list[Row]:
             anchor_value=skel["per_step_ms"],
             note=f"{ratio:.2f}× the skeleton: the median of {rounds} round(s) of "
             f"{real['steps']} steps, each against the skeleton run after it ({rounds_note})"
-            + (f"; {lean_ratio:.2f}× its lean variant" if lean_ratio is not None else ""),
-            extra={"ratio": ratio},
+            + f"; {lean_ratio:.2f}× the lean skeleton (the transport floor)",
+            extra={"ratio": ratio, "lean_ratio": lean_ratio},
         ),
         Row(
             f"{SKELETON}: real-time factor",
@@ -286,21 +285,16 @@ def run(quick: bool) -> list[Row]:
             f"(median {skel['median_ms']:.2f}, p95 {skel['p95_ms']:.2f})",
             extra={k: float(skel[k]) for k in ("per_step_ms", "median_ms", "p95_ms", "wall_s")},
         ),
-        *(
-            [
-                Row(
-                    f"{SKELETON}, lean endpoints as the real nodes: per step",
-                    lean["per_step_ms"],
-                    "ms",
-                    anchor=SKELETON,
-                    anchor_value=skel["per_step_ms"],
-                    note="no default QoS-event handlers (LeanNode): "
-                    f"{lean['per_step_ms'] / skel['per_step_ms']:.2f}× the skeleton's time",
-                    extra={k: float(lean[k]) for k in ("per_step_ms", "median_ms", "p95_ms")},
-                )
-            ]
-            if lean
-            else []
+        Row(
+            f"{LEAN_SKELETON}: per step",
+            lean["per_step_ms"],
+            "ms",
+            anchor=SKELETON,
+            anchor_value=skel["per_step_ms"],
+            note="the real nodes' transport (LeanNode, LeanExecutor, CDR bytes), 100 µs work "
+            f"per agent: {lean['per_step_ms'] / skel['per_step_ms']:.2f}× the skeleton's time, "
+            f"{lean['rtf']:.2f}× real time",
+            extra={k: float(lean[k]) for k in ("per_step_ms", "median_ms", "p95_ms", "rtf")},
         ),
     ]
 

@@ -2,7 +2,7 @@
 
     python -m benchmarks.skeleton sim --agents 4 --lasers 3 --steps 1500 --beams 360
     python -m benchmarks.skeleton agent --name follower_1 --laser
-    (add --lean to every process for endpoints without rclpy's default QoS-event handlers)
+    (add --lean to every process for the real nodes' endpoints, see below)
 
 The sim node publishes, per step k (sim time k * period), every agent's ``/<agent>/odom``
 (nav_msgs/Odometry), ``/<agent>/scan`` (sensor_msgs/LaserScan, float32 ranges) for the agents
@@ -22,17 +22,26 @@ SIGINT/SIGTERM and when ``/clock`` has been silent for ``--idle-exit`` seconds. 
 nodes, rclpy's signal handlers are off (they would invalidate the context under a publish):
 :class:`~cotransport_agent.stop.StopSignals` records the signal and the spin loops stop between
 callbacks; with ``$COTRANSPORT_PARENT_PID`` set, a process also gets SIGTERM when that parent dies.
+
+``--lean`` gives every process the real nodes' endpoints: nodes without rclpy's default
+QoS-event handlers (:class:`~cotransport_msgs_py.lean.LeanNode`), spun by
+:class:`~cotransport_msgs_py.lean.LeanExecutor`, and the step's odometry, scans and wrenches as
+CDR bytes (:mod:`~cotransport_msgs_py.step_cdr`: written each step, taken raw and read), as the
+simulator and the agents do. The lean skeleton is the transport floor of the real system's
+design: the same messages, moved the same way, with the stand-in work.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
 import time
 from array import array
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
@@ -44,8 +53,17 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.stop import StopSignals
-from cotransport_msgs_py.lean import LeanNode
+from cotransport_msgs_py.lean import LeanExecutor, LeanNode
 from cotransport_msgs_py.qos import CLOCK_QOS, COMMAND_QOS, LOCKSTEP_QOS
+from cotransport_msgs_py.step_cdr import (
+    laser_scan_bytes,
+    odometry_bytes,
+    read_laser_scan,
+    read_odometry,
+    read_wrench_stamped,
+    wrench_bytes,
+)
+from cotransport_msgs_py.types import LoadState, Scan, Wrench
 
 TIME_SOURCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 """How rclpy's time source (``use_sim_time``) subscribes to ``/clock``."""
@@ -79,6 +97,7 @@ class SkeletonSim(Node):
 
     def __init__(self, members: list[tuple[str, bool]], beams: int) -> None:
         super().__init__("skeleton_sim")
+        self.wire = isinstance(self, LeanNode)
         self.names = [n for n, _ in members]
         self.clock_pub = self.create_publisher(Clock, "/clock", CLOCK_QOS)
         self.odom_pubs = {
@@ -91,7 +110,11 @@ class SkeletonSim(Node):
         }
         self.wrench_subs = {
             n: self.create_subscription(
-                WrenchStamped, f"/{n}/wrench", lambda m, n=n: self._on_wrench(n, m), COMMAND_QOS
+                WrenchStamped,
+                f"/{n}/wrench",
+                lambda m, n=n: self._on_wrench(n, m),
+                COMMAND_QOS,
+                raw=self.wire,
             )
             for n in self.names
         }
@@ -105,12 +128,26 @@ class SkeletonSim(Node):
             msg.angle_increment = 6.2831853 / beams
             msg.range_min, msg.range_max = 0.05, 4.0
             msg.ranges = array("f", (1.0 + 0.001 * i for i in range(beams)))
+        self.scan_data = {
+            n: Scan(
+                msg.header.frame_id,
+                0,
+                np.asarray(msg.ranges, dtype=np.float32),
+                msg.angle_min,
+                msg.angle_increment,
+                msg.range_min,
+                msg.range_max,
+                (0.0, 0.0, 0.0),
+            )
+            for n, msg in self.scans.items()
+        }
         self.clock = Clock()
         self.stamp_ns = -1
         self.answered: set[str] = set()
 
-    def _on_wrench(self, agent: str, msg: WrenchStamped) -> None:
-        if _ns(msg.header.stamp) == self.stamp_ns:
+    def _on_wrench(self, agent: str, msg: WrenchStamped | bytes) -> None:
+        stamp = read_wrench_stamped(msg).stamp_ns if self.wire else _ns(msg.header.stamp)
+        if stamp == self.stamp_ns:
             self.answered.add(agent)
 
     def unmatched(self) -> list[str]:
@@ -129,6 +166,9 @@ class SkeletonSim(Node):
     def publish_step(self, t_ns: int) -> None:
         self.stamp_ns = t_ns
         self.answered = set()
+        if self.wire:
+            self._publish_bytes(t_ns)
+            return
         for n in self.names:
             msg = self.odom[n]
             _set_stamp(msg.header, t_ns)
@@ -137,6 +177,17 @@ class SkeletonSim(Node):
                 scan = self.scans[n]
                 _set_stamp(scan.header, t_ns)
                 self.scan_pubs[n].publish(scan)
+        self.clock.clock.sec, self.clock.clock.nanosec = divmod(t_ns, 1_000_000_000)
+        self.clock_pub.publish(self.clock)
+
+    def _publish_bytes(self, t_ns: int) -> None:
+        """The step's messages written as CDR bytes, as the real simulator does."""
+        state = LoadState(1e-3 * (t_ns // 1_000_000 % 1000), 0.0, 0.0, 0.1, 0.0, 0.0)
+        for n in self.names:
+            self.odom_pubs[n].publish(odometry_bytes(state, t_ns))
+            if n in self.scan_pubs:
+                scan = dataclasses.replace(self.scan_data[n], stamp_ns=t_ns)
+                self.scan_pubs[n].publish(laser_scan_bytes(scan))
         self.clock.clock.sec, self.clock.clock.nanosec = divmod(t_ns, 1_000_000_000)
         self.clock_pub.publish(self.clock)
 
@@ -150,16 +201,19 @@ class SkeletonAgent(Node):
 
     def __init__(self, name: str, laser: bool, work_s: float) -> None:
         super().__init__("skeleton_agent", namespace=f"/{name}")
+        self.wire = isinstance(self, LeanNode)
         self.laser = laser
         self.work_s = work_s
         self.odom: set[int] = set()
         self.scan: set[int] = set()
         self.last_answer = -1
         self.last_clock: float | None = None
-        self.create_subscription(Odometry, "odom", lambda m: self._on(self.odom, m), LOCKSTEP_QOS)
+        self.create_subscription(
+            Odometry, "odom", lambda m: self._on(self.odom, m), LOCKSTEP_QOS, raw=self.wire
+        )
         if laser:
             self.create_subscription(
-                LaserScan, "scan", lambda m: self._on(self.scan, m), LOCKSTEP_QOS
+                LaserScan, "scan", lambda m: self._on(self.scan, m), LOCKSTEP_QOS, raw=self.wire
             )
         self.create_subscription(Clock, "/clock", self._on_clock, TIME_SOURCE_QOS)
         self.pub = self.create_publisher(WrenchStamped, "wrench", COMMAND_QOS)
@@ -169,8 +223,12 @@ class SkeletonAgent(Node):
     def _on_clock(self, msg: Clock) -> None:
         self.last_clock = time.monotonic()
 
-    def _on(self, buf: set[int], msg: Odometry | LaserScan) -> None:
-        stamp = _ns(msg.header.stamp)
+    def _on(self, buf: set[int], msg: Odometry | LaserScan | bytes) -> None:
+        if self.wire:
+            read = read_odometry if buf is self.odom else read_laser_scan
+            stamp = read(msg).stamp_ns
+        else:
+            stamp = _ns(msg.header.stamp)
         buf.add(stamp)
         if stamp not in self.odom or (self.laser and stamp not in self.scan):
             return
@@ -181,16 +239,28 @@ class SkeletonAgent(Node):
         end = time.perf_counter() + self.work_s
         while time.perf_counter() < end:
             pass
-        self.wrench.header.stamp = msg.header.stamp
-        self.wrench.wrench.force.x = 1e-3 * (stamp % 1000)
-        self.pub.publish(self.wrench)
+        if self.wire:
+            self.pub.publish(wrench_bytes(Wrench(1e-3 * (stamp % 1000), 0.0, 0.0, stamp)))
+        else:
+            self.wrench.header.stamp = msg.header.stamp
+            self.wrench.wrench.force.x = 1e-3 * (stamp % 1000)
+            self.pub.publish(self.wrench)
         self.last_answer = stamp
 
 
 def lean(cls: type[Node], on: bool) -> type[Node]:
     """``cls``, or with ``on`` its variant on :class:`~cotransport_msgs_py.lean.LeanNode` (no
-    default QoS-event handlers, as the real nodes)."""
+    default QoS-event handlers, and the step's messages as bytes, as the real nodes)."""
     return type(f"Lean{cls.__name__}", (cls, LeanNode), {}) if on else cls
+
+
+def executor(node: Node, on: bool) -> SingleThreadedExecutor | LeanExecutor:
+    """rclpy's executor spinning ``node``, or with ``on`` the real nodes' LeanExecutor."""
+    if on:
+        return LeanExecutor(node)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    return ex
 
 
 def run_sim(args: argparse.Namespace, stop: StopSignals) -> int:
@@ -198,8 +268,7 @@ def run_sim(args: argparse.Namespace, stop: StopSignals) -> int:
     members = team(args.agents, args.lasers)
     period_ns = round(args.period_ms * 1e6)
     node = lean(SkeletonSim, args.lean)(members, args.beams)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    ex = executor(node, args.lean)
     result: dict[str, object] = {
         "agents": args.agents,
         "lasers": sum(las for _, las in members),
@@ -264,8 +333,7 @@ def run_sim(args: argparse.Namespace, stop: StopSignals) -> int:
 def run_agent(args: argparse.Namespace, stop: StopSignals) -> int:
     """One agent process, until a signal or ``/clock`` falls silent."""
     node = lean(SkeletonAgent, args.lean)(args.name, args.laser, args.work_us * 1e-6)
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
+    ex = executor(node, args.lean)
     started = time.monotonic()
     try:
         while not stop.requested:
@@ -307,7 +375,9 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--startup-timeout", type=float, default=60.0, help="exit if no /clock (s)")
     for parser in (s, a):
         parser.add_argument(
-            "--lean", action="store_true", help="no default QoS-event handlers (as the real nodes)"
+            "--lean",
+            action="store_true",
+            help="the real nodes' endpoints: LeanNode, LeanExecutor, messages as CDR bytes",
         )
     args = p.parse_args(argv)
     if args.role == "sim" and args.steps < 1:

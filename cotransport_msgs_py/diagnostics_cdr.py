@@ -117,10 +117,21 @@ def read_batch(data: bytes) -> tuple[int, list[Status]]:
             if n > size:
                 raise ValueError(f"{n} values cannot fit in {size} bytes")
             values = []
-            for _ in range(n):
-                k, off = string(off)
-                v, off = string(off)
-                values.append((k, v))
+            for _ in range(n):  # read_string inlined: the batch is mostly these strings
+                off += -off & 3
+                (m,) = unpack(data, off)
+                nul = off + 3 + m
+                if m < 1 or nul >= size or data[nul]:
+                    string(off)  # raises its error
+                k = data[off + 4 : nul].decode()
+                off = nul + 1
+                off += -off & 3
+                (m,) = unpack(data, off)
+                nul = off + 3 + m
+                if m < 1 or nul >= size or data[nul]:
+                    string(off)
+                values.append((k, data[off + 4 : nul].decode()))
+                off = nul + 1
             statuses.append((level, name, message, hardware_id, values))
     except (struct.error, IndexError) as e:
         raise ValueError(f"a truncated DiagnosticArray: {e}") from None
