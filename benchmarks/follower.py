@@ -245,14 +245,13 @@ def _cold_row(followers: list, steps: int) -> Row:
         warm += replay(cfg, observations[:steps])[0]
         cold += replay(cfg, observations[:steps], evict=evict)[0]
     med, warm_us = statistics.median(cold) * 1e6, statistics.median(warm) * 1e6
-    times = cold
     return Row(
         f"follower control step, caches cold ({EVICT_BYTES >> 20} MiB written before each)",
         med,
         "µs",
         anchor="the same steps warm",
         anchor_value=warm_us,
-        note=f"{med / warm_us:.1f}× the warm median; {len(times)} steps (the first {steps} of "
+        note=f"{med / warm_us:.1f}× the warm median; {len(cold)} steps (the first {steps} of "
         "each follower): the cost of a step when other processes ran on the core in between, "
         "as in the ROS lockstep run",
         extra={"ratio": med / warm_us},
