@@ -85,6 +85,7 @@ from cotransport_msgs_py.qos import (
     sensor_qos,
 )
 from cotransport_msgs_py.step_cdr import (
+    read_clock,
     read_laser_scan,
     read_odometry,
     stamp_of,
@@ -105,7 +106,7 @@ from cotransport_msgs_py.topics import (
     wrench_topic,
 )
 from cotransport_msgs_py.types import LoadState, Scan, Wrench
-from cotransport_msgs_py.wire import period_ns
+from cotransport_msgs_py.wire import NS_PER_S, period_ns
 
 _TYPES = {
     BOOL: Parameter.Type.BOOL,
@@ -240,7 +241,7 @@ class AgentNode(LeanNode):
         self._clock_at: float | None = None
         self._checked_at: float | None = None
         if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
-            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
+            self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
         self.add_on_set_parameters_callback(self._keep_use_sim_time)
         self.create_timer(
             HOUSEKEEPING_S, self._housekeeping, clock=Clock(clock_type=ClockType.STEADY_TIME)
@@ -253,16 +254,27 @@ class AgentNode(LeanNode):
         self, msg_type: Any, topic: str, callback: Callable[[Any], None], *args: Any, **kwargs: Any
     ) -> Any:
         """Every subscription, and one thing more for rclpy's time source (``use_sim_time``):
-        its ``/clock`` callback also notes the arrival for :meth:`_check_simulator`, so that an
-        agent takes each clock message once (a second subscription cost a wake-up per step)."""
+        its ``/clock`` is taken as bytes (read by :func:`~cotransport_msgs_py.step_cdr.
+        read_clock`, a message object per step cost more than the rest of the take) and also
+        notes the arrival for :meth:`_check_simulator`, so that an agent takes each clock
+        message once (a second subscription cost a wake-up per step)."""
         if msg_type is ClockMsg and topic == CLOCK_TOPIC and callback != self._on_clock:
-            set_time = callback
+            set_time, msg = callback, ClockMsg()
 
-            def callback(msg: ClockMsg) -> None:
-                self._on_clock(msg)
+            def callback(data: bytes) -> None:
+                try:
+                    t_ns = read_clock(data)
+                except ValueError:
+                    return
+                self._on_clock(data)
+                msg.clock.sec, msg.clock.nanosec = divmod(t_ns, NS_PER_S)
                 set_time(msg)
 
-        return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+            kwargs["raw"] = True
+        sub = super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+        if msg_type is ClockMsg and topic == CLOCK_TOPIC:
+            self.clock_sub = sub
+        return sub
 
     def _keep_use_sim_time(self, params: list[Parameter]) -> SetParametersResult:
         """``use_sim_time`` is fixed once the node runs, as every other parameter of an agent
@@ -417,7 +429,7 @@ class AgentNode(LeanNode):
         else:
             self._due = True
 
-    def _on_clock(self, msg: ClockMsg) -> None:
+    def _on_clock(self, _data: bytes) -> None:
         self._clock_at = time.monotonic()
 
     def _new_window(self) -> None:
@@ -539,6 +551,8 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
+    if node.mode == "lockstep":  # /clock comes just after the sensors: no wake-up of its own
+        executor.take_lazily(node.clock_sub)
     try:
         while not stop.requested and not node.orphaned:
             executor.spin_once(timeout_sec=0.1)

@@ -78,8 +78,29 @@ def scan_surface(
     """A scan's returns (:func:`scan_points`) and the surface between them: index pairs
     (S, 2) of consecutive beams that both hit, no farther apart than ``max_gap``. The scanned
     surface is then the polyline through them, not only its sampled points."""
-    pts, beam = _returns(scan, pose)
-    return pts, _surface_links(pts, beam, float(max_gap))
+    x, y, th = pose
+    mx, my, myaw = scan.mount
+    return _scan_surface(
+        scan.ranges,
+        float(scan.range_min),
+        float(scan.range_max),
+        float(scan.angle_min),
+        float(scan.angle_increment),
+        float(x),
+        float(y),
+        float(th),
+        float(mx),
+        float(my),
+        float(myaw),
+        float(max_gap),
+    )
+
+
+@numba.njit(cache=True)
+def _scan_surface(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw, max_gap):
+    """:func:`_scan_returns` and :func:`_surface_links` in one call."""
+    pts, beam = _scan_returns(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw)
+    return pts, _surface_links(pts, beam, max_gap)
 
 
 @numba.njit(cache=True)
@@ -310,6 +331,30 @@ def _near_returns(points, segments, prot, reach):
 
 
 @numba.njit(cache=True)
+def _clusters(pts, seg, prot, reach, tolerance, surface):
+    """The returns within ``reach`` of a protected point (all with ``reach`` < 0:
+    :func:`_near_returns`), clustered (:func:`_cluster_labels`) and grouped by cluster
+    (:func:`_group`): the points in cluster order, each cluster's start, the surface links
+    (none unless ``surface``) local to their cluster and each cluster's first link; one call
+    for :meth:`Perception.points`."""
+    if reach >= 0.0 and pts.shape[0]:
+        pts, seg = _near_returns(pts, seg, prot, reach)
+    n = pts.shape[0]
+    if n == 0:
+        empty = np.zeros(1, dtype=np.int64)
+        return pts, empty, np.zeros((0, 2), dtype=np.int64), empty
+    labels = _cluster_labels(pts, tolerance)
+    if not (surface and seg.size):
+        seg = np.zeros((0, 2), dtype=np.int64)
+    order, starts, links, link_starts = _group(labels, seg)
+    ordered = np.empty((n, 2))
+    for i in range(n):
+        ordered[i, 0] = pts[order[i], 0]
+        ordered[i, 1] = pts[order[i], 1]
+    return ordered, starts, links, link_starts
+
+
+@numba.njit(cache=True)
 def _min_d2(a: np.ndarray, b: np.ndarray) -> float:
     """Smallest squared distance between a point of ``a`` and one of ``b``."""
     best = np.inf
@@ -467,22 +512,19 @@ class Perception:
             seg = np.concatenate(links) if len(links) > 1 else links[0]
         c, s = math.cos(state.theta), math.sin(state.theta)
         prot = self.protected @ np.array([[c, s], [-s, c]]) + np.array([state.x, state.y])
-        if self.config.activation_range_m is not None and pts.shape[0]:
-            pts, seg = _near_returns(
-                np.ascontiguousarray(pts, float),
-                np.ascontiguousarray(seg, np.int64).reshape(-1, 2),
-                prot,
-                float(self.config.activation_range_m),
-            )
-        if pts.shape[0] == 0:
+        reach = self.config.activation_range_m
+        ordered, starts, links, link_starts = _clusters(
+            np.ascontiguousarray(pts, float),
+            np.ascontiguousarray(seg, np.int64).reshape(-1, 2),
+            prot,
+            -1.0 if reach is None else float(reach),
+            float(self.config.cluster_tolerance_m),
+            surface,
+        )
+        if ordered.shape[0] == 0:
             self.tracker.update([], [])
             self._smoothed = {}
             return _NO_POINTS
-        labels = cluster_labels(pts, self.config.cluster_tolerance_m)
-        if not (surface and seg.size):
-            seg = np.zeros((0, 2), dtype=np.int64)
-        order, starts, links, link_starts = _group(labels, np.ascontiguousarray(seg, np.int64))
-        ordered = pts[order]
         bounds = starts.tolist()
         link_bounds = link_starts.tolist()
         clusters = [ordered[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]

@@ -56,37 +56,73 @@ class LeanExecutor:
     subscriptions, timers, guard conditions and services, as the simulator and the agent
     nodes have them; it refuses a node with clients or waitables (``TypeError``), which need
     rclpy's executor. It runs one callback at a time, per wake-up in rclpy's order: timers,
-    subscriptions, guard conditions, services (callback groups change nothing in one thread).
-    A coroutine callback (the simulator's ``~/step`` service, which answers once its steps are
-    taken) runs as a ``Task``: it is resumed at the end of every :meth:`spin_once` until it is
-    done, and a service's response goes out then. An entity created or destroyed meanwhile
-    counts from the next :meth:`spin_once`.
+    subscriptions, guard conditions, services (callback groups change nothing in one thread),
+    after the subscriptions it takes lazily (:meth:`take_lazily`). A coroutine callback (the
+    simulator's ``~/step`` service, which answers once its steps are taken) runs as a
+    ``Task``: it is resumed at the end of every :meth:`spin_once` until it is done, and a
+    service's response goes out then. An entity created or destroyed meanwhile counts from the
+    next :meth:`spin_once`.
     """
 
     def __init__(self, node: Node) -> None:
         self.node = node
         self._context = node.context
-        self._entities: tuple[list, list, list, list] | None = None
+        self._entities: tuple[tuple, tuple, tuple, tuple] | None = None
         self._wait_set: Any = None
         self._tasks: list[Task] = []
+        self._lazy: set[Subscription] = set()
 
-    def _current(self) -> tuple[list, list, list, list]:
+    def take_lazily(self, subscription: Subscription) -> None:
+        """Leave ``subscription`` out of the wait set: its messages are taken at every wake-up
+        (whatever woke the spin: another message, a timer, its timeout), first, and never
+        wake it themselves. For a topic that may lag a little but would cost a wake-up per
+        message: an agent's ``/clock`` in lockstep, which comes every step just after its
+        sensors (docs/performance.md)."""
+        self._lazy.add(subscription)
+        self._entities = None
+
+    def _current(self) -> tuple[tuple, tuple, tuple, tuple]:
+        # rclpy's own lists (Node.timers etc. are generators over them): a cheap check per spin
         n = self.node
-        return list(n.timers), list(n.subscriptions), list(n.guards), list(n.services)
+        return tuple(n._timers), tuple(n._subscriptions), tuple(n._guards), tuple(n._services)
 
-    def _build(self, entities: tuple[list, list, list, list]) -> None:
+    def _build(self, entities: tuple[tuple, tuple, tuple, tuple]) -> None:
+        """The wait set and, per entity, what a spin needs of it, looked up once: its handle,
+        the handle's pointer (as the wait set reports it ready), its callback and whether that
+        is a coroutine function."""
         n = self.node
         if list(n.clients) or list(n.waitables):
             raise TypeError(f"LeanExecutor: node {n.get_name()} has clients or waitables")
         timers, subs, guards, services = entities
-        self._wait_set = _rclpy.WaitSet(
-            len(subs), len(guards), len(timers), 0, len(services), 0, self._context.handle
-        )
         self._entities = entities
+        self._timers = [(t.handle, t.handle.pointer, t.callback) for t in timers]
+        message_only = Subscription.CallbackType.MessageOnly
+        records = {
+            s: (s.handle, s.handle.pointer, s.msg_type, s.raw, s.callback,
+                s._callback_type is message_only)
+            for s in subs
+        }  # fmt: skip
+        self._subs = [r for s, r in records.items() if s not in self._lazy]
+        self._lazy_subs = [r for s, r in records.items() if s in self._lazy]
+        self._guards = [(g.handle, g.handle.pointer, g.callback) for g in guards]
+        self._services = [(v, v.handle, v.handle.pointer, v.srv_type) for v in services]
+        self._handles = (
+            [s[0] for s in self._subs],
+            [g[0] for g in self._guards],
+            [t[0] for t in self._timers],
+            [v[1] for v in self._services],
+        )
+        self._coroutine: dict[Any, bool] = {}
+        self._wait_set = _rclpy.WaitSet(
+            len(self._subs), len(guards), len(timers), 0, len(services), 0, self._context.handle
+        )
 
     def _call(self, fn: Any, *args: Any, then: Any = None) -> None:
         """``fn(*args)``, and ``then(result)``; a coroutine function as a task."""
-        if not inspect.iscoroutinefunction(fn):
+        coroutine = self._coroutine.get(fn)
+        if coroutine is None:
+            coroutine = self._coroutine[fn] = inspect.iscoroutinefunction(fn)
+        if not coroutine:
             result = fn(*args)
             if then is not None:
                 then(result)
@@ -105,44 +141,51 @@ class LeanExecutor:
         entities = self._current()
         if entities != self._entities:
             self._build(entities)
-        timers, subs, guards, services = entities
         ws = self._wait_set
         ws.clear_entities()
-        for s in subs:
-            ws.add_subscription(s.handle)
-        for g in guards:
-            ws.add_guard_condition(g.handle)
-        for t in timers:
-            ws.add_timer(t.handle)
-        for v in services:
-            ws.add_service(v.handle)
+        subs, guards, timers, services = self._handles
+        for h in subs:
+            ws.add_subscription(h)
+        for h in guards:
+            ws.add_guard_condition(h)
+        for h in timers:
+            ws.add_timer(h)
+        for h in services:
+            ws.add_service(h)
         ws.wait(-1 if timeout_sec is None else max(0, round(timeout_sec * 1e9)))
         if not self._context.ok():
             raise ExternalShutdownException()
-        ready = ws.get_ready_entities("timer")
-        for t in timers:
-            if t.handle.pointer in ready and t.handle.is_timer_ready():
-                t.handle.call_timer()
-                self._call(t.callback)
+        for h, _, msg_type, raw, callback, message_only in self._lazy_subs:
+            taken = h.take_message(msg_type, raw)
+            if taken is not None:
+                self._call(callback, *(taken[:1] if message_only else taken))
+        if timers:
+            ready = ws.get_ready_entities("timer")
+            for h, pointer, callback in self._timers:
+                if pointer in ready and h.is_timer_ready():
+                    h.call_timer()
+                    self._call(callback)
         ready = ws.get_ready_entities("subscription")
-        for s in subs:
-            if s.handle.pointer in ready:
-                taken = s.handle.take_message(s.msg_type, s.raw)
+        for h, pointer, msg_type, raw, callback, message_only in self._subs:
+            if pointer in ready:
+                taken = h.take_message(msg_type, raw)
                 if taken is not None:
-                    message_only = s._callback_type is Subscription.CallbackType.MessageOnly
-                    self._call(s.callback, *(taken[:1] if message_only else taken))
-        ready = ws.get_ready_entities("guard_condition")
-        for g in guards:
-            if g.handle.pointer in ready and g.callback is not None:
-                self._call(g.callback)
-        ready = ws.get_ready_entities("service")
-        for v in services:
-            if v.handle.pointer in ready:
-                request, header = v.handle.service_take_request(v.srv_type.Request)
-                if header is not None:
-                    send = functools.partial(_respond, v, header)
-                    self._call(v.callback, request, v.srv_type.Response(), then=send)
-        self._resume()
+                    self._call(callback, *(taken[:1] if message_only else taken))
+        if guards:
+            ready = ws.get_ready_entities("guard_condition")
+            for _, pointer, callback in self._guards:
+                if pointer in ready and callback is not None:
+                    self._call(callback)
+        if services:
+            ready = ws.get_ready_entities("service")
+            for v, h, pointer, srv_type in self._services:
+                if pointer in ready:
+                    request, header = h.service_take_request(srv_type.Request)
+                    if header is not None:
+                        send = functools.partial(_respond, v, header)
+                        self._call(v.callback, request, srv_type.Response(), then=send)
+        if self._tasks:
+            self._resume()
 
     def _resume(self) -> None:
         """Run each task not done on to its next wait; raise the first that failed."""

@@ -1,5 +1,6 @@
 """A lockstep step's messages as CDR bytes, written and read without ROS message objects (pure,
-no ROS): ``nav_msgs/Odometry``, ``sensor_msgs/LaserScan`` and ``geometry_msgs/WrenchStamped``.
+no ROS): ``nav_msgs/Odometry``, ``sensor_msgs/LaserScan``, ``geometry_msgs/WrenchStamped`` and
+``rosgraph_msgs/Clock``.
 
 Every step the simulator sends each agent its odometry and scans and takes back its wrench.
 Building the nested Python objects of a message and converting them to and from C cost more
@@ -26,6 +27,7 @@ Layouts, after the header's ``stamp`` (int32 sec, uint32 nanosec) and ``frame_id
   ``scan_time``, ``range_min``, ``range_max``), ``ranges`` and ``intensities`` (each a uint32
   count and its float32 values).
 - WrenchStamped: 8-aligned, 6 doubles: force x, y, z, torque x, y, z.
+- Clock: the stamp only (``/clock``, sent every step and taken by every agent's time source).
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ from cotransport_msgs_py.wire import stamp_to_ns, time_fields
 ODOMETRY = "nav_msgs/msg/Odometry"
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
 WRENCH_STAMPED = "geometry_msgs/msg/WrenchStamped"
+CLOCK = "rosgraph_msgs/msg/Clock"
 
 _ODOM_DOUBLES = struct.Struct("<85d")
 _POSE = struct.Struct("<7d")
@@ -307,6 +310,21 @@ def read_wrench_stamped(data: bytes) -> WrenchStampedFields:
     except (struct.error, IndexError) as e:
         raise _truncated("WrenchStamped", e) from None
     return WrenchStampedFields(stamp_ns, frame_id, v[:3], v[3:])
+
+
+def clock_bytes(t_ns: int) -> bytes:
+    """A serialized ``rosgraph_msgs/Clock`` of ``t_ns``: the header and the stamp only."""
+    return ENCAPSULATION + _stamp(t_ns)
+
+
+def read_clock(data: bytes) -> int:
+    """The time [ns] of a serialized ``rosgraph_msgs/Clock``; ``ValueError`` for bytes that
+    are not one."""
+    data = bytes(data)
+    check_encapsulation(data, "Clock")
+    if len(data) < HEADER + STAMP.size:
+        raise ValueError(f"a truncated Clock: {len(data)} bytes")
+    return stamp_to_ns(*STAMP.unpack_from(data, HEADER))
 
 
 def stamp_of(data: bytes) -> int | None:

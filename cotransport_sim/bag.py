@@ -24,16 +24,17 @@ from pathlib import Path
 from typing import Any
 
 from cotransport_msgs_py.convert import (
-    clock_msg,
     obstacles_to_markers,
     scene_to_markers,
     serialize,
     transform_msg,
 )
 from cotransport_msgs_py.step_cdr import (
+    CLOCK,
     LASER_SCAN,
     ODOMETRY,
     Serialized,
+    clock_bytes,
     laser_scan_bytes,
     odometry_bytes,
 )
@@ -130,7 +131,7 @@ class StepMessages:
         ]
 
     def clock(self) -> tuple[str, Any]:
-        return CLOCK_TOPIC, clock_msg(self.episode.t_ns)
+        return CLOCK_TOPIC, Serialized(CLOCK, clock_bytes(self.episode.t_ns))
 
     def step(self, agents: list[str], scene: bool = True) -> Iterator[tuple[str, Any]]:
         """Everything published at the start of the current step, in the simulator node's

@@ -57,7 +57,6 @@ from visualization_msgs.msg import MarkerArray
 from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
-    clock_msg,
     parameter_descriptor,
     range_text,
     tf_message_type,
@@ -74,7 +73,12 @@ from cotransport_msgs_py.qos import (
     SENSOR_PUBLISHER_QOS,
     command_qos,
 )
-from cotransport_msgs_py.step_cdr import WRENCH_STAMPED, Serialized, read_wrench_stamped
+from cotransport_msgs_py.step_cdr import (
+    WRENCH_STAMPED,
+    Serialized,
+    clock_bytes,
+    read_wrench_stamped,
+)
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
     LOAD_ALIGNED_FRAME,
@@ -323,7 +327,7 @@ class SimNode(LeanNode):
         self._record(sent + tools, self.episode.t_ns)
 
     def _publish_clock(self, t_ns: int) -> None:
-        self.clock_pub.publish(clock_msg(t_ns))
+        self.clock_pub.publish(clock_bytes(t_ns))
         self._clock_sent_at = time.monotonic()
 
     def _publish_sensors(self, agents: list[str]) -> list[tuple[str, Any]]:

@@ -144,6 +144,44 @@ def test_the_lean_executor_runs_timers_before_subscriptions_and_sees_new_entitie
         node.destroy_node()
 
 
+def test_a_lazily_taken_subscription_never_wakes_the_spin_and_is_taken_first(rclpy_context):
+    """``take_lazily`` (an agent's ``/clock`` in lockstep): its message alone does not end a
+    wait, which returns at its timeout and takes it then; with a message of another
+    subscription it is taken first, in the same spin."""
+    import time
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    node = LeanNode("lean_lazy", context=rclpy_context)
+    calls: list[str] = []
+    lazy = node.create_subscription(
+        String, "/lean_lazy", lambda m: calls.append("lazy " + m.data), LOCKSTEP_QOS
+    )
+    node.create_subscription(
+        String, "/lean_eager", lambda m: calls.append("eager " + m.data), LOCKSTEP_QOS
+    )
+    lazy_pub = node.create_publisher(String, "/lean_lazy", LOCKSTEP_QOS)
+    eager_pub = node.create_publisher(String, "/lean_eager", LOCKSTEP_QOS)
+    lean = LeanExecutor(node)
+    lean.take_lazily(lazy)
+    try:
+        lean.spin_once(timeout_sec=0.01)
+        lazy_pub.publish(String(data="a"))
+        time.sleep(0.1)  # delivered: a waited-on subscription would end the next wait at once
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=0.3)
+        assert time.monotonic() - t0 > 0.25 and calls == ["lazy a"]
+        lazy_pub.publish(String(data="b"))
+        eager_pub.publish(String(data="c"))
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=2.0)
+        assert time.monotonic() - t0 < 1.0 and calls == ["lazy a", "lazy b", "eager c"]
+    finally:
+        lean.shutdown()
+        node.destroy_node()
+
+
 def test_the_lean_executor_refuses_clients_and_waitables(rclpy_context):
     """Clients and waitables (QoS-event handlers) need rclpy's executor."""
     from rcl_interfaces.srv import GetParameters

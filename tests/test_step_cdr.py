@@ -15,8 +15,10 @@ from hypothesis import strategies as st
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.step_cdr import (
+    clock_bytes,
     laser_scan_bytes,
     odometry_bytes,
+    read_clock,
     read_laser_scan,
     read_odometry,
     read_wrench_stamped,
@@ -32,6 +34,7 @@ try:  # the typed converters need the ROS message packages (no DDS is started)
     from sensor_msgs.msg import LaserScan
 
     from cotransport_msgs_py.convert import (
+        clock_msg,
         laser_scan_to_scan,
         load_state_to_odometry,
         msg_to_wrench,
@@ -185,6 +188,19 @@ def test_wrench_bytes_are_the_message_rclpy_serializes(w, frame):
 
 
 @needs_ros
+@settings(max_examples=80, deadline=None)
+@given(stamps)
+def test_clock_bytes_are_the_message_rclpy_serializes(t):
+    """``/clock`` as the simulator sends it and every agent's time source takes it."""
+    from rosgraph_msgs.msg import Clock
+
+    ours = clock_bytes(t)
+    assert ours == serialize_message(clock_msg(t))  # a Clock has no padding
+    assert deserialize_message(ours, Clock) == clock_msg(t)
+    assert read_clock(ours) == t
+
+
+@needs_ros
 def test_a_full_wrench_from_another_node_is_read_whole():
     typed = WrenchStamped()
     typed.header.frame_id = "load_aligned"
@@ -203,13 +219,14 @@ def examples() -> list[bytes]:
         odometry_bytes(LoadState(1, 2, 0.3, 0.4, 0.5, 0.6), 7, pose_variance=[1] * 6),
         laser_scan_bytes(Scan("f/laser_0", 7, np.ones(9, np.float32), -1, 0.1, 0.05, 4, (0, 0, 0))),
         wrench_bytes(Wrench(1, 2, 3, 7)),
+        clock_bytes(7),
     ]
 
 
-READERS = (read_odometry, read_laser_scan, read_wrench_stamped)
+READERS = (read_odometry, read_laser_scan, read_wrench_stamped, read_clock)
 
 
-@pytest.mark.parametrize("k", range(3))
+@pytest.mark.parametrize("k", range(len(READERS)))
 def test_a_cut_message_is_a_value_error(k):
     good = examples()[k]
     READERS[k](good)
@@ -219,7 +236,7 @@ def test_a_cut_message_is_a_value_error(k):
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.sampled_from(range(3)), st.data())
+@given(st.sampled_from(range(len(READERS))), st.data())
 def test_corrupted_or_random_bytes_read_or_are_a_value_error(k, data):
     good = examples()[k]
     at = data.draw(st.integers(4, len(good) - 1))
@@ -232,7 +249,7 @@ def test_corrupted_or_random_bytes_read_or_are_a_value_error(k, data):
             pass
 
 
-@pytest.mark.parametrize("k", range(3))
+@pytest.mark.parametrize("k", range(len(READERS)))
 def test_a_big_endian_or_xcdr2_message_is_refused(k):
     for encapsulation in (b"\x00\x00", b"\x00\x07"):
         data = encapsulation + examples()[k][2:]

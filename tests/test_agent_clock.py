@@ -1,0 +1,65 @@
+"""An agent's ROS time (``use_sim_time``): rclpy's time source takes ``/clock`` as bytes
+through the agent node (one subscription, read by ``step_cdr.read_clock``), from the
+simulator's bytes or a typed publisher alike; bytes that are no Clock are ignored."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
+from cotransport_agent.node import AgentNode
+from cotransport_agent.params import to_parameters
+from cotransport_msgs_py.convert import clock_msg
+from cotransport_msgs_py.lean import LeanExecutor, LeanNode
+from cotransport_msgs_py.qos import CLOCK_QOS
+from cotransport_msgs_py.step_cdr import clock_bytes
+from cotransport_msgs_py.topics import CLOCK_TOPIC
+from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+
+
+def spin_for(executor: LeanExecutor, until, timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.05)
+        if until():
+            return True
+    return False
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_agents_ros_time_follows_clock_bytes_and_typed_clocks(rclpy_context, mode):
+    cfg = load_scenario(DEFAULT_CONFIG).agent_configs()["follower_1"]
+    values = {**to_parameters(cfg), "use_sim_time": True, "mode": mode}
+    overrides = [Parameter(k, value=v) for k, v in values.items()]
+    agent = AgentNode(context=rclpy_context, namespace="follower_1", parameter_overrides=overrides)
+    sim = LeanNode("fake_sim", context=rclpy_context)
+    pub = sim.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+    executor = LeanExecutor(agent)
+    if mode == "lockstep":  # as the agent's main() does
+        executor.take_lazily(agent.clock_sub)
+    now = agent.get_clock().now
+    try:
+        assert agent.get_clock().ros_time_is_active
+        assert spin_for(executor, lambda: pub.get_subscription_count() > 0)
+        for t_ns, msg in [
+            (1_250_000_000, clock_bytes(1_250_000_000)),
+            (2_000_000_007, clock_msg(2_000_000_007)),
+        ]:
+            pub.publish(msg)
+            assert spin_for(executor, lambda t=t_ns: now().nanoseconds == t)
+        pub_raw = sim.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
+        assert spin_for(executor, lambda: pub_raw.get_subscription_count() > 0)
+        pub_raw.publish(b"\x00\x00\x00\x00" + bytes(8))  # big endian: not read
+        pub.publish(clock_bytes(3_000_000_000))
+        assert spin_for(executor, lambda: now().nanoseconds == 3_000_000_000)
+        assert agent._clock_at is not None  # the orphan check saw the simulator
+    finally:
+        executor.shutdown()
+        agent.destroy_node()
+        sim.destroy_node()
