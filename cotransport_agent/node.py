@@ -255,8 +255,8 @@ class AgentNode(LeanNode):
     ) -> Any:
         """Every subscription, and one thing more for rclpy's time source (``use_sim_time``):
         its ``/clock`` is taken as bytes (read by :func:`~cotransport_msgs_py.step_cdr.
-        read_clock`, a message object per step cost more than the rest of the take) and also
-        notes the arrival for :meth:`_check_simulator`, so that an agent takes each clock
+        read_clock`: no message object built and converted per step) and also notes the
+        arrival for :meth:`_check_simulator`, so that an agent takes each clock
         message once (a second subscription cost a wake-up per step)."""
         if msg_type is ClockMsg and topic == CLOCK_TOPIC and callback != self._on_clock:
             set_time, msg = callback, ClockMsg()

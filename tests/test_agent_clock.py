@@ -1,6 +1,7 @@
 """An agent's ROS time (``use_sim_time``): rclpy's time source takes ``/clock`` as bytes
 through the agent node (one subscription, read by ``step_cdr.read_clock``), from the
-simulator's bytes or a typed publisher alike; bytes that are no Clock are ignored."""
+simulator's bytes or a typed publisher alike; bytes that are no Clock are ignored (the
+orphan check on the same subscription: tests/test_ros_system.py)."""
 
 from __future__ import annotations
 
@@ -58,7 +59,6 @@ def test_the_agents_ros_time_follows_clock_bytes_and_typed_clocks(rclpy_context,
         pub_raw.publish(b"\x00\x00\x00\x00" + bytes(8))  # big endian: not read
         pub.publish(clock_bytes(3_000_000_000))
         assert spin_for(executor, lambda: now().nanoseconds == 3_000_000_000)
-        assert agent._clock_at is not None  # the orphan check saw the simulator
     finally:
         executor.shutdown()
         agent.destroy_node()
