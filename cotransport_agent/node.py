@@ -258,7 +258,8 @@ class AgentNode(LeanNode):
         read_clock`: no message object built and converted per step) and also notes the
         arrival for :meth:`_check_simulator`, so that an agent takes each clock
         message once (a second subscription cost a wake-up per step)."""
-        if msg_type is ClockMsg and topic == CLOCK_TOPIC and callback != self._on_clock:
+        is_clock = msg_type is ClockMsg and topic == CLOCK_TOPIC
+        if is_clock and callback != self._on_clock:
             set_time, msg = callback, ClockMsg()
 
             def callback(data: bytes) -> None:
@@ -272,7 +273,7 @@ class AgentNode(LeanNode):
 
             kwargs["raw"] = True
         sub = super().create_subscription(msg_type, topic, callback, *args, **kwargs)
-        if msg_type is ClockMsg and topic == CLOCK_TOPIC:
+        if is_clock:
             self.clock_sub = sub
         return sub
 

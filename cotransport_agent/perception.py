@@ -19,11 +19,11 @@ from cotransport_agent.config import PerceptionConfig
 from cotransport_msgs_py.types import LoadState, Scan
 
 
-def _returns(scan: Scan, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """World-frame points of a scan's returns (:func:`scan_points`) and their beam indices."""
+def _scan_args(scan: Scan, pose: tuple[float, float, float]) -> tuple:
+    """The arguments of :func:`_scan_returns` for ``scan`` seen from load pose ``pose``."""
     x, y, th = pose
     mx, my, myaw = scan.mount
-    return _scan_returns(
+    return (
         scan.ranges,
         float(scan.range_min),
         float(scan.range_max),
@@ -36,6 +36,11 @@ def _returns(scan: Scan, pose: tuple[float, float, float]) -> tuple[np.ndarray, 
         float(my),
         float(myaw),
     )
+
+
+def _returns(scan: Scan, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """World-frame points of a scan's returns (:func:`scan_points`) and their beam indices."""
+    return _scan_returns(*_scan_args(scan, pose))
 
 
 @numba.njit(cache=True)
@@ -78,22 +83,7 @@ def scan_surface(
     """A scan's returns (:func:`scan_points`) and the surface between them: index pairs
     (S, 2) of consecutive beams that both hit, no farther apart than ``max_gap``. The scanned
     surface is then the polyline through them, not only its sampled points."""
-    x, y, th = pose
-    mx, my, myaw = scan.mount
-    return _scan_surface(
-        scan.ranges,
-        float(scan.range_min),
-        float(scan.range_max),
-        float(scan.angle_min),
-        float(scan.angle_increment),
-        float(x),
-        float(y),
-        float(th),
-        float(mx),
-        float(my),
-        float(myaw),
-        float(max_gap),
-    )
+    return _scan_surface(*_scan_args(scan, pose), float(max_gap))
 
 
 @numba.njit(cache=True)

@@ -135,6 +135,15 @@ class LeanExecutor:
 
         self._tasks.append(Task(run))
 
+    def _take(self, subs: list[tuple], ready: Any = None) -> None:
+        """Take and hand on a message of each of ``subs`` (those whose pointer is in
+        ``ready``; all of them without it)."""
+        for h, pointer, msg_type, raw, callback, message_only in subs:
+            if ready is None or pointer in ready:
+                taken = h.take_message(msg_type, raw)
+                if taken is not None:
+                    self._call(callback, *(taken[:1] if message_only else taken))
+
     def spin_once(self, timeout_sec: float | None = None) -> None:
         """Wait (``None``: without a timeout) until something is ready, then run what is, then
         resume the tasks not done."""
@@ -155,22 +164,14 @@ class LeanExecutor:
         ws.wait(-1 if timeout_sec is None else max(0, round(timeout_sec * 1e9)))
         if not self._context.ok():
             raise ExternalShutdownException()
-        for h, _, msg_type, raw, callback, message_only in self._lazy_subs:
-            taken = h.take_message(msg_type, raw)
-            if taken is not None:
-                self._call(callback, *(taken[:1] if message_only else taken))
+        self._take(self._lazy_subs)
         if timers:
             ready = ws.get_ready_entities("timer")
             for h, pointer, callback in self._timers:
                 if pointer in ready and h.is_timer_ready():
                     h.call_timer()
                     self._call(callback)
-        ready = ws.get_ready_entities("subscription")
-        for h, pointer, msg_type, raw, callback, message_only in self._subs:
-            if pointer in ready:
-                taken = h.take_message(msg_type, raw)
-                if taken is not None:
-                    self._call(callback, *(taken[:1] if message_only else taken))
+        self._take(self._subs, ws.get_ready_entities("subscription"))
         if guards:
             ready = ws.get_ready_entities("guard_condition")
             for _, pointer, callback in self._guards:
