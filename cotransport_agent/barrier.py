@@ -134,7 +134,7 @@ class BarrierSet:
         return cls(
             tuple(b.key for b in barriers),
             tuple(b.kind for b in barriers),
-            np.array([b.degree for b in barriers], dtype=int),
+            _read_only(np.array([b.degree for b in barriers], dtype=int)),
             np.array([b.h for b in barriers], dtype=float),
             np.array([b.lf for b in barriers], dtype=float),
             np.array([b.lg for b in barriers], dtype=float).reshape(
@@ -165,7 +165,7 @@ class BarrierSet:
         return BarrierSet(
             tuple(self.keys[i] for i in rows),
             tuple(self.kinds[i] for i in rows),
-            self.degree[rows],
+            _read_only(self.degree[rows]),
             self.h[rows],
             self.lf[rows],
             self.lg[rows],
@@ -239,6 +239,13 @@ def _all_keys(keys: tuple[str, ...]) -> tuple[str, ...]:
 @functools.lru_cache(maxsize=256)
 def _kinds(n: int) -> tuple[str, ...]:
     return ("v", "omega", *(("d",) * n))
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    """``a``, marked read-only as :func:`_degrees`' cached rows are: numba compiles a kernel
+    once per signature, and read-only is part of an array's type."""
+    a.flags.writeable = False
+    return a
 
 
 @functools.lru_cache(maxsize=256)

@@ -179,18 +179,20 @@ class KalmanEstimator:
             self.p = np.zeros((3, 3, 3))
             self.p[:, :2, :2] = self.r
             self.p[:, 2, 2] = (self.config.initial_others_accel_std * self.scale) ** 2
+            self.p.flags.writeable = False  # as every P after it: one signature of the kernels
         else:
             dt = (stamp_ns - self._prev_ns) * 1e-9
             a, b, q = self._model(dt)
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
             if self._steady is not None and self._steady[0] == dt:
-                self.x = _predict_correct(self.x, y, a, b, own, self._steady[1])
+                k = self._steady[1]
             else:
-                self.x, p, k = _kalman_full(self.x, self.p, y, a, b, own, q, self.r)
+                p, k = _kalman_gain(self.p, a, q, self.r)
                 if np.all(np.abs(p - self.p) <= STEADY_RTOL * np.abs(p)):
                     self._steady = (dt, k)  # the Riccati recursion has reached its fixed point
                 p.flags.writeable = False
                 self.p = p
+            self.x = _predict_correct(self.x, y, a, b, own, k)
         self._prev_ns = stamp_ns
         x = self.x
         est = LoadState(x[0, 0], x[1, 0], x[2, 0], x[0, 1], x[1, 1], x[2, 1])
@@ -216,9 +218,10 @@ def _predict_correct(x, y, a, b, own, k):
 
 
 @numba.njit(cache=True)
-def _kalman_full(x, p, y, a, b, own, q, r):
-    """One Kalman step per axis: predict x and P, gain K = P_xy S^-1, update x, and P in Joseph
-    form (stays symmetric positive semi-definite). Returns x, P, K."""
+def _kalman_gain(p, a, q, r):
+    """The covariance half of one Kalman step per axis: predict P, gain K = P_xy S^-1, and P
+    updated in Joseph form (stays symmetric positive semi-definite). Returns P, K; the state
+    half is :func:`_predict_correct` with that K."""
     k = np.zeros((3, 3, 2))
     p_new = np.empty((3, 3, 3))
     for ax in range(3):
@@ -236,8 +239,7 @@ def _kalman_full(x, p, y, a, b, own, q, r):
             ikh[i, 1] -= k[ax, i, 1]
         kk = np.ascontiguousarray(k[ax])
         p_new[ax] = ikh @ pp @ ikh.T + kk @ r[ax] @ kk.T
-    x_new = _predict_correct(x, y, a, b, own, k)
-    return x_new, p_new, k
+    return p_new, k
 
 
 @functools.lru_cache(maxsize=256)

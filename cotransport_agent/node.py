@@ -58,6 +58,7 @@ from sensor_msgs.msg import LaserScan
 
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller, warm_up
+from cotransport_agent.heap import freeze_start_up
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.params import (
     BOOL,
@@ -554,6 +555,7 @@ def main(argv: list[str] | None = None) -> int:
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
     if node.mode == "lockstep":  # /clock comes just after the sensors: no wake-up of its own
         executor.take_lazily(node.clock_sub)
+    freeze_start_up()
     try:
         while not stop.requested and not node.orphaned:
             executor.spin_once(timeout_sec=0.1)

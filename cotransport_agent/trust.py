@@ -123,7 +123,7 @@ class TrustBank:
             pidx = _identity(len(bs))
         else:
             pidx = _positions(self._predicted_index, bs.keys)
-        scale = _scales(bs.kinds, self._error_scale) if has_pred else bs.h
+        scale = _scales(bs.kinds, self._error_scale)
         psi, err, idle, used, mean = _trust_rows(
             idx,
             pidx,
@@ -170,8 +170,11 @@ class TrustBank:
 
 
 def _positions(index: dict[str, int], keys: tuple[str, ...]) -> np.ndarray:
-    """Each key's row in the last step (-1: new)."""
-    return np.fromiter((index.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+    """Each key's row in the last step (-1: new), read-only as :func:`_identity`'s rows are
+    (one compiled signature of ``_trust_rows``)."""
+    out = np.fromiter((index.get(k, -1) for k in keys), dtype=np.int64, count=len(keys))
+    out.flags.writeable = False
+    return out
 
 
 @functools.lru_cache(maxsize=256)

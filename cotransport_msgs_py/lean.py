@@ -77,7 +77,7 @@ class LeanExecutor:
         (whatever woke the spin: another message, a timer, its timeout), first, and never
         wake it themselves. For a topic that may lag a little but would cost a wake-up per
         message: an agent's ``/clock`` in lockstep, which comes every step just after its
-        sensors (docs/performance.md)."""
+        sensors (docs/performance.md). One spin can still wait on it (``wake_on``)."""
         self._lazy.add(subscription)
         self._entities = None
 
@@ -104,6 +104,7 @@ class LeanExecutor:
         }  # fmt: skip
         self._subs = [r for s, r in records.items() if s not in self._lazy]
         self._lazy_subs = [r for s, r in records.items() if s in self._lazy]
+        self._lazy_handles = {s: r[0] for s, r in records.items() if s in self._lazy}
         self._guards = [(g.handle, g.handle.pointer, g.callback) for g in guards]
         self._services = [(v, v.handle, v.handle.pointer, v.srv_type) for v in services]
         self._handles = (
@@ -114,7 +115,7 @@ class LeanExecutor:
         )
         self._coroutine: dict[Any, bool] = {}
         self._wait_set = _rclpy.WaitSet(
-            len(self._subs), len(guards), len(timers), 0, len(services), 0, self._context.handle
+            len(subs), len(guards), len(timers), 0, len(services), 0, self._context.handle
         )
 
     def _call(self, fn: Any, *args: Any, then: Any = None) -> None:
@@ -144,9 +145,11 @@ class LeanExecutor:
                 if taken is not None:
                     self._call(callback, *(taken[:1] if message_only else taken))
 
-    def spin_once(self, timeout_sec: float | None = None) -> None:
+    def spin_once(self, timeout_sec: float | None = None, wake_on: Any = ()) -> None:
         """Wait (``None``: without a timeout) until something is ready, then run what is, then
-        resume the tasks not done."""
+        resume the tasks not done. ``wake_on``: lazily taken subscriptions (:meth:`take_lazily`)
+        that may end this wait too, as any other does: the simulator in lockstep waits on the
+        one wrench it expects last and takes the others lazily (docs/performance.md)."""
         entities = self._current()
         if entities != self._entities:
             self._build(entities)
@@ -155,6 +158,8 @@ class LeanExecutor:
         subs, guards, timers, services = self._handles
         for h in subs:
             ws.add_subscription(h)
+        for s in wake_on:
+            ws.add_subscription(self._lazy_handles[s])
         for h in guards:
             ws.add_guard_condition(h)
         for h in timers:

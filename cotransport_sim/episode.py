@@ -153,21 +153,23 @@ class Episode:
         for name, w in wrenches.items():
             if w.stamp_ns != stamp:
                 self.late[name] += 1
-        truth = self.world.truth()
-        if bad is None and not truth.state.is_finite():
+        state = self.world.state()
+        speed = math.hypot(state.vx, state.vy)
+        if bad is None and not state.is_finite():
             bad = "the load state is not finite"
-        if bad is None and truth.speed > limits.divergence_speed_mps:
-            bad = f"load speed {truth.speed:.3g} m/s beyond run.divergence_speed_mps"
+        if bad is None and speed > limits.divergence_speed_mps:
+            bad = f"load speed {speed:.3g} m/s beyond run.divergence_speed_mps"
         if bad is not None:
-            self.status, self.status_time_s, self.status_reason = "diverged", truth.t_ns * 1e-9, bad
+            self.status, self.status_time_s, self.status_reason = "diverged", self.world.t, bad
             self.done = True
-        elif limits.stop_on_collision and truth.collisions:
+        elif limits.stop_on_collision and self.world.collisions:
             self.done = True
         self.readings = {}
         for name, reading in self.world.sense():
             self.readings[name] = reading
             if on_reading is not None:
                 on_reading(name, reading)
+        truth = self.world.truth()  # its clearance after the sensors: they go out sooner
         moving = _moving_origins(self.world)
         self.steps.append(
             StepRecord(stamp, truth, self.world.applied(), moving, _hits(self.readings))

@@ -24,6 +24,7 @@ from typing import Any
 
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller, warm_up
+from cotransport_agent.heap import frozen
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.scripted_operator import ScriptedOperator
 from cotransport_msgs_py.odom_wire import through_odometry
@@ -98,38 +99,40 @@ def run_scenario(
     steps = round(duration * scenario.timing.control_hz)
     bar = progress_bar(steps, unit="step", desc="run", show=progress)
     t0 = time.perf_counter()
-    try:
-        for _ in range(steps):
-            readings = episode.readings
-            if recorder is not None:
-                recorder.step_start()
-            wrenches = {}
-            for n, c in controllers.items():
-                op = operators.get(n)
-                cmd_vel = op.command(readings[n].stamp_ns) if op is not None else None
-                cmd = c.step(observation_for(n, readings[n], previous[n], cmd_vel))
-                episode.note_diagnostics(n, readings[n].stamp_ns, cmd.diagnostics)
-                wrenches[n] = cmd.wrench
+    with frozen():  # the start-up objects out of the collector's full passes (heap.py)
+        try:
+            for _ in range(steps):
+                readings = episode.readings
                 if recorder is not None:
-                    recorder.command(n, cmd, readings[n].stamp_ns)
-            if oracle is not None:
-                truth = episode.world.state()
-                for n, cmd in oracle.step(truth, episode.t_ns, readings, dict(wrenches)).items():
-                    episode.note_diagnostics(n, episode.t_ns, cmd.diagnostics)
+                    recorder.step_start()
+                wrenches = {}
+                for n, c in controllers.items():
+                    op = operators.get(n)
+                    cmd_vel = op.command(readings[n].stamp_ns) if op is not None else None
+                    cmd = c.step(observation_for(n, readings[n], previous[n], cmd_vel))
+                    episode.note_diagnostics(n, readings[n].stamp_ns, cmd.diagnostics)
                     wrenches[n] = cmd.wrench
-            episode.step(wrenches)
-            if observer is not None:
-                observer(episode)
-            previous = wrenches
-            if episode.done:
-                break
-            bar.update(1)
-    except KeyboardInterrupt:
-        episode.abort("interrupted")
-    finally:
-        bar.close()
-        if recorder is not None:
-            recorder.close()
+                    if recorder is not None:
+                        recorder.command(n, cmd, readings[n].stamp_ns)
+                if oracle is not None:
+                    truth = episode.world.state()
+                    answers = oracle.step(truth, episode.t_ns, readings, dict(wrenches))
+                    for n, cmd in answers.items():
+                        episode.note_diagnostics(n, episode.t_ns, cmd.diagnostics)
+                        wrenches[n] = cmd.wrench
+                episode.step(wrenches)
+                if observer is not None:
+                    observer(episode)
+                previous = wrenches
+                if episode.done:
+                    break
+                bar.update(1)
+        except KeyboardInterrupt:
+            episode.abort("interrupted")
+        finally:
+            bar.close()
+            if recorder is not None:
+                recorder.close()
     return episode.record(time.perf_counter() - t0)
 
 

@@ -54,6 +54,7 @@ from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from cotransport_agent.heap import freeze_start_up
 from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
@@ -198,7 +199,7 @@ class SimNode(LeanNode):
             )
             for a in self.names
         }
-        for a in self.names:
+        diagnostics_subs = [
             self.create_subscription(
                 DiagnosticArray,
                 self._ns(diagnostics_topic(a)),
@@ -206,6 +207,10 @@ class SimNode(LeanNode):
                 DIAGNOSTICS_QOS,
                 raw=True,
             )
+            for a in self.names
+        ]
+        self.lazily_taken = [*self.wrench_subs.values(), *diagnostics_subs]
+        """What :func:`main` has its executor take lazily in lockstep (see :meth:`wake_on`)."""
         # a step service waits (async) for its step: in a group of its own, reentrant, so that
         # the wrenches and timers that take the step can run meanwhile
         waiting = ReentrantCallbackGroup()
@@ -504,6 +509,22 @@ class SimNode(LeanNode):
         self._record([(wrench_topic(agent), msg)], w.stamp_ns)
         self._advance_if_answered()
 
+    def wake_on(self) -> list[Any]:
+        """Lockstep, where the executor takes :attr:`lazily_taken` (the wrenches and the
+        diagnostics) lazily: the subscriptions whose message may end the next wait. While a
+        step waits for its answers, only the wrench of the agent expected last, the last in
+        team order (the order in which the sensors went out) of those that have not answered:
+        the other answers are taken when it wakes the simulator (or a timer does: the
+        watchdog's, every 20 ms), one wake-up per step instead of one per agent. At any other
+        time (start-up, a pause, the drain of the diagnostics) all of them."""
+        if self.mode != "lockstep":
+            return []
+        if self.running and not self.paused:
+            for a in reversed(self.names):
+                if a not in self.pending and a not in self.episode.lost:
+                    return [self.wrench_subs[a]]
+        return self.lazily_taken
+
     def _answering(self) -> list[str]:
         """The agents the run still waits for (not lost)."""
         return [a for a in self.names if a not in self.episode.lost]
@@ -776,9 +797,13 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
+    if node.mode == "lockstep":
+        for sub in node.lazily_taken:
+            executor.take_lazily(sub)
+    freeze_start_up()
     try:
         while not node.finished and not stop.requested:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1, wake_on=node.wake_on())
         if not node.finished:
             if node.drain_until is None:
                 node.episode.abort("interrupted")

@@ -381,6 +381,64 @@ def test_a_warmed_up_controller_steps_exactly_as_a_fresh_one(config):
     assert [a.forces for a in fresh.agents.values()] == [a.forces for a in again.agents.values()]
 
 
+_NEW_SIGNATURES = """
+import json, sys
+from numba.core.registry import CPUDispatcher
+import cotransport_agent, importlib, pkgutil
+from cotransport_agent.controller import make_controller, warm_up
+from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import load_scenario
+modules = [importlib.import_module(f"cotransport_agent.{m.name}")
+           for m in pkgutil.iter_modules(cotransport_agent.__path__)]
+kernels = {f"{m.__name__}.{k}": v for m in modules for k, v in vars(m).items()
+           if isinstance(v, CPUDispatcher)}
+new = {}
+
+class Watched:
+    def __init__(self, cfg):
+        self.inner = make_controller(cfg)
+        warm_up(self.inner, cfg)
+
+    def step(self, obs):
+        before = {k: set(d.overloads) for k, d in kernels.items()}
+        cmd = self.inner.step(obs)
+        for k, d in kernels.items():
+            for sig in set(d.overloads) - before[k]:
+                new.setdefault(k, []).append(f"{obs.agent} at {obs.stamp_ns}: {sig}")
+        return cmd
+
+for config, overrides, duration in json.loads(sys.argv[1]):
+    run_scenario(load_scenario(config, overrides), duration_s=duration, factory=Watched)
+print(json.dumps(new))
+"""
+
+
+def test_after_warm_up_a_run_meets_no_new_kernel_signature():
+    """A kernel that meets a new signature (read-only is part of an array's type) loads or
+    compiles it in the middle of a run: 5-10 ms from numba's cache, seconds without it, the
+    whole lockstep team waiting. Every path of a step (the steady-state Kalman gain, reached
+    after about 530 steps; layouts taken from the caches and new ones) must be one that
+    :func:`warm_up` has met. A fresh process, so that no other test's calls count."""
+    import json
+    import subprocess
+    import sys
+
+    noise = {"noise.odom.position_std": 0.01, "noise.odom.velocity_std": 0.02}
+    scenes = [
+        [str(DEFAULT_CONFIG), noise, 6.0],
+        ["config/team.yaml", {}, 3.0],
+        ["config/human_leader.yaml", {}, 3.0],
+    ]
+    out = subprocess.run(
+        [sys.executable, "-c", _NEW_SIGNATURES, json.dumps(scenes)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
+
+
 def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path, monkeypatch):
     """The launcher's precompile step notes what it did beside numba's cache: a second launch
     of the same sources does nothing, a new kind of agent (a cmd_vel leader) is warmed up alone,

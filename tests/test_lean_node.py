@@ -182,6 +182,49 @@ def test_a_lazily_taken_subscription_never_wakes_the_spin_and_is_taken_first(rcl
         node.destroy_node()
 
 
+def test_a_lazily_taken_subscription_in_wake_on_ends_that_wait_only(rclpy_context):
+    """``spin_once(wake_on=...)`` (the simulator's wait for the wrench it expects last): a
+    lazily taken subscription named there ends that wait when its message comes, and the other
+    lazily taken ones are taken in the same spin; in a spin without it, it wakes nothing."""
+    import time
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    node = LeanNode("lean_wake_on", context=rclpy_context)
+    calls: list[str] = []
+    subs, pubs = {}, {}
+    for name in ("first", "last"):
+        topic = f"/lean_wake_on_{name}"
+        subs[name] = node.create_subscription(
+            String, topic, lambda m, n=name: calls.append(f"{n} {m.data}"), LOCKSTEP_QOS
+        )
+        pubs[name] = node.create_publisher(String, topic, LOCKSTEP_QOS)
+    lean = LeanExecutor(node)
+    for sub in subs.values():
+        lean.take_lazily(sub)
+    try:
+        lean.spin_once(timeout_sec=0.01)
+        pubs["first"].publish(String(data="a"))
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=0.3, wake_on=[subs["last"]])
+        assert time.monotonic() - t0 > 0.25 and calls == ["first a"]  # the timeout took it
+        pubs["first"].publish(String(data="b"))
+        pubs["last"].publish(String(data="c"))
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=2.0, wake_on=[subs["last"]])
+        assert time.monotonic() - t0 < 1.0 and calls == ["first a", "first b", "last c"]
+        pubs["last"].publish(String(data="d"))
+        time.sleep(0.1)
+        t0 = time.monotonic()
+        lean.spin_once(timeout_sec=0.3)
+        assert time.monotonic() - t0 > 0.25 and calls[-1] == "last d"
+    finally:
+        lean.shutdown()
+        node.destroy_node()
+
+
 def test_the_lean_executor_refuses_clients_and_waitables(rclpy_context):
     """Clients and waitables (QoS-event handlers) need rclpy's executor."""
     from rcl_interfaces.srv import GetParameters
