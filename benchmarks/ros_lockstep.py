@@ -222,7 +222,7 @@ def run(quick: bool) -> list[Row]:
     messages the way the real nodes do (LeanNode, LeanExecutor, CDR bytes) with the stand-in
     work: the transport floor of the real system's design on this machine."""
     duration = 3.0 if quick else 10.0
-    rounds = 1 if quick else 3
+    rounds = 1 if quick else 5
     steps = round(duration / CONTROL_PERIOD_S)
     reals, skels, leans = [], [], []
     with claim_domain() as domain, tempfile.TemporaryDirectory(prefix="ros-lockstep-") as tmp:
@@ -242,6 +242,7 @@ def run(quick: bool) -> list[Row]:
     real, skel, lean = _median_run(reals), _median_run(skels), _median_run(leans)
     ratios = [r["per_step_ms"] / s["per_step_ms"] for r, s in zip(reals, skels, strict=True)]
     rounds_note = ", ".join(f"{x:.2f}" for x in ratios)
+    rtfs = ", ".join(f"{r['rtf']:.2f}×" for r in reals)
     ratio = statistics.median(ratios)
     lean_ratio = statistics.median(
         [r["per_step_ms"] / x["per_step_ms"] for r, x in zip(reals, leans, strict=True)]
@@ -259,9 +260,10 @@ def run(quick: bool) -> list[Row]:
             met=real["rtf"] >= 3.0,
             anchor=SKELETON,
             anchor_value=skel["rtf"],
-            note=f"{real['sim_time_s']:g} s simulated in a {real['wall_time_s']:.2f} s step loop; "
-            f"the whole launch (start-up, shutdown, outputs) took {real['launch_wall_s']:.1f} s",
-            extra=extra,
+            note=f"the median of {rounds} round(s) ({rtfs}); {real['sim_time_s']:g} s simulated "
+            f"in a {real['wall_time_s']:.2f} s step loop; the whole launch (start-up, shutdown, "
+            f"outputs) took {real['launch_wall_s']:.1f} s",
+            extra={**extra, "rounds_rtf": [r["rtf"] for r in reals]},
         ),
         Row(
             "ROS lockstep: per step",

@@ -223,8 +223,11 @@ class AgentNode(LeanNode):
 
         qos = sensor_qos(self.mode)
         self.odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos, raw=True)
+        self.scan_sub = None
         if self.frames:
-            self.create_subscription(LaserScan, "scan", self._on_scan, qos, raw=True)
+            self.scan_sub = self.create_subscription(
+                LaserScan, "scan", self._on_scan, qos, raw=True
+            )
         self.cmd_vel: Twist2D | None = None
         if self.config.takes_cmd_vel:  # the leader's own input device; no follower has one
             self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, COMMAND_QOS)
@@ -399,6 +402,24 @@ class AgentNode(LeanNode):
         self.previous = zero
         self._last_stamp = stamp
 
+    def lazily_taken(self) -> list[Any]:
+        """What :func:`main` has its executor take lazily (``LeanExecutor.take_lazily``): in
+        lockstep ``/clock``, which comes just after the sensors, and the scans, which the
+        simulator sends just before the odometry of their step (see :meth:`wake_on`); in
+        realtime nothing, as the control timer runs on that clock."""
+        if self.mode != "lockstep":
+            return []
+        return [s for s in (self.clock_sub, self.scan_sub) if s is not None]
+
+    def wake_on(self) -> list[Any]:
+        """Of :meth:`lazily_taken`, what may end the next wait. Usually nothing: the odometry
+        wakes the agent, and the scans of its step, sent before it, are taken at that
+        wake-up. While an odometry waits for its scans (one came late, or a second laser's is
+        still queued), the scans too."""
+        if self.mode == "lockstep" and self.scan_sub is not None and self._odom:
+            return [self.scan_sub]
+        return []
+
     def _complete(self, stamp: int) -> bool:
         return stamp in self._odom and len(self._scans.get(stamp, {})) == len(self.frames)
 
@@ -553,12 +574,12 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
-    if node.mode == "lockstep":  # /clock comes just after the sensors: no wake-up of its own
-        executor.take_lazily(node.clock_sub)
+    for sub in node.lazily_taken():  # lockstep: one wake-up per step, the odometry's
+        executor.take_lazily(sub)
     freeze_start_up()
     try:
         while not stop.requested and not node.orphaned:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1, wake_on=node.wake_on())
     finally:
         if rclpy.ok():
             try:

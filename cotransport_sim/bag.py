@@ -78,17 +78,20 @@ class StepMessages:
         }
 
     def sensors(self, agent: str) -> list[tuple[str, Serialized]]:
-        """``agent``'s own odometry and scans of the current step."""
+        """``agent``'s own scans and odometry of the current step, the odometry last: an agent
+        in lockstep waits on it and takes the scans that came before it lazily (one wake-up
+        per step, docs/ros.md)."""
         r = self.episode.readings[agent]
-        odom = odometry_bytes(
-            r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
-        )
-        out = [(odom_topic(agent), Serialized(ODOMETRY, odom))]
+        out = []
         if self.has_lasers[agent]:
-            out += [
+            out = [
                 (scan_topic(agent), Serialized(LASER_SCAN, laser_scan_bytes(s, self.scan_time)))
                 for s in r.scans
             ]
+        odom = odometry_bytes(
+            r.odom, r.stamp_ns, pose_variance=self.pose_var, twist_variance=self.twist_var
+        )
+        out.append((odom_topic(agent), Serialized(ODOMETRY, odom)))
         return out
 
     def truth(self) -> tuple[str, Serialized]:

@@ -42,8 +42,8 @@ def test_the_agents_ros_time_follows_clock_bytes_and_typed_clocks(rclpy_context,
     sim = LeanNode("fake_sim", context=rclpy_context)
     pub = sim.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
     executor = LeanExecutor(agent)
-    if mode == "lockstep":  # as the agent's main() does
-        executor.take_lazily(agent.clock_sub)
+    for sub in agent.lazily_taken():  # as the agent's main() does
+        executor.take_lazily(sub)
     now = agent.get_clock().now
     try:
         assert agent.get_clock().ros_time_is_active
