@@ -50,6 +50,13 @@ def pymunk_ranges(space: pymunk.Space, laser: Laser, pose) -> np.ndarray:
     return out
 
 
+def _largest_difference(r1: np.ndarray, r2: np.ndarray) -> float:
+    """The largest |r1 - r2| over the beams, a beam that hits nothing in both counting 0 (and
+    in one only, inf)."""
+    both_miss = np.isinf(r1) & np.isinf(r2)
+    return float(np.max(np.abs(r1[~both_miss] - r2[~both_miss]), initial=0.0))
+
+
 def run(quick: bool) -> list[Row]:
     segments, poses, lasers = scene()
     space = pymunk.Space()
@@ -68,17 +75,7 @@ def run(quick: bool) -> list[Row]:
     t_ours = median_time(ours, repeats)
     t_anchor = median_time(anchor, max(5, repeats // 10))
     diff = max(
-        float(
-            np.nanmax(
-                np.abs(
-                    np.where(
-                        np.isinf(r1) & np.isinf(r2),
-                        0.0,
-                        r1 - r2,
-                    )
-                )
-            )
-        )
+        _largest_difference(r1, r2)
         for r1, r2 in (
             (las.true_ranges(pose, segments), pymunk_ranges(space, las, pose))
             for las, pose in zip(lasers, poses, strict=True)
