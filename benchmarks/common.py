@@ -24,6 +24,11 @@ class Row:
     extra: dict[str, float] = field(default_factory=dict)
 
 
+def faster(speedup: float) -> str:
+    """``speedup`` (the anchor's time over ours) in words: "2.1× faster", or "1.3× slower"."""
+    return f"{speedup:.1f}× faster" if speedup >= 1.0 else f"{1.0 / speedup:.1f}× slower"
+
+
 def median_time(fn: Callable[[], object], repeats: int, inner: int = 1) -> float:
     """Median wall time of ``inner`` calls of ``fn`` over ``repeats`` repeats, per call (s)."""
     out = []

@@ -6,7 +6,7 @@ in batches of ``diagnostics_batch`` (10) steps as the agent node sends them."""
 
 from __future__ import annotations
 
-from benchmarks.common import Row, median_time
+from benchmarks.common import Row, faster, median_time
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import make_controller
 from cotransport_msgs_py.diagnostics_cdr import BatchWriter, steps_from_cdr
@@ -106,7 +106,7 @@ def run(quick: bool) -> list[Row]:
                 "µs",
                 anchor="message objects and rclpy's (de)serialization",
                 anchor_value=t_anchor,
-                note=f"{t_anchor / t_ours:.1f}× faster; batches of {BATCH}, a follower's "
+                note=f"{faster(t_anchor / t_ours)}; batches of {BATCH}, a follower's "
                 f"summary ({len(steps[0][1])} values); the same messages and steps",
                 extra={"speedup": t_anchor / t_ours},
             )

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pymunk
 
-from benchmarks.common import Row, median_time
+from benchmarks.common import Row, faster, median_time
 from cotransport_agent.config import LaserSpec
 from cotransport_sim.lidar import Laser
 
@@ -91,7 +91,7 @@ def run(quick: bool) -> list[Row]:
             met=t_ours * 1e6 <= 300.0 and speedup >= 10.0,
             anchor="Python loop of pymunk segment_query_first",
             anchor_value=t_anchor * 1e6,
-            note=f"{speedup:.1f}× faster; largest range difference {diff:.1e} m",
+            note=f"{faster(speedup)}; largest range difference {diff:.1e} m",
             extra={"speedup": speedup, "max_diff_m": diff},
         )
     ]

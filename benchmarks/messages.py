@@ -9,7 +9,7 @@ odometry and scans, write their wrenches."""
 
 from __future__ import annotations
 
-from benchmarks.common import Row, median_time
+from benchmarks.common import Row, faster, median_time
 from cotransport_msgs_py.step_cdr import (
     laser_scan_bytes,
     odometry_bytes,
@@ -117,7 +117,7 @@ def run(quick: bool) -> list[Row]:
                 "µs",
                 anchor="message objects and rclpy's (de)serialization",
                 anchor_value=t_anchor,
-                note=f"{t_anchor / t_ours:.1f}× faster; {what} (default.yaml); the same "
+                note=f"{faster(t_anchor / t_ours)}; {what} (default.yaml); the same "
                 "messages and values",
                 extra={"speedup": t_anchor / t_ours},
             )

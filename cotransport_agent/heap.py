@@ -6,8 +6,10 @@ collections traverse every one of them, and the run's own allocations set one of
 thousand steps or so: 80-100 ms each in every agent of a lockstep launch, with the whole team
 waiting on that agent, for nothing: none of them found any garbage (docs/performance.md, the
 fifth round). Frozen (``gc.freeze``), the start-up objects sit in the permanent generation,
-which collections skip; they are still freed by reference counting. Collections then look only
-at what the run itself allocates.
+which collections skip; they are still freed by reference counting, but a frozen object that
+later becomes part of a garbage cycle stays until it is unfrozen (in a node: a start-up object
+dropped later, such as the first world after a simulator ``~/reset``; at most the start-up's
+size). Collections then look only at what the run itself allocates.
 """
 
 from __future__ import annotations
@@ -28,9 +30,13 @@ def freeze_start_up() -> None:
 def frozen() -> Iterator[None]:
     """The objects that exist on entry frozen while inside, unfrozen on the way out (a run in a
     process that does more: a sweep's worker, a test). Garbage frozen with them is collected
-    after the exit, not leaked."""
+    after the exit, not leaked. Inside another freeze (an outer ``frozen``, or
+    :func:`freeze_start_up`) it freezes the newer objects too and unfreezes nothing: the
+    outermost one does (``gc`` is process-wide: threads share it)."""
+    outermost = gc.get_freeze_count() == 0
     gc.freeze()
     try:
         yield
     finally:
-        gc.unfreeze()
+        if outermost:
+            gc.unfreeze()

@@ -53,6 +53,7 @@ from rclpy.exceptions import (
 )
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 
@@ -402,7 +403,7 @@ class AgentNode(LeanNode):
         self.previous = zero
         self._last_stamp = stamp
 
-    def lazily_taken(self) -> list[Any]:
+    def lazily_taken(self) -> list[Subscription]:
         """What :func:`main` has its executor take lazily (``LeanExecutor.take_lazily``): in
         lockstep ``/clock``, which comes just after the sensors, and the scans, which the
         simulator sends just before the odometry of their step (see :meth:`wake_on`); in
@@ -411,7 +412,7 @@ class AgentNode(LeanNode):
             return []
         return [s for s in (self.clock_sub, self.scan_sub) if s is not None]
 
-    def wake_on(self) -> list[Any]:
+    def wake_on(self) -> list[Subscription]:
         """Of :meth:`lazily_taken`, what may end the next wait. Usually nothing: the odometry
         wakes the agent, and the scans of its step, sent before it, are taken at that
         wake-up. While an odometry waits for its scans (one came late, or a second laser's is

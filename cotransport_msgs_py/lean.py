@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+from collections.abc import Iterable
 from typing import Any
 
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -74,10 +75,11 @@ class LeanExecutor:
 
     def take_lazily(self, subscription: Subscription) -> None:
         """Leave ``subscription`` out of the wait set: its messages are taken at every wake-up
-        (whatever woke the spin: another message, a timer, its timeout), first, and never
-        wake it themselves. For a topic that may lag a little but would cost a wake-up per
-        message: an agent's ``/clock`` in lockstep, which comes every step just after its
-        sensors (docs/performance.md). One spin can still wait on it (``wake_on``)."""
+        (whatever woke the spin: another message, a timer, its timeout), first, all that are
+        queued (at most its QoS depth per spin), and never wake it themselves. For messages
+        that come with or just before one that does wake the node, each of which would cost a
+        wake-up of its own: in lockstep an agent's scans and ``/clock``, the simulator's
+        wrenches and diagnostics (docs/ros.md). One spin can still wait on it (``wake_on``)."""
         self._lazy.add(subscription)
         self._entities = None
 
@@ -103,7 +105,9 @@ class LeanExecutor:
             for s in subs
         }  # fmt: skip
         self._subs = [r for s, r in records.items() if s not in self._lazy]
-        self._lazy_subs = [r for s, r in records.items() if s in self._lazy]
+        self._lazy_subs = [
+            (*r, max(1, s.qos_profile.depth)) for s, r in records.items() if s in self._lazy
+        ]
         self._lazy_handles = {s: r[0] for s, r in records.items() if s in self._lazy}
         self._guards = [(g.handle, g.handle.pointer, g.callback) for g in guards]
         self._services = [(v, v.handle, v.handle.pointer, v.srv_type) for v in services]
@@ -136,20 +140,31 @@ class LeanExecutor:
 
         self._tasks.append(Task(run))
 
-    def _take(self, subs: list[tuple], ready: Any = None) -> None:
-        """Take and hand on a message of each of ``subs`` (those whose pointer is in
-        ``ready``; all of them without it)."""
+    def _take(self, subs: list[tuple], ready: Any) -> None:
+        """Take and hand on a message of each of ``subs`` whose pointer is in ``ready``."""
         for h, pointer, msg_type, raw, callback, message_only in subs:
-            if ready is None or pointer in ready:
+            if pointer in ready:
                 taken = h.take_message(msg_type, raw)
                 if taken is not None:
                     self._call(callback, *(taken[:1] if message_only else taken))
 
-    def spin_once(self, timeout_sec: float | None = None, wake_on: Any = ()) -> None:
+    def _take_lazily(self) -> None:
+        """Take and hand on what each lazily taken subscription holds, up to its depth."""
+        for h, _, msg_type, raw, callback, message_only, depth in self._lazy_subs:
+            for _ in range(depth):
+                taken = h.take_message(msg_type, raw)
+                if taken is None:
+                    break
+                self._call(callback, *(taken[:1] if message_only else taken))
+
+    def spin_once(
+        self, timeout_sec: float | None = None, wake_on: Iterable[Subscription] = ()
+    ) -> None:
         """Wait (``None``: without a timeout) until something is ready, then run what is, then
         resume the tasks not done. ``wake_on``: lazily taken subscriptions (:meth:`take_lazily`)
         that may end this wait too, as any other does: the simulator in lockstep waits on the
-        one wrench it expects last and takes the others lazily (docs/performance.md)."""
+        one wrench it expects last and takes the others lazily (docs/ros.md); ``ValueError``
+        for one that is not taken lazily."""
         entities = self._current()
         if entities != self._entities:
             self._build(entities)
@@ -159,7 +174,10 @@ class LeanExecutor:
         for h in subs:
             ws.add_subscription(h)
         for s in wake_on:
-            ws.add_subscription(self._lazy_handles[s])
+            h = self._lazy_handles.get(s)
+            if h is None:
+                raise ValueError(f"wake_on: {s.topic_name} is not taken lazily (take_lazily)")
+            ws.add_subscription(h)
         for h in guards:
             ws.add_guard_condition(h)
         for h in timers:
@@ -169,7 +187,7 @@ class LeanExecutor:
         ws.wait(-1 if timeout_sec is None else max(0, round(timeout_sec * 1e9)))
         if not self._context.ok():
             raise ExternalShutdownException()
-        self._take(self._lazy_subs)
+        self._take_lazily()
         if timers:
             ready = ws.get_ready_entities("timer")
             for h, pointer, callback in self._timers:

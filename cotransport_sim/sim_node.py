@@ -48,6 +48,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
@@ -209,8 +210,7 @@ class SimNode(LeanNode):
             )
             for a in self.names
         ]
-        self.lazily_taken = [*self.wrench_subs.values(), *diagnostics_subs]
-        """What :func:`main` has its executor take lazily in lockstep (see :meth:`wake_on`)."""
+        self._answer_subs = [*self.wrench_subs.values(), *diagnostics_subs]
         # a step service waits (async) for its step: in a group of its own, reentrant, so that
         # the wrenches and timers that take the step can run meanwhile
         waiting = ReentrantCallbackGroup()
@@ -509,21 +509,26 @@ class SimNode(LeanNode):
         self._record([(wrench_topic(agent), msg)], w.stamp_ns)
         self._advance_if_answered()
 
-    def wake_on(self) -> list[Any]:
-        """Lockstep, where the executor takes :attr:`lazily_taken` (the wrenches and the
-        diagnostics) lazily: the subscriptions whose message may end the next wait. While a
-        step waits for its answers, only the wrench of the agent expected last, the last in
-        team order (the order in which the sensors went out) of those that have not answered:
-        the other answers are taken when it wakes the simulator (or a timer does: the
-        watchdog's, every 20 ms), one wake-up per step instead of one per agent. At any other
-        time (start-up, a pause, the drain of the diagnostics) all of them."""
+    def lazily_taken(self) -> list[Subscription]:
+        """What :func:`main` has its executor take lazily (``LeanExecutor.take_lazily``): in
+        lockstep the agents' wrenches and diagnostics (see :meth:`wake_on`); in realtime
+        nothing."""
+        return list(self._answer_subs) if self.mode == "lockstep" else []
+
+    def wake_on(self) -> list[Subscription]:
+        """Of :meth:`lazily_taken`, what may end the next wait. While a step waits for its
+        answers, only the wrench of the agent expected last, the last in team order (the order
+        in which the sensors went out) of those that have not answered: the other answers are
+        taken when it wakes the simulator (or a timer does: the watchdog's, every 20 ms), one
+        wake-up per step instead of one per agent. At any other time (start-up, a pause, the
+        drain of the diagnostics) all of them."""
         if self.mode != "lockstep":
             return []
         if self.running and not self.paused:
             for a in reversed(self.names):
                 if a not in self.pending and a not in self.episode.lost:
                     return [self.wrench_subs[a]]
-        return self.lazily_taken
+        return list(self._answer_subs)
 
     def _answering(self) -> list[str]:
         """The agents the run still waits for (not lost)."""
@@ -797,9 +802,8 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
         return 2
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
-    if node.mode == "lockstep":
-        for sub in node.lazily_taken:
-            executor.take_lazily(sub)
+    for sub in node.lazily_taken():  # lockstep: one wake-up per step, the last wrench's
+        executor.take_lazily(sub)
     freeze_start_up()
     try:
         while not node.finished and not stop.requested:

@@ -16,6 +16,7 @@ from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import LaserScan
 
+import cotransport_agent.node as agent_node
 from cotransport_agent.node import AgentNode
 from cotransport_agent.params import to_parameters
 from cotransport_msgs_py.lean import LeanExecutor, LeanNode
@@ -26,6 +27,8 @@ from cotransport_sim.episode import Episode
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 
 AGENT = "follower_1"
+QUIET_S = 30.0
+"""The agent's own timers' period here: no timer ends a wait that the test times."""
 
 
 def spin_until(executor: LeanExecutor, until, timeout: float = 5.0) -> bool:
@@ -38,8 +41,10 @@ def spin_until(executor: LeanExecutor, until, timeout: float = 5.0) -> bool:
 
 
 def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_wait(
-    rclpy_context,
+    rclpy_context, monkeypatch
 ):
+    monkeypatch.setattr(agent_node, "HOUSEKEEPING_S", QUIET_S)
+    monkeypatch.setattr(agent_node, "BUS_PERIOD_S", QUIET_S)
     scenario = load_scenario(DEFAULT_CONFIG)
     values = {**to_parameters(scenario.agent_configs()[AGENT]), "mode": "lockstep"}
     agent = AgentNode(
@@ -71,6 +76,7 @@ def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_w
             kind = topic.rsplit("/", 1)[-1]
             if kind in kinds:
                 pubs[kind].publish(msg.data)
+        time.sleep(0.1)
         return episode.t_ns
 
     def agent_wait(timeout: float) -> float:
@@ -86,31 +92,37 @@ def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_w
                 and agent.wrench_pub.get_subscription_count() > 0
             ),
         )
-        assert [s is agent.clock_sub or s is agent.scan_sub for s in agent.lazily_taken()] == [
-            True,
-            True,
-        ]
+        for _ in range(20):  # whatever start-up left queued
+            if agent_wait(0.2) > 0.15:
+                break
         stamp = send({"scan"})
-        time.sleep(0.1)
-        agent_wait(0.3)  # taken at a wake-up of the agent's own (its 50 ms housekeeping)
-        assert not answers and agent.wake_on() == []  # no odometry waits: nothing to wake on
+        assert agent_wait(0.5) > 0.4  # a scan alone wakes nothing: the timeout takes it
+        assert not spin_until(sim_exec, lambda: bool(answers), timeout=0.3)
         send({"odom"})
-        time.sleep(0.1)
-        assert agent_wait(2.0) < 1.0  # the odometry wakes it: the step is complete
+        assert agent_wait(QUIET_S) < 5.0  # the odometry wakes it, and its step is complete
         assert spin_until(sim_exec, lambda: answers == [stamp])
 
         episode.step({})
         stamp = send({"odom"})  # the next step's odometry first, its scan late
-        time.sleep(0.1)
-        assert agent_wait(2.0) < 1.0
-        assert agent.wake_on() == [agent.scan_sub]  # the odometry waits for its scan
+        assert agent_wait(QUIET_S) < 5.0
+        assert not spin_until(sim_exec, lambda: len(answers) > 1, timeout=0.3)  # waits for it
         send({"scan"})
-        time.sleep(0.1)
-        assert agent_wait(2.0) < 1.0  # ends the wait: no timeout, no lost step
-        assert agent.wake_on() == []
+        assert agent_wait(QUIET_S) < 5.0  # the late scan ends the wait: no lost step
         assert spin_until(sim_exec, lambda: answers[-1:] == [stamp])
     finally:
         agent_exec.shutdown()
         sim_exec.shutdown()
         agent.destroy_node()
         sim.destroy_node()
+
+
+def test_the_simulator_sends_each_agents_scans_before_its_odometry():
+    """The order the single wake-up per step relies on."""
+    episode = Episode(load_scenario(DEFAULT_CONFIG), 0)
+    messages = StepMessages(episode)
+    for agent in episode.scenario.agent_names():
+        kinds = [topic.rsplit("/", 1)[-1] for topic, _ in messages.sensors(agent)]
+        assert kinds[-1] == "odom" and kinds.count("odom") == 1
+        assert set(kinds[:-1]) <= {"scan"}
+    assert any("scan" in [t.rsplit("/", 1)[-1] for t, _ in messages.sensors(a)]
+               for a in episode.scenario.agent_names())  # fmt: skip

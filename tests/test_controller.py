@@ -384,12 +384,17 @@ def test_a_warmed_up_controller_steps_exactly_as_a_fresh_one(config):
 _NEW_SIGNATURES = """
 import json, sys
 from numba.core.registry import CPUDispatcher
-import cotransport_agent, importlib, pkgutil
+import cotransport_agent, importlib, importlib.util, pkgutil
 from cotransport_agent.controller import make_controller, warm_up
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import load_scenario
-modules = [importlib.import_module(f"cotransport_agent.{m.name}")
-           for m in pkgutil.iter_modules(cotransport_agent.__path__)]
+modules = []
+for m in pkgutil.iter_modules(cotransport_agent.__path__):
+    try:
+        modules.append(importlib.import_module(f"cotransport_agent.{m.name}"))
+    except ModuleNotFoundError:  # without the ros extra: a node module (no kernels there)
+        if importlib.util.find_spec("rclpy") is not None:
+            raise
 kernels = {f"{m.__name__}.{k}": v for m in modules for k, v in vars(m).items()
            if isinstance(v, CPUDispatcher)}
 new = {}

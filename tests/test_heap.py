@@ -53,3 +53,16 @@ def test_freeze_start_up_collects_the_start_ups_garbage_and_freezes_the_rest(col
     assert ref() is None
     assert gc.get_freeze_count() > 0
     assert gc.is_tracked(kept) and all(o is not kept for o in gc.get_objects())  # frozen
+
+
+def test_a_frozen_inside_another_freeze_leaves_it_frozen(collector_off):
+    freeze_start_up()
+    before = gc.get_freeze_count()
+    with frozen():
+        with frozen():
+            pass
+        assert gc.get_freeze_count() >= before
+    assert gc.get_freeze_count() >= before  # the start-up's freeze outlives the run's
+    with frozen():
+        pass
+    assert gc.get_freeze_count() >= before

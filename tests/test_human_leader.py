@@ -312,7 +312,7 @@ def test_the_script_publisher_drives_a_lockstep_run(processes, tmp_path):
     # scenario's keeps such a gap from reading as "stop" (the timeout has tests of its own)
     launcher = processes.start(
         ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--out", str(tmp_path),
-         "--no-report", "--quiet", "--duration", "5.5",
+         "--no-report", "--quiet", "--duration", "8.0",
          "--set", "controller.leader.cmd_vel_timeout_s=2.0"]
     )  # fmt: skip
     assert launcher.wait(timeout=90) == 0, launcher.stderr.read()
@@ -320,10 +320,11 @@ def test_the_script_publisher_drives_a_lockstep_run(processes, tmp_path):
     traj = _trajectory(tmp_path / "trajectory.csv")
     t, vx = traj[:, 0], traj[:, 4]
     # from the first command's arrival (the load starts moving), which comes later in
-    # simulation time the faster the lockstep loop runs against the publisher's start-up; its
-    # transient is over 2.5 s after, and the followers brake for the post from 4 s after
+    # simulation time the faster the lockstep loop runs against the publisher's start-up (its
+    # DDS discovery of the leader: about 0.7 s of wall time, 2.9 s simulated at 4x real time);
+    # its transient is over 2.5 s after, and the followers brake for the post from 4 s after
     assert (vx > 0.01).any(), vx[::25]
     t0 = t[np.argmax(vx > 0.01)]
-    assert t0 < 2.0, t0
+    assert t0 < 4.5, t0
     mean = vx[(t > t0 + 2.5) & (t <= t0 + 3.5)].mean()
     assert mean == pytest.approx(0.3, abs=0.02), (t0, mean, vx[::25])

@@ -225,6 +225,40 @@ def test_a_lazily_taken_subscription_in_wake_on_ends_that_wait_only(rclpy_contex
         node.destroy_node()
 
 
+def test_a_lazily_taken_subscription_gives_all_it_holds_at_one_wake_up(rclpy_context):
+    """Two scans of two lasers on one topic, or a burst of wrenches: every queued message of a
+    lazily taken subscription is taken in the one spin (up to its QoS depth), in order; a spin
+    cannot wait on a subscription that is not taken lazily."""
+    import time
+
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    node = LeanNode("lean_burst", context=rclpy_context)
+    calls: list[str] = []
+    lazy = node.create_subscription(String, "/lean_burst", lambda m: calls.append(m.data), 3)
+    eager = node.create_subscription(String, "/lean_burst_eager", lambda m: None, LOCKSTEP_QOS)
+    pub = node.create_publisher(String, "/lean_burst", 10)
+    lean = LeanExecutor(node)
+    lean.take_lazily(lazy)
+    try:
+        lean.spin_once(timeout_sec=0.01)
+        for data in "ab":
+            pub.publish(String(data=data))
+        time.sleep(0.1)
+        lean.spin_once(timeout_sec=2.0, wake_on=[lazy])
+        assert calls == ["a", "b"]
+        for data in "cdefg":
+            pub.publish(String(data=data))
+        time.sleep(0.1)
+        lean.spin_once(timeout_sec=2.0, wake_on=[lazy])
+        assert calls == ["a", "b", "e", "f", "g"]  # depth 3: the newest three were kept
+        with pytest.raises(ValueError, match="lean_burst_eager is not taken lazily"):
+            lean.spin_once(timeout_sec=0.01, wake_on=[eager])
+    finally:
+        lean.shutdown()
+        node.destroy_node()
+
+
 def test_the_lean_executor_refuses_clients_and_waitables(rclpy_context):
     """Clients and waitables (QoS-event handlers) need rclpy's executor."""
     from rcl_interfaces.srv import GetParameters
