@@ -371,7 +371,8 @@ def inject_each_step(probe, publish) -> set[int]:
     """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0:
     an outside node injecting messages stamped from /clock. Returns the set of times sent to,
     filled as the run goes. Every step is injected, so discovery matching the probe late
-    under load costs only the first few."""
+    under load costs only the first few (up to a second or so of wall time: 4 s of lockstep at
+    4x real time; the runs that use it are longer than that)."""
     sent: set[int] = set()
 
     def on_clock(msg: Clock) -> None:
@@ -403,7 +404,7 @@ def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, p
     inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t)))
     )
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
     assert m["agents"]["follower_1"]["rejected_commands"] > 0
     assert m["rejected_commands"] == m["agents"]["follower_1"]["rejected_commands"]
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
@@ -432,7 +433,7 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         pubs[1].publish(serialize_message(scan)[:20])
 
     sent = inject_each_step(probe, malformed)
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 3.0)
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
     for a, what in (("follower_1", "a scan of 7 beams"), ("follower_2", "a malformed LaserScan")):
         assert 0 < m["agents"][a]["rejected_inputs"] <= len(sent)
         assert f"rejected {what}" in (tmp_path / "logs" / f"{a}.log").read_text()
@@ -445,8 +446,8 @@ def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, 
     """REP-2003: the simulator publishes sensor data reliable, so a reliable subscriber (RViz's
     default, most tools) receives odom, scan and /load/odom in realtime mode as in lockstep
     (a reliable reader never matches a best-effort writer). It receives from when discovery
-    has matched it, which under load may be well into the run (2 s of lockstep take about 1 s),
-    to the end."""
+    has matched it, which under load may be well into the run (a second or so of wall time:
+    4 s of lockstep at 4x real time), to the end."""
     from sensor_msgs.msg import LaserScan
 
     got: dict[str, list[int]] = {"odom": [], "scan": [], "truth": []}
@@ -458,13 +459,14 @@ def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, 
     node.create_subscription(Odometry, odom_topic("follower_1"), count("odom"), LOCKSTEP_QOS)
     node.create_subscription(LaserScan, "/follower_1/scan", count("scan"), LOCKSTEP_QOS)
     node.create_subscription(Odometry, LOAD_ODOM_TOPIC, count("truth"), LOCKSTEP_QOS)
-    proc = processes.start(launch_args(tmp_path, "--duration", "2", "--mode", mode))
+    duration_s = 6 if mode == "lockstep" else 2
+    proc = processes.start(launch_args(tmp_path, "--duration", str(duration_s), "--mode", mode))
     assert probe.until(lambda: proc.poll() is not None, 90)
     assert proc.returncode == 0, proc.stderr.read()
     probe.until(lambda: False, 0.3)
     counts = {k: len(v) for k, v in got.items()}
     assert all(n >= 20 for n in counts.values()), counts
-    assert all(v[-1] >= 1_900_000_000 for v in got.values()), counts
+    assert all(v[-1] >= (duration_s - 0.1) * 1e9 for v in got.values()), counts
 
 
 def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, tmp_path):
@@ -475,9 +477,9 @@ def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, t
     inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(50, 0, 0, t), frame_id="world"))
     )
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 2.0)
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 5.0)
     assert m["agents"]["follower_2"]["rejected_commands"] > 0
-    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
     np.testing.assert_array_equal(
         read_trajectory(tmp_path / "trajectory.csv"), np.column_stack([rec.t, rec.states])
     )
@@ -596,8 +598,9 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
     simulation time, the load outline placed at the ground-truth pose of the same stamp.
 
     The scene is built only once a subscriber is matched, and the simulator waits for its agents,
-    not for this probe: the first scenes may go out before discovery reaches the probe. So the
-    test asks for an unbroken 5 Hz series from the first one received to the end of the run."""
+    not for this probe: the first scenes may go out before discovery reaches the probe (up to a
+    second or so of wall time: 4 s of lockstep at 4x real time). So the test asks for an
+    unbroken 5 Hz series from the first one received to the end of the run."""
     from visualization_msgs.msg import MarkerArray
 
     scenes, truth = {}, {}
@@ -612,12 +615,12 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
 
     probe.node.create_subscription(MarkerArray, "/scene_markers", on_scene, 10)
     probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 200)
-    proc = processes.start(launch_args(tmp_path, "--duration", "2"))
+    proc = processes.start(launch_args(tmp_path, "--duration", "6"))
     assert probe.until(lambda: proc.poll() is not None, 90)
     assert proc.returncode == 0, proc.stderr.read()
     probe.until(lambda: False, 0.3)
     stamps = sorted(scenes)
-    assert len(stamps) >= 5 and stamps[-1] == 1_800_000_000
+    assert len(stamps) >= 5 and stamps[-1] == 5_800_000_000
     assert stamps == list(range(stamps[0], stamps[-1] + 1, 200_000_000))
     outline = np.array(load_scenario(DEFAULT_CONFIG).load.vertices())
     seen = [stamp for stamp in stamps if stamp in truth]
