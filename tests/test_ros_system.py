@@ -367,17 +367,20 @@ def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, 
     assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
 
 
-def inject_each_step(probe, publish) -> set[int]:
-    """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0:
-    an outside node injecting messages stamped from /clock. Returns the set of times sent to,
-    filled as the run goes. Every step is injected, so discovery matching the probe late
-    under load costs only the first few (up to a second or so of wall time: 4 s of lockstep at
-    4x real time; the runs that use it are longer than that)."""
+def inject_each_step(probe, publish, limit: int | None = None) -> set[int]:
+    """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0
+    (for the first ``limit`` of them): an outside node injecting messages stamped from /clock.
+    Returns the set of times sent to, filled as the run goes. Every step is injected, so
+    discovery matching the probe late under load costs only the first few (up to a second or so
+    of wall time: 4 s of lockstep at 4x real time; the runs that use it are longer than that).
+    An injection that answers its step with zero when it comes before the agent's own (a NaN
+    wrench, a malformed scan) takes that agent's help away: ``limit`` keeps that to a few
+    steps, so that the run stays safe however the race goes."""
     sent: set[int] = set()
 
     def on_clock(msg: Clock) -> None:
         t = time_ns(msg.clock)
-        if t > 0 and t not in sent:
+        if t > 0 and t not in sent and (limit is None or len(sent) < limit):
             sent.add(t)
             publish(t, msg.clock)
 
@@ -399,13 +402,14 @@ def completed_lockstep_metrics(processes, probe, out: Path, duration_s: float) -
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
-    counts the rejected commands."""
+    counts the rejected commands (one that comes before the agent's own answers its step with
+    zero: ``inject_each_step``'s limit)."""
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), LOCKSTEP_QOS)
-    inject_each_step(
-        probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t)))
+    sent = inject_each_step(
+        probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t))), 40
     )
     m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
-    assert m["agents"]["follower_1"]["rejected_commands"] > 0
+    assert 0 < m["agents"]["follower_1"]["rejected_commands"] <= len(sent)
     assert m["rejected_commands"] == m["agents"]["follower_1"]["rejected_commands"]
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
@@ -432,7 +436,7 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         pubs[0].publish(scan)
         pubs[1].publish(serialize_message(scan)[:20])
 
-    sent = inject_each_step(probe, malformed)
+    sent = inject_each_step(probe, malformed, 40)
     m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
     for a, what in (("follower_1", "a scan of 7 beams"), ("follower_2", "a malformed LaserScan")):
         assert 0 < m["agents"][a]["rejected_inputs"] <= len(sent)
