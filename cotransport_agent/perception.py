@@ -38,11 +38,6 @@ def _scan_args(scan: Scan, pose: tuple[float, float, float]) -> tuple:
     )
 
 
-def _returns(scan: Scan, pose: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
-    """World-frame points of a scan's returns (:func:`scan_points`) and their beam indices."""
-    return _scan_returns(*_scan_args(scan, pose))
-
-
 @numba.njit(cache=True)
 def _scan_returns(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw):
     n = ranges.size
@@ -74,7 +69,7 @@ def scan_points(scan: Scan, pose: tuple[float, float, float]) -> np.ndarray:
     dropped; ``-inf`` (something closer than range_min) is placed at range_min, the
     conservative reading.
     """
-    return _returns(scan, pose)[0]
+    return _scan_returns(*_scan_args(scan, pose))[0]
 
 
 def scan_surface(

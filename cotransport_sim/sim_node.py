@@ -525,8 +525,8 @@ class SimNode(LeanNode):
         if self.mode != "lockstep":
             return []
         if self.running and not self.paused:
-            for a in reversed(self.names):
-                if a not in self.pending and a not in self.episode.lost:
+            for a in reversed(self._answering()):
+                if a not in self.pending:
                     return [self.wrench_subs[a]]
         return list(self._answer_subs)
 

@@ -5,8 +5,6 @@ orphan check on the same subscription: tests/test_ros_system.py)."""
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 pytest.importorskip("rclpy")
@@ -22,15 +20,7 @@ from cotransport_msgs_py.qos import CLOCK_QOS
 from cotransport_msgs_py.step_cdr import clock_bytes
 from cotransport_msgs_py.topics import CLOCK_TOPIC
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-
-
-def spin_for(executor: LeanExecutor, until, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
-        if until():
-            return True
-    return False
+from tests.ros_harness import spin_until
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
@@ -47,18 +37,18 @@ def test_the_agents_ros_time_follows_clock_bytes_and_typed_clocks(rclpy_context,
     now = agent.get_clock().now
     try:
         assert agent.get_clock().ros_time_is_active
-        assert spin_for(executor, lambda: pub.get_subscription_count() > 0)
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 5.0)
         for t_ns, msg in [
             (1_250_000_000, clock_bytes(1_250_000_000)),
             (2_000_000_007, clock_msg(2_000_000_007)),
         ]:
             pub.publish(msg)
-            assert spin_for(executor, lambda t=t_ns: now().nanoseconds == t)
+            assert spin_until(executor, lambda t=t_ns: now().nanoseconds == t, 5.0)
         pub_raw = sim.create_publisher(Clock, CLOCK_TOPIC, CLOCK_QOS)
-        assert spin_for(executor, lambda: pub_raw.get_subscription_count() > 0)
+        assert spin_until(executor, lambda: pub_raw.get_subscription_count() > 0, 5.0)
         pub_raw.publish(b"\x00\x00\x00\x00" + bytes(8))  # big endian: not read
         pub.publish(clock_bytes(3_000_000_000))
-        assert spin_for(executor, lambda: now().nanoseconds == 3_000_000_000)
+        assert spin_until(executor, lambda: now().nanoseconds == 3_000_000_000, 5.0)
     finally:
         executor.shutdown()
         agent.destroy_node()

@@ -25,19 +25,11 @@ from cotransport_msgs_py.step_cdr import read_wrench_stamped
 from cotransport_sim.bag import StepMessages
 from cotransport_sim.episode import Episode
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+from tests.ros_harness import spin_until
 
 AGENT = "follower_1"
 QUIET_S = 30.0
 """The agent's own timers' period here: no timer ends a wait that the test times."""
-
-
-def spin_until(executor: LeanExecutor, until, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
-        if until():
-            return True
-    return False
 
 
 def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_wait(
@@ -91,24 +83,25 @@ def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_w
                 all(p.get_subscription_count() > 0 for p in pubs.values())
                 and agent.wrench_pub.get_subscription_count() > 0
             ),
+            5.0,
         )
         for _ in range(20):  # whatever start-up left queued
             if agent_wait(0.2) > 0.15:
                 break
         stamp = send({"scan"})
         assert agent_wait(0.5) > 0.4  # a scan alone wakes nothing: the timeout takes it
-        assert not spin_until(sim_exec, lambda: bool(answers), timeout=0.3)
+        assert not spin_until(sim_exec, lambda: bool(answers), 0.3)
         send({"odom"})
         assert agent_wait(QUIET_S) < 5.0  # the odometry wakes it, and its step is complete
-        assert spin_until(sim_exec, lambda: answers == [stamp])
+        assert spin_until(sim_exec, lambda: answers == [stamp], 5.0)
 
         episode.step({})
         stamp = send({"odom"})  # the next step's odometry first, its scan late
         assert agent_wait(QUIET_S) < 5.0
-        assert not spin_until(sim_exec, lambda: len(answers) > 1, timeout=0.3)  # waits for it
+        assert not spin_until(sim_exec, lambda: len(answers) > 1, 0.3)  # waits for it
         send({"scan"})
         assert agent_wait(QUIET_S) < 5.0  # the late scan ends the wait: no lost step
-        assert spin_until(sim_exec, lambda: answers[-1:] == [stamp])
+        assert spin_until(sim_exec, lambda: answers[-1:] == [stamp], 5.0)
     finally:
         agent_exec.shutdown()
         sim_exec.shutdown()
