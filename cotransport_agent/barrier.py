@@ -5,10 +5,21 @@ With a = (F_others + B_F u)/m, alpha = (M_others + b_M u)/I the load acceleratio
 
 - h_v = delta_v^2 - |v|^2 (28), relative degree 1: h_dot = -2 v.a.
 - h_omega = delta_omega^2 - omega^2 (29), relative degree 1: h_dot = -2 omega alpha.
-- h_d = |d|^2 - delta_p^2 (27), d = p_k - o_j, p_k = c + R(theta) s_k the protected point and
-  o_j a (momentarily static) obstacle point; relative degree 2:
-  h_dot = 2 d.d_dot, d_dot = v + omega J r  (r = R s_k, J = 90 deg rotation),
-  h_ddot = 2 |d_dot|^2 + 2 d.(a + alpha J r - omega^2 r).
+- h_d = |d|^2 - delta_p^2 (27), d = p_k - o_j, p_k = c + R(theta) s_k the load's point and
+  o_j the obstacle's point; relative degree 2. With the obstacle moving at v_o (a track's
+  estimated velocity; 0 is the paper's static point) h_d is time-varying:
+  h_dot = 2 d.d_dot, d_dot = v + omega J r - v_o  (r = R s_k, J = 90 deg rotation),
+  h_ddot = 2 |d_dot|^2 + 2 d.(a + alpha J r - omega^2 r)  (the obstacle's acceleration is 0).
+
+  Where the pair is the nearest one between the load's outline and the obstacle's surface,
+  the nearest points slide as the bodies move, and h_d is the *distance* between the two
+  (a minimum over the sliding point; beyond the paper). Its first derivative is the fixed
+  pair's (the envelope theorem), but its second loses the sliding term: for an obstacle point
+  on a face with unit tangent t_o, h_ddot -= 2 (d_dot . t_o)^2; for a load point on an edge
+  with unit tangent T = R t_b (body t_b), h_ddot -= 2 (d_dot . T + omega d . J T)^2. Without
+  it a load gliding along a wall at h = 0 believes the wall curves away at 2 v_t^2 and rides
+  at h = -2 v_t^2 / k0 inside the margin. The input enters only through a and alpha, so
+  L_g L_f h is the fixed pair's.
 """
 
 from __future__ import annotations
@@ -87,25 +98,42 @@ def distance_barriers(
     obstacles: np.ndarray,
     delta_p: float,
     keys: list[str],
+    velocity: np.ndarray | None = None,
+    obstacle_tangent: np.ndarray | None = None,
+    body_tangent: np.ndarray | None = None,
 ) -> list[Barrier]:
-    """h_d of eq. (27) with its Lie derivatives for many (protected point, obstacle point)
-    pairs at once: ``points_body`` (P, 2) in the load frame, ``obstacles`` (P, 2) in the world
-    frame (the formulas are in this module's docstring)."""
+    """h_d of eq. (27) with its Lie derivatives for many (load point, obstacle point) pairs at
+    once: ``points_body`` (P, 2) in the load frame, ``obstacles`` (P, 2) in the world frame;
+    optionally each obstacle's ``velocity`` (P, 2, world), and the unit tangents of the
+    obstacle face (``obstacle_tangent``, world) and load edge (``body_tangent``, load frame)
+    the points slide on (zero rows: fixed points). The formulas are in the module
+    docstring."""
     if not keys:
         return []
+    n = len(keys)
+    zeros = np.zeros((n, 2))
+    vo = zeros if velocity is None else np.asarray(velocity, dtype=float).reshape(n, 2)
+    to = zeros if obstacle_tangent is None else np.asarray(obstacle_tangent, float).reshape(n, 2)
+    tb = zeros if body_tangent is None else np.asarray(body_tangent, float).reshape(n, 2)
     z = pd.z
     c, s = np.cos(z[4]), np.sin(z[4])
-    r = points_body @ np.array([[c, s], [-s, c]])
+    rot = np.array([[c, s], [-s, c]])
+    r = points_body @ rot
     jr = np.stack([-r[:, 1], r[:, 0]], axis=1)
     w = z[5]
     d = np.array([z[0], z[2]]) + r - obstacles
-    d_dot = np.array([z[1], z[3]]) + w * jr
+    vo = np.array([_approaching(d[i, 0], d[i, 1], vo[i, 0], vo[i, 1]) for i in range(n)])
+    d_dot = np.array([z[1], z[3]]) + w * jr - vo
     a_f = pd.others[:2] / pd.mass
     alpha_f = pd.others[2] / pd.inertia
     h = np.einsum("ij,ij->i", d, d) - delta_p**2
     lf = 2.0 * np.einsum("ij,ij->i", d, d_dot)
     acc = a_f + alpha_f * jr - w * w * r
     lf2 = 2.0 * np.einsum("ij,ij->i", d_dot, d_dot) + 2.0 * np.einsum("ij,ij->i", d, acc)
+    big_t = tb @ rot
+    jt = np.stack([-big_t[:, 1], big_t[:, 0]], axis=1)
+    lf2 -= 2.0 * np.einsum("ij,ij->i", d_dot, to) ** 2
+    lf2 -= 2.0 * (np.einsum("ij,ij->i", d_dot, big_t) + w * np.einsum("ij,ij->i", d, jt)) ** 2
     lg = 2.0 * (
         d @ pd.b_force / pd.mass + np.einsum("ij,ij->i", d, jr)[:, None] / pd.inertia * pd.b_moment
     )
@@ -209,11 +237,16 @@ def step_barriers(
     obstacles: np.ndarray,
     delta_p: float,
     keys: Sequence[str],
+    velocity: np.ndarray | None = None,
+    obstacle_tangent: np.ndarray | None = None,
+    body_tangent: np.ndarray | None = None,
 ) -> BarrierSet:
-    """h_v (28), h_omega (29), then h_d (27) for each (protected point, obstacle point) pair,
-    as one :class:`BarrierSet`: the numbers of the per-barrier functions above, in one compiled
-    pass (the controller's hot path). Given the same ``keys`` tuple, consecutive sets share
-    one ``keys`` object, which lets trust and the ECBF cache recognise an unchanged layout."""
+    """h_v (28), h_omega (29), then h_d (27) for each (load point, obstacle point) pair, as
+    one :class:`BarrierSet`: the numbers of the per-barrier functions above (the same
+    optional obstacle velocities and sliding tangents as :func:`distance_barriers`), in one
+    compiled pass (the controller's hot path). Given the same ``keys`` tuple, consecutive sets
+    share one ``keys`` object, which lets trust and the ECBF cache recognise an unchanged
+    layout."""
     n = len(keys)
     h, lf, lg, lf2 = _step_arrays(
         pd.z,
@@ -226,6 +259,9 @@ def step_barriers(
         np.ascontiguousarray(points_body, dtype=float).reshape(n, 2),
         np.ascontiguousarray(obstacles, dtype=float).reshape(n, 2),
         delta_p,
+        _rows_or_zeros(velocity, n),
+        _rows_or_zeros(obstacle_tangent, n),
+        _rows_or_zeros(body_tangent, n),
     )
     full = _all_keys(keys) if isinstance(keys, tuple) else ("v", "omega", *keys)
     return BarrierSet(full, _kinds(n), _degrees(n), h, lf, lg, lf2)
@@ -257,7 +293,31 @@ def _degrees(n: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _step_arrays(z, others, bm, mass, inertia, delta_v, delta_omega, points, obstacles, delta_p):
+def _approaching(dx, dy, vx, vy):
+    """The obstacle velocity a row uses: ``(vx, vy)`` without the part that recedes from the
+    load's point (along -d, d = load point - obstacle point): an obstacle is never credited
+    for moving away (an estimate can be wrong, and a wrong one must not make the load bolder
+    than a static obstacle would). Continuous in d and v."""
+    n = np.sqrt(dx * dx + dy * dy)
+    if n < 1e-12:
+        return vx, vy
+    ux, uy = dx / n, dy / n
+    along = vx * ux + vy * uy
+    if along < 0.0:
+        return vx - along * ux, vy - along * uy
+    return vx, vy
+
+
+def _rows_or_zeros(a: np.ndarray | None, n: int) -> np.ndarray:
+    if a is None:
+        return np.zeros((n, 2))
+    return np.ascontiguousarray(a, dtype=float).reshape(n, 2)
+
+
+@numba.njit(cache=True)
+def _step_arrays(
+    z, others, bm, mass, inertia, delta_v, delta_omega, points, obstacles, delta_p, vo, to, tb
+):
     n = 2 + points.shape[0]
     h, lf, lf2 = np.empty(n), np.empty(n), np.zeros(n)
     lg = np.empty((n, 4))
@@ -278,12 +338,17 @@ def _step_arrays(z, others, bm, mass, inertia, delta_v, delta_omega, points, obs
         rx, ry = px * c - py * s, px * s + py * c
         jrx, jry = -ry, rx
         dx, dy = z[0] + rx - obstacles[p, 0], z[2] + ry - obstacles[p, 1]
-        ddx, ddy = vx + w * jrx, vy + w * jry
+        vox, voy = _approaching(dx, dy, vo[p, 0], vo[p, 1])
+        ddx, ddy = vx + w * jrx - vox, vy + w * jry - voy
         accx = afx + alpha_f * jrx - w * w * rx
         accy = afy + alpha_f * jry - w * w * ry
         h[i] = dx * dx + dy * dy - delta_p**2
         lf[i] = 2.0 * (dx * ddx + dy * ddy)
         lf2[i] = 2.0 * (ddx * ddx + ddy * ddy) + 2.0 * (dx * accx + dy * accy)
+        slide_o = ddx * to[p, 0] + ddy * to[p, 1]
+        tx, ty = c * tb[p, 0] - s * tb[p, 1], s * tb[p, 0] + c * tb[p, 1]
+        slide_b = ddx * tx + ddy * ty + w * (dx * -ty + dy * tx)
+        lf2[i] -= 2.0 * (slide_o * slide_o + slide_b * slide_b)
         d_jr = (dx * jrx + dy * jry) / inertia
         lg[i, 0] = 2.0 * (dx / mass + d_jr * bm[0])
         lg[i, 1] = 2.0 * (dx / mass + d_jr * bm[1])

@@ -194,6 +194,10 @@ class RobustConfig(Strict):
     """Number of standard deviations; 0 switches the margins off. The covariance is the
     estimator's own (from its assumed sensor model), so the margin does not grow with the
     actual noise."""
+    obstacle_margin_m: NonNegFloat = 0.02
+    """How far the obstacle's true surface may lie from the faces the agent's scans show it
+    (its laser's range noise, a beam's quantisation); h_d keeps delta_p plus this [m]. 0: the
+    scanned faces are taken as exact (the paper)."""
 
 
 class TrustConfig(Strict):
@@ -304,15 +308,56 @@ class PerceptionConfig(Strict):
     """A cluster keeps a track's id if it comes this close to the track's last points [m]."""
     max_obstacles: Annotated[int, Field(ge=1, le=128)] = 12
     """Most tracks kept (the nearest), each with one barrier per protected point."""
-    nearest: Literal["surface", "points"] = "surface"
-    """Obstacle point of a barrier: the nearest point of the scanned surface (the polyline
-    through consecutive returns, continuous as the load moves) or the nearest return (the
-    paper's reading; it jumps from beam to beam)."""
-    point_smoothing: Annotated[float, Field(gt=0, le=1)] = 0.15
-    """alpha of a per-barrier alpha-beta filter of the obstacle point in the world frame
-    (1: none, the raw nearest point)."""
-    point_velocity_gain: Annotated[float, Field(ge=0, lt=1)] = 0.01
-    """beta of that filter (0: a plain low-pass, which lags a moving point)."""
+    nearest: Literal["faces", "surface", "points"] = "faces"
+    """Obstacle point of a barrier: the nearest point of the obstacle's faces as the scan
+    shows them (straight faces fitted to the returns, meeting at corners, each end extended
+    by half a beam spacing: the laser's noise averaged, corners kept sharp), of the scanned
+    surface (the polyline through consecutive returns, continuous as the load moves, but
+    cutting corners), or the nearest return (the paper's reading; it jumps from beam to
+    beam)."""
+    geometry: Literal["outline", "points"] = "outline"
+    """Rows of a track's h_d (27): ``outline``, one per vertex of the load's outline (the
+    nearest point of the obstacle's scanned surface to it) and one per edge (the obstacle's
+    return nearest to it, and the edge's point nearest to that return), whose minimum is the
+    exact distance between the outline and the scanned surface; ``points``, one per protected
+    point (the paper's V_i of IV-D), which lets an obstacle's corner come closer than delta_p
+    to an edge between two of them."""
+    fusion_s: NonNegFloat = 0.1
+    """``nearest: faces`` refits each face with the returns of the scans of this long ago,
+    moved with the obstacle's estimated velocity: the laser's noise and the jumps of the beams
+    sliding over an obstacle averaged over time [s]. 0: the current scan alone."""
+    point_filter_s: NonNegFloat = 0.1
+    """Time constant of each row's low-pass of its obstacle point in the world frame [s], so
+    that the scans' jitter does not become force chatter; a point nearer to the load than
+    predicted by more than three ``range_std`` is taken at once (danger is never delayed).
+    Its prediction moves the point with the obstacle's velocity and along the face it slides
+    on. 0: none, the raw nearest point."""
+    obstacle_motion: Literal["tracked", "static"] = "tracked"
+    """``tracked``: each obstacle's velocity is estimated from the agent's own scans
+    (registration against a keyframe, a Kalman filter per track) and h_d is time-varying;
+    ``static``: obstacle points are static within a step, as in the paper."""
+    motion_keyframe_s: PositiveFloat = 0.5
+    """Age at which a track's registration keyframe is renewed [s]."""
+    motion_speed_std: PositiveFloat = 0.5
+    """Prior std of a new obstacle's speed in each direction [m/s]."""
+    motion_accel_std: PositiveFloat = 0.15
+    """Spectral density (square root) of the white acceleration that drives an obstacle's
+    velocity in its filter [m/s^2 per sqrt(Hz)]: how quickly it follows a change of speed."""
+    motion_speed_time_s: PositiveFloat = 2.0
+    """Time constant with which an obstacle's estimated velocity reverts to rest where nothing
+    observes it [s]."""
+    motion_end_gap_m: PositiveFloat = 0.08
+    """An obstacle outline's end (where the next beam sees nothing) shows its motion along its
+    face only where the returns there are at most this far apart [m]."""
+    range_std: PositiveFloat = 0.02
+    """The agent's assumed laser range noise (its sensor model) in the registration [m]."""
+    speed_deadband_mps: NonNegFloat = 0.05
+    """Slowest speed at which an obstacle counts as moving (and only then if its estimated
+    speed is also three times its estimate's std); a static obstacle's estimation noise is
+    not read as motion [m/s]."""
+    motion_confirm_s: PositiveFloat = 0.2
+    """How long an obstacle's estimated motion must hold before the barriers take its whole
+    velocity (and how long a stop takes to be believed) [s]."""
     activation_range_m: PositiveFloat | None = None
     """Only obstacle points within this distance of the load's protected points raise a
     barrier; ``None`` uses every detection."""
@@ -404,6 +449,9 @@ class LoadModel(Strict):
     mass: PositiveFloat
     inertia: PositiveFloat
     protected_points: list[tuple[FiniteFloat, FiniteFloat]] = Field(min_length=1)
+    outline: list[tuple[FiniteFloat, FiniteFloat]] | None = Field(default=None, min_length=3)
+    """The load's outline (polygon vertices in order, load frame) for ``perception.geometry:
+    outline``; ``None``: the protected points in order."""
 
 
 class AgentConfig(Strict):

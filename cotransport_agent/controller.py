@@ -218,7 +218,9 @@ class FollowerController:
                 psi_min=self.g.trust.psi_min if self.g.trust.enabled else 1.0,
             ),
         )
-        self.perception = Perception(self.g.perception, self.protected)
+        self.perception = Perception(
+            self.g.perception, self.protected, load.outline, 1.0 / config.control_hz
+        )
         self.qp = SafetyQP(self.g.qp, self.g.max_point_force_n)
         self.trust = TrustBank(self.g.trust, config.team_size, self.dt)
         self._limit = wrench_limits(config.attachments, self.g.max_point_force_n)
@@ -244,13 +246,20 @@ class FollowerController:
         self._k_memo: dict[str, Any] = {}
 
     def _barriers(self, state: LoadState, scans, pd) -> tuple[BarrierSet, np.ndarray]:
-        """The barriers of this step: h_v, h_omega, then h_d per (track, protected point),
-        the nearest ``qp.max_constraints - 2`` of them; and the h_d pairs' geometry (P, 2, 2):
-        protected point (load frame), obstacle point (world)."""
+        """The barriers of this step: h_v, h_omega, then h_d per (track, row), the nearest
+        ``qp.max_constraints - 2`` of them; and the h_d pairs' geometry (P, 5, 2): load point
+        (load frame), obstacle point (world), obstacle velocity (world), the unit tangents of
+        the obstacle face (world) and load edge (load frame) the points slide on."""
         ops = self.perception.points(state, scans)
-        geometry = np.empty((len(ops), 2, 2))
-        geometry[:, 0] = self.protected[ops.point]
+        geometry = np.empty((len(ops), 5, 2))
+        geometry[:, 0] = ops.body
         geometry[:, 1] = ops.position
+        geometry[:, 2] = ops.velocity
+        geometry[:, 3] = ops.obstacle_tangent
+        geometry[:, 4] = ops.body_tangent
+        import os
+        if os.environ.get("NOSLIDE"):
+            geometry[:, 3:] = 0.0
         layout = (ops.track.tobytes(), ops.point.tobytes())
         if layout == self._layout:
             keys = self._layout_keys
@@ -267,8 +276,11 @@ class FollowerController:
             self.g.delta_omega,
             geometry[:, 0],
             geometry[:, 1],
-            self.g.delta_p,
+            self.g.delta_p + self.g.robust.obstacle_margin_m,
             keys,
+            geometry[:, 2],
+            geometry[:, 3],
+            geometry[:, 4],
         )
         room = self.g.qp.max_constraints - 2
         if len(keys) > room:

@@ -78,14 +78,65 @@ def scan_surface(
     """A scan's returns (:func:`scan_points`) and the surface between them: index pairs
     (S, 2) of consecutive beams that both hit, no farther apart than ``max_gap``. The scanned
     surface is then the polyline through them, not only its sampled points."""
-    return _scan_surface(*_scan_args(scan, pose), float(max_gap))
+    pts, links, _ = _scan_surface(*_scan_args(scan, pose), float(max_gap))
+    return pts, links
 
 
 @numba.njit(cache=True)
 def _scan_surface(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw, max_gap):
-    """:func:`_scan_returns` and :func:`_surface_links` in one call."""
+    """:func:`_scan_returns` and :func:`_surface_links` in one call, and the silhouette
+    ends of the surface (:func:`_silhouette_ends`)."""
     pts, beam = _scan_returns(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my, myaw)
-    return pts, _surface_links(pts, beam, max_gap)
+    links = _surface_links(pts, beam, max_gap)
+    return pts, links, _silhouette_ends(ranges, range_max, pts, beam, links, max_gap)
+
+
+@numba.njit(cache=True)
+def _silhouette_ends(ranges, range_max, pts, beam, links, tol):
+    """The ends of the scanned surface's chains where the obstacle's outline ends: the next
+    beam beyond the chain's end saw nothing (+inf) or something farther away (by more than
+    ``tol``), and the end is well within range (a chain cut by the range, the field of view
+    or a nearer obstacle is not an outline's end). Such an end moves with the obstacle along
+    its face, which the face itself cannot show. Rows (E, 5): the end return (world), the
+    unit tangent of its face pointing out of the chain, and the spacing of the returns there
+    (how far the outline may extend beyond the end return)."""
+    n = pts.shape[0]
+    nb = ranges.size
+    out = np.zeros((2 * links.shape[0] + 1, 5))
+    count = 0
+    starts = np.zeros(n, dtype=np.bool_)
+    ends = np.zeros(n, dtype=np.bool_)
+    has_in = np.zeros(n, dtype=np.bool_)
+    has_out = np.zeros(n, dtype=np.bool_)
+    for j in range(links.shape[0]):
+        has_out[links[j, 0]] = True
+        has_in[links[j, 1]] = True
+    for i in range(n):
+        starts[i] = has_out[i] and not has_in[i]
+        ends[i] = has_in[i] and not has_out[i]
+    for i in range(n):
+        if not (starts[i] or ends[i]):
+            continue
+        k = beam[i]
+        r = np.float64(ranges[k])
+        if not (np.isfinite(r) and r < 0.9 * range_max):
+            continue
+        nk = k - 1 if starts[i] else k + 1
+        if nk < 0 or nk >= nb:
+            continue
+        rn = np.float64(ranges[nk])
+        if not (rn == np.inf or (np.isfinite(rn) and rn > r + tol)):
+            continue
+        other = i + 1 if starts[i] else i - 1
+        ox, oy = pts[i, 0] - pts[other, 0], pts[i, 1] - pts[other, 1]
+        gap = np.sqrt(ox * ox + oy * oy)
+        if gap < 1e-9:
+            continue
+        out[count, 0], out[count, 1] = pts[i, 0], pts[i, 1]
+        out[count, 2], out[count, 3] = ox / gap, oy / gap
+        out[count, 4] = gap
+        count += 1
+    return out[:count]
 
 
 @numba.njit(cache=True)
@@ -265,27 +316,6 @@ def _group(labels, seg):
 
 
 @numba.njit(cache=True)
-def _nearest_smoothed(prot, points, segments, old_pos, old_vel, has_old, gain, vgain):
-    """The nearest surface point of one track to each protected point, through its alpha-beta
-    filter (``Perception.points``): position, velocity per step, and distance."""
-    nearest, dist = _nearest_on_polyline(prot, points, segments)
-    vel = np.zeros_like(nearest)
-    if gain >= 1.0:
-        return nearest, vel, dist, dist.min()
-    if has_old:
-        for q in range(prot.shape[0]):
-            for c in range(2):
-                predicted = old_pos[q, c] + old_vel[q, c]
-                residual = nearest[q, c] - predicted
-                nearest[q, c] = predicted + gain * residual
-                vel[q, c] = old_vel[q, c] + vgain * residual
-    for q in range(prot.shape[0]):
-        dx, dy = prot[q, 0] - nearest[q, 0], prot[q, 1] - nearest[q, 1]
-        dist[q] = np.sqrt(dx * dx + dy * dy)
-    return nearest, vel, dist, dist.min()
-
-
-@numba.njit(cache=True)
 def _near_returns(points, segments, prot, reach):
     """The returns within ``reach`` of a protected point and the surface links whose two ends
     are both kept, renumbered (``activation_range_m``)."""
@@ -350,6 +380,677 @@ def _min_d2(a: np.ndarray, b: np.ndarray) -> float:
     return best
 
 
+@numba.njit(cache=True)
+def _nearest_surface(queries, points, segments):
+    """:func:`_nearest_on_polyline`, and for each query the unit tangent of the segment its
+    nearest point lies inside (zero where that point is a return: a vertex of the surface)."""
+    best, dist = _nearest_on_polyline(queries, points, segments)
+    tangent = np.zeros_like(best)
+    for q in range(queries.shape[0]):
+        for j in range(segments.shape[0]):
+            ax, ay = points[segments[j, 0], 0], points[segments[j, 0], 1]
+            bx, by = points[segments[j, 1], 0], points[segments[j, 1], 1]
+            abx, aby = bx - ax, by - ay
+            length = np.sqrt(abx * abx + aby * aby)
+            if length < 1e-9:
+                continue
+            t = ((best[q, 0] - ax) * abx + (best[q, 1] - ay) * aby) / (length * length)
+            if t <= 1e-9 or t >= 1.0 - 1e-9:
+                continue
+            cross = (best[q, 0] - ax) * aby - (best[q, 1] - ay) * abx
+            if abs(cross) <= 1e-9 * length:
+                tangent[q, 0], tangent[q, 1] = abx / length, aby / length
+                break
+    return best, dist, tangent
+
+
+@numba.njit(cache=True)
+def _edge_distance(ax, ay, ex, ey, px, py):
+    """Distance of point p from the segment a -> a + e."""
+    t = min(max(((px - ax) * ex + (py - ay) * ey) / max(ex * ex + ey * ey, 1e-18), 0.0), 1.0)
+    return np.hypot(px - (ax + t * ex), py - (ay + t * ey))
+
+
+@numba.njit(cache=True)
+def _track_rows(
+    center, theta, vel, omega, verts, nv, edges, points, segments, old, has_old, gain, beta,
+    dt, vm, jump,
+):
+    """The barrier rows of one track (``Perception.points``): a row per body vertex (the
+    nearest point of the track's scanned surface to it) then a row per body edge (the track's
+    return nearest to the edge, and the edge's point nearest to that return), each obstacle
+    point through an alpha-beta filter (gains ``gain``, ``beta``) whose prediction moves it
+    as the geometry says it moves (the track's velocity ``vm``; a point on a face also slides
+    along the face with the vertex) plus the correction the filter has learnt (what that
+    model misses: a mis-estimated obstacle velocity, a point sliding round a corner). A
+    measurement that puts the obstacle nearer to the load than the prediction by more than
+    ``jump`` (three range noises: a real change, a new face or corner) is taken as it is,
+    danger is never delayed; any other is filtered (the scans' jitter, the beams sliding over
+    an obstacle's end, is not passed on as force chatter). ``old`` (R, 4) is each row's
+    filter state from the last step: point (world) and correction velocity.
+
+    Returns the body point (load frame), the obstacle point (world), the obstacle face's unit
+    tangent (world; zero unless the point slides on a face), the body edge's unit tangent
+    (load frame; zero unless the body point slides on the edge), the distance, and the filter
+    state (R, 4), per row."""
+    c, s = np.cos(theta), np.sin(theta)
+    ne = edges.shape[0]
+    rows = nv + ne
+    body = np.zeros((rows, 2))
+    pos = np.zeros((rows, 2))
+    otan = np.zeros((rows, 2))
+    btan = np.zeros((rows, 2))
+    dist = np.zeros(rows)
+    state = np.zeros((rows, 4))
+    world = np.empty((nv, 2))
+    for i in range(nv):
+        world[i, 0] = center[0] + c * verts[i, 0] - s * verts[i, 1]
+        world[i, 1] = center[1] + s * verts[i, 0] + c * verts[i, 1]
+    near, _, tang = _nearest_surface(world, points, segments)
+    for i in range(nv):
+        body[i, 0], body[i, 1] = verts[i, 0], verts[i, 1]
+        otan[i, 0], otan[i, 1] = tang[i, 0], tang[i, 1]
+        px, py = near[i, 0], near[i, 1]
+        cvx, cvy = 0.0, 0.0
+        if has_old and gain < 1.0:
+            rx, ry = world[i, 0] - center[0], world[i, 1] - center[1]
+            wx, wy = vel[0] - omega * ry - vm[0], vel[1] + omega * rx - vm[1]
+            slide = wx * tang[i, 0] + wy * tang[i, 1]
+            cvx, cvy = old[i, 2], old[i, 3]
+            qx = old[i, 0] + dt * (vm[0] + slide * tang[i, 0] + cvx)
+            qy = old[i, 1] + dt * (vm[1] + slide * tang[i, 1] + cvy)
+            if np.hypot(world[i, 0] - px, world[i, 1] - py) > np.hypot(
+                world[i, 0] - qx, world[i, 1] - qy
+            ) - jump:
+                resx, resy = px - qx, py - qy
+                px, py = qx + gain * resx, qy + gain * resy
+                cvx, cvy = cvx + beta / dt * resx, cvy + beta / dt * resy
+            else:
+                cvx, cvy = 0.0, 0.0
+        pos[i, 0], pos[i, 1] = px, py
+        state[i, 0], state[i, 1], state[i, 2], state[i, 3] = px, py, cvx, cvy
+        dist[i] = np.hypot(world[i, 0] - px, world[i, 1] - py)
+    for e in range(ne):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ax, ay = world[ia, 0], world[ia, 1]
+        ex, ey = world[ib, 0] - ax, world[ib, 1] - ay
+        length2 = max(ex * ex + ey * ey, 1e-18)
+        bestd, bx, by = np.inf, 0.0, 0.0
+        for k in range(points.shape[0]):
+            t = ((points[k, 0] - ax) * ex + (points[k, 1] - ay) * ey) / length2
+            t = min(max(t, 0.0), 1.0)
+            dx, dy = points[k, 0] - (ax + t * ex), points[k, 1] - (ay + t * ey)
+            d2 = dx * dx + dy * dy
+            if d2 < bestd:
+                bestd, bx, by = d2, points[k, 0], points[k, 1]
+        row = nv + e
+        cvx, cvy = 0.0, 0.0
+        if has_old and gain < 1.0:
+            cvx, cvy = old[row, 2], old[row, 3]
+            qx, qy = old[row, 0] + dt * (vm[0] + cvx), old[row, 1] + dt * (vm[1] + cvy)
+            if _edge_distance(ax, ay, ex, ey, bx, by) > _edge_distance(ax, ay, ex, ey, qx, qy) - jump:
+                resx, resy = bx - qx, by - qy
+                bx, by = qx + gain * resx, qy + gain * resy
+                cvx, cvy = cvx + beta / dt * resx, cvy + beta / dt * resy
+            else:
+                cvx, cvy = 0.0, 0.0
+        pos[row, 0], pos[row, 1] = bx, by
+        state[row, 0], state[row, 1], state[row, 2], state[row, 3] = bx, by, cvx, cvy
+        t = min(max(((bx - ax) * ex + (by - ay) * ey) / length2, 0.0), 1.0)
+        ux, uy = verts[ib, 0] - verts[ia, 0], verts[ib, 1] - verts[ia, 1]
+        body[row, 0], body[row, 1] = verts[ia, 0] + t * ux, verts[ia, 1] + t * uy
+        if 0.0 < t < 1.0:
+            ul = np.sqrt(ux * ux + uy * uy)
+            btan[row, 0], btan[row, 1] = ux / ul, uy / ul
+        wx = center[0] + c * body[row, 0] - s * body[row, 1]
+        wy = center[1] + s * body[row, 0] + c * body[row, 1]
+        dist[row] = np.hypot(wx - bx, wy - by)
+    return body, pos, otan, btan, dist, state
+
+
+@numba.njit(cache=True)
+def _pieces(points, segments, tol):
+    """Split-and-merge of a scanned surface: each chain of consecutive links (a run of
+    returns in beam order) is split at the return farthest from the chord of its piece
+    while that return lies farther than ``tol`` from it. Rows (P, 3): first return, last
+    return, chain number; consecutive pieces of a chain share their split return. Pieces come
+    in chain order, and in order along each chain."""
+    n = segments.shape[0]
+    out = np.zeros((max(2 * n, 1), 3), dtype=np.int64)
+    count = 0
+    stack = np.zeros((2 * n + 2, 2), dtype=np.int64)
+    j = 0
+    chain = 0
+    while j < n:
+        start = segments[j, 0]
+        while j + 1 < n and segments[j + 1, 0] == segments[j, 1]:
+            j += 1
+        end = segments[j, 1]
+        j += 1
+        stack[0, 0], stack[0, 1] = start, end
+        top = 1
+        while top > 0:  # depth first, the right half pushed first: pieces come out in order
+            top -= 1
+            lo, hi = stack[top, 0], stack[top, 1]
+            ax, ay = points[lo, 0], points[lo, 1]
+            ex, ey = points[hi, 0] - ax, points[hi, 1] - ay
+            length = np.sqrt(ex * ex + ey * ey)
+            worst, at = 0.0, -1
+            if length > 1e-12:
+                for i in range(lo + 1, hi):
+                    dev = abs((points[i, 0] - ax) * ey - (points[i, 1] - ay) * ex) / length
+                    if dev > worst:
+                        worst, at = dev, i
+            if worst > tol and lo < at < hi:
+                stack[top, 0], stack[top, 1] = at, hi
+                stack[top + 1, 0], stack[top + 1, 1] = lo, at
+                top += 2
+                continue
+            out[count, 0], out[count, 1], out[count, 2] = lo, hi, chain
+            count += 1
+        chain += 1
+    return out[:count]
+
+
+@numba.njit(cache=True)
+def _line_of(points, lo, hi):
+    """Total-least-squares line through returns lo..hi: centre, unit tangent (oriented from
+    lo to hi) and sum of the squared spread along it."""
+    m = hi - lo + 1
+    cx, cy = 0.0, 0.0
+    for i in range(lo, hi + 1):
+        cx += points[i, 0]
+        cy += points[i, 1]
+    cx, cy = cx / m, cy / m
+    sxx, sxy, syy = 0.0, 0.0, 0.0
+    for i in range(lo, hi + 1):
+        dx, dy = points[i, 0] - cx, points[i, 1] - cy
+        sxx += dx * dx
+        sxy += dx * dy
+        syy += dy * dy
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    tx, ty = np.cos(ang), np.sin(ang)
+    if (points[hi, 0] - points[lo, 0]) * tx + (points[hi, 1] - points[lo, 1]) * ty < 0.0:
+        tx, ty = -tx, -ty
+    spread = 0.0
+    for i in range(lo, hi + 1):
+        sv = (points[i, 0] - cx) * tx + (points[i, 1] - cy) * ty
+        spread += sv * sv
+    return cx, cy, tx, ty, spread
+
+
+@numba.njit(cache=True)
+def _fit_lines(points, segments, tol, min_length):
+    """The straight faces of a scanned surface (:func:`_pieces`), each piece of four
+    returns or more, at least about ``min_length`` long (a spread of its returns along it
+    like that of returns spaced evenly over ``min_length``), with its total-least-squares
+    line. Rows (L, 7): centre (2), unit tangent
+    (2), the extent [s_min, s_max] of its returns along it, and the variance of its
+    direction per unit range variance, 1 / sum (s_i - s_mean)^2 (the slope's of a line fit).
+    Fitted over many returns, a face's normal is accurate where a single link's is noise."""
+    pieces = _pieces(points, segments, tol)
+    out = np.zeros((max(pieces.shape[0], 1), 7))
+    count = 0
+    for k in range(pieces.shape[0]):
+        lo, hi = pieces[k, 0], pieces[k, 1]
+        if hi - lo + 1 < 4:
+            continue
+        cx, cy, tx, ty, spread = _line_of(points, lo, hi)
+        if spread <= 1e-12 or spread < (hi - lo + 1) * min_length**2 / 12.0:
+            continue
+        smin, smax = np.inf, -np.inf
+        for i in range(lo, hi + 1):
+            sv = (points[i, 0] - cx) * tx + (points[i, 1] - cy) * ty
+            smin, smax = min(smin, sv), max(smax, sv)
+        out[count, 0], out[count, 1], out[count, 2], out[count, 3] = cx, cy, tx, ty
+        out[count, 4], out[count, 5], out[count, 6] = smin, smax, 1.0 / spread
+        count += 1
+    return out[:count]
+
+
+@numba.njit(cache=True)
+def _refit(points, lo, hi, fused, band):
+    """The line of returns lo..hi (total least squares; the chord of two returns), refitted
+    with the fused returns of earlier scans (``fused``) that lie within ``band`` of it and
+    within a spacing of its extent: centre, unit tangent (oriented lo -> hi) and the extent
+    [s_lo, s_hi] of every return it holds along it."""
+    if hi - lo + 1 >= 3:
+        cx, cy, tx, ty, _ = _line_of(points, lo, hi)
+    else:
+        cx, cy = 0.5 * (points[lo, 0] + points[hi, 0]), 0.5 * (points[lo, 1] + points[hi, 1])
+        ex, ey = points[hi, 0] - points[lo, 0], points[hi, 1] - points[lo, 1]
+        length = max(np.sqrt(ex * ex + ey * ey), 1e-12)
+        tx, ty = ex / length, ey / length
+    s_lo = (points[lo, 0] - cx) * tx + (points[lo, 1] - cy) * ty
+    s_hi = (points[hi, 0] - cx) * tx + (points[hi, 1] - cy) * ty
+    if fused.shape[0] == 0:
+        return cx, cy, tx, ty, s_lo, s_hi
+    reach = (s_hi - s_lo) / max(hi - lo, 1)
+    sx, sy, m = 0.0, 0.0, 0
+    for i in range(lo, hi + 1):
+        sx += points[i, 0]
+        sy += points[i, 1]
+        m += 1
+    keep = np.zeros(fused.shape[0], dtype=np.bool_)
+    for i in range(fused.shape[0]):
+        dx, dy = fused[i, 0] - cx, fused[i, 1] - cy
+        along = dx * tx + dy * ty
+        if abs(-dx * ty + dy * tx) <= band and s_lo - reach <= along <= s_hi + reach:
+            keep[i] = True
+            sx += fused[i, 0]
+            sy += fused[i, 1]
+            m += 1
+    if m == hi - lo + 1:
+        return cx, cy, tx, ty, s_lo, s_hi
+    mx, my = sx / m, sy / m
+    sxx, sxy, syy = 0.0, 0.0, 0.0
+    for i in range(lo, hi + 1):
+        dx, dy = points[i, 0] - mx, points[i, 1] - my
+        sxx += dx * dx
+        sxy += dx * dy
+        syy += dy * dy
+    for i in range(fused.shape[0]):
+        if keep[i]:
+            dx, dy = fused[i, 0] - mx, fused[i, 1] - my
+            sxx += dx * dx
+            sxy += dx * dy
+            syy += dy * dy
+    ang = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    nx, ny = np.cos(ang), np.sin(ang)
+    if nx * tx + ny * ty < 0.0:
+        nx, ny = -nx, -ny
+    lo_s, hi_s = np.inf, -np.inf
+    for i in range(lo, hi + 1):
+        sv = (points[i, 0] - mx) * nx + (points[i, 1] - my) * ny
+        lo_s, hi_s = min(lo_s, sv), max(hi_s, sv)
+    for i in range(fused.shape[0]):
+        if keep[i]:
+            sv = (fused[i, 0] - mx) * nx + (fused[i, 1] - my) * ny
+            lo_s, hi_s = min(lo_s, sv), max(hi_s, sv)
+    return mx, my, nx, ny, lo_s, hi_s
+
+
+@numba.njit(cache=True)
+def _faces(points, segments, tol, fused, band):
+    """The obstacle's outline as its scans show it (beyond the paper): each chain of the
+    current scan's returns split into straight pieces (:func:`_pieces`), each piece replaced
+    by its line refitted with the track's fused returns of the last scans (``fused``, moved
+    with the track; :func:`_refit`), consecutive lines meeting at their intersection (the
+    corner the beams straddle; the shared return where the lines are nearly parallel or meet
+    far from it), and each chain's ends at the farthest return along its line, extended by
+    half the spacing of the returns there (a return stands for the surface up to half-way to
+    the next beam, which saw nothing). A return with no link stays a point. Returns the
+    outline's vertices (V, 2) and its links (S, 2): the polyline whose nearest point and
+    vertices the barriers use. It averages the laser's noise over each face and over time
+    and keeps corners sharp, where the polyline through one scan's returns cuts every corner
+    by up to a beam spacing and jumps as the beams slide over the obstacle."""
+    n = points.shape[0]
+    pieces = _pieces(points, segments, tol)
+    npc = pieces.shape[0]
+    verts = np.zeros((npc + n + 2, 2))
+    links = np.zeros((npc + n + 2, 2), dtype=np.int64)
+    nv, nl = 0, 0
+    linked = np.zeros(n, dtype=np.bool_)
+    for j in range(segments.shape[0]):
+        linked[segments[j, 0]] = True
+        linked[segments[j, 1]] = True
+    k = 0
+    while k < npc:
+        chain = pieces[k, 2]
+        first = k
+        while k + 1 < npc and pieces[k + 1, 2] == chain:
+            k += 1
+        last = k
+        k += 1
+        m = last - first + 1
+        lines = np.zeros((m, 6))
+        for q in range(first, last + 1):
+            cx, cy, tx, ty, s_lo, s_hi = _refit(points, pieces[q, 0], pieces[q, 1], fused, band)
+            lines[q - first] = (cx, cy, tx, ty, s_lo, s_hi)
+        # the chain's start, half a spacing before its farthest return
+        lo = pieces[first, 0]
+        cx, cy, tx, ty, s_lo = lines[0, 0], lines[0, 1], lines[0, 2], lines[0, 3], lines[0, 4]
+        half = 0.5 * np.hypot(points[lo + 1, 0] - points[lo, 0], points[lo + 1, 1] - points[lo, 1])
+        verts[nv, 0], verts[nv, 1] = cx + (s_lo - half) * tx, cy + (s_lo - half) * ty
+        nv += 1
+        for q in range(m - 1):
+            a, b = lines[q], lines[q + 1]
+            shared = pieces[first + q, 1]
+            sx, sy = points[shared, 0], points[shared, 1]
+            cross = a[2] * b[3] - a[3] * b[2]
+            px, py = sx, sy
+            if abs(cross) > 0.17:  # more than about 10 degrees between the faces
+                dx, dy = b[0] - a[0], b[1] - a[1]
+                s_a = (dx * b[3] - dy * b[2]) / cross
+                ix, iy = a[0] + s_a * a[2], a[1] + s_a * a[3]
+                spacing = np.hypot(
+                    points[shared, 0] - points[shared - 1, 0],
+                    points[shared, 1] - points[shared - 1, 1],
+                ) + np.hypot(
+                    points[shared + 1, 0] - points[shared, 0],
+                    points[shared + 1, 1] - points[shared, 1],
+                )
+                if np.hypot(ix - sx, iy - sy) <= spacing:
+                    px, py = ix, iy
+            verts[nv, 0], verts[nv, 1] = px, py
+            links[nl, 0], links[nl, 1] = nv - 1, nv
+            nv += 1
+            nl += 1
+        hi = pieces[last, 1]
+        cx, cy, tx, ty, s_hi = lines[m - 1, 0], lines[m - 1, 1], lines[m - 1, 2], lines[m - 1, 3], lines[m - 1, 5]
+        half = 0.5 * np.hypot(points[hi, 0] - points[hi - 1, 0], points[hi, 1] - points[hi - 1, 1])
+        verts[nv, 0], verts[nv, 1] = cx + (s_hi + half) * tx, cy + (s_hi + half) * ty
+        links[nl, 0], links[nl, 1] = nv - 1, nv
+        nv += 1
+        nl += 1
+    for i in range(n):
+        if not linked[i]:
+            verts[nv, 0], verts[nv, 1] = points[i, 0], points[i, 1]
+            nv += 1
+    return verts[:nv], links[:nl]
+
+
+@numba.njit(cache=True)
+def _ends_of(points, ends):
+    """The silhouette ends (rows of :func:`_silhouette_ends`) that are returns of ``points``."""
+    keep = np.zeros(ends.shape[0], dtype=np.bool_)
+    count = 0
+    for e in range(ends.shape[0]):
+        for i in range(points.shape[0]):
+            if points[i, 0] == ends[e, 0] and points[i, 1] == ends[e, 1]:
+                keep[e] = True
+                count += 1
+                break
+    out = np.empty((count, 5))
+    j = 0
+    for e in range(ends.shape[0]):
+        if keep[e]:
+            out[j] = ends[e]
+            j += 1
+    return out
+
+
+@numba.njit(cache=True)
+def _registration(points, lines, ends, key_ends, offset, gate, end_gate, range_var, max_gap):
+    """Point-to-line registration of a track's returns against its keyframe's faces
+    (:func:`_fit_lines`) shifted by ``offset``: the information Lambda = sum n n^T / var and
+    eta = sum n r / var (r = n . (p - q), the residual along the face's normal n) of the
+    translation still to apply, over the returns that fall inside a face's extent within
+    ``gate`` of it; and their count. An end is matched within ``end_gate``: the faces'
+    information pins the offset along their normals only, so along a face the prediction
+    may be off by more than a face's gate. Each residual's variance is the return's and the face's
+    range noise (2 ``range_var``) plus the face's direction error times the return's
+    distance s from the face's centre, s^2 range_var / sum (s_i - s_mean)^2: a face seen
+    through few returns, or a return far along it, weighs less (the points slide along a
+    face as the load moves, and a tilted face would turn that slide into motion). A face's
+    tangential shift is unobservable from it, but not from where its outline ends: each
+    silhouette end of the current scan (``ends``) is compared along its face with the
+    keyframe's end (``key_ends``) pointing the same way nearest to it. Where an end lies
+    between two beams is a quantisation whose error drifts as the beams slide along the face
+    (not white noise), so its variance is taken as (g^2 + g_key^2) / 3, four times a uniform
+    quantisation's, and an end whose returns are more than ``max_gap`` apart (far away) is
+    not used."""
+    lam = np.zeros((2, 2))
+    eta = np.zeros(2)
+    count = 0
+    for e in range(ends.shape[0]):
+        if ends[e, 4] > max_gap:
+            continue
+        px, py = ends[e, 0] - offset[0], ends[e, 1] - offset[1]
+        tx, ty = ends[e, 2], ends[e, 3]
+        best, res, var = end_gate, 0.0, 0.0
+        for j in range(key_ends.shape[0]):
+            if tx * key_ends[j, 2] + ty * key_ends[j, 3] < 0.95 or key_ends[j, 4] > max_gap:
+                continue
+            dx, dy = px - key_ends[j, 0], py - key_ends[j, 1]
+            if np.hypot(dx, dy) < best:
+                best = np.hypot(dx, dy)
+                res = dx * tx + dy * ty
+                var = (ends[e, 4] ** 2 + key_ends[j, 4] ** 2) / 3.0 + 2.0 * range_var
+        if best < end_gate:
+            lam[0, 0] += tx * tx / var
+            lam[0, 1] += tx * ty / var
+            lam[1, 0] += tx * ty / var
+            lam[1, 1] += ty * ty / var
+            eta[0] += tx * res / var
+            eta[1] += ty * res / var
+    for i in range(points.shape[0]):
+        px, py = points[i, 0] - offset[0], points[i, 1] - offset[1]
+        best, nx, ny, res, var = gate, 0.0, 0.0, 0.0, 0.0
+        for j in range(lines.shape[0]):
+            tx, ty = lines[j, 2], lines[j, 3]
+            dx, dy = px - lines[j, 0], py - lines[j, 1]
+            along = dx * tx + dy * ty
+            if along < lines[j, 4] or along > lines[j, 5]:
+                continue
+            off = -dx * ty + dy * tx
+            if abs(off) < best:
+                best, nx, ny, res = abs(off), -ty, tx, off
+                var = range_var * (2.0 + along * along * lines[j, 6])
+        if best < gate:
+            lam[0, 0] += nx * nx / var
+            lam[0, 1] += nx * ny / var
+            lam[1, 0] += nx * ny / var
+            lam[1, 1] += ny * ny / var
+            eta[0] += nx * res / var
+            eta[1] += ny * res / var
+            count += 1
+    return lam, eta, count
+
+
+@numba.njit(cache=True)
+def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving):
+    """One step of a track's Kalman filter over x = [offset (2), velocity (2)]: the velocity
+    a random walk driven by white acceleration of spectral density ``accel_var`` that reverts
+    to rest with time constant ``speed_time`` (an Ornstein-Uhlenbeck process: most obstacles
+    stand still, and a velocity nothing observes any more fades) unless the track is
+    believed to move (``moving`` in [0, 1] slows the reversion down to none: a moving
+    obstacle keeps its velocity where its faces stop showing it), the offset its integral;
+    then an update with the registration's information (Lambda, eta) along each direction it
+    observes
+    (:func:`_observed`). A direction it does not observe keeps its prediction: the gain is
+    projected onto the observed directions (and the covariance updated in Joseph form, which
+    holds for any gain), so that noise on nearly parallel faces' normals cannot leak into the
+    unobserved motion along them."""
+    phi = np.exp(-dt * (1.0 - moving) / speed_time)
+    qv = accel_var * dt
+    f = np.eye(4)
+    f[0, 2] = f[1, 3] = dt
+    f[2, 2] = f[3, 3] = phi
+    q = np.zeros((4, 4))
+    for k in range(2):
+        q[k, k] = qv * dt * dt / 3.0
+        q[k, 2 + k] = q[2 + k, k] = qv * dt / 2.0
+        q[2 + k, 2 + k] = qv
+    x = f @ x
+    p = f @ p @ f.T + q
+    dirs, count = _observed(lam, min_ratio)
+    for j in range(count):
+        nx, ny = dirs[j, 0], dirs[j, 1]
+        weight = nx * (lam[0, 0] * nx + lam[0, 1] * ny) + ny * (lam[1, 0] * nx + lam[1, 1] * ny)
+        if weight <= 1e-12:
+            continue
+        z = (nx * eta[0] + ny * eta[1]) / weight  # the offset still to apply along n
+        r = 1.0 / weight
+        h = np.zeros(4)
+        h[0], h[1] = nx, ny
+        ph = p @ h
+        s = h @ ph + r
+        k = ph / s
+        # only the observed components of the offset and the velocity are corrected
+        proj = np.zeros((4, 4))
+        proj[0, 0], proj[0, 1], proj[1, 0], proj[1, 1] = nx * nx, nx * ny, nx * ny, ny * ny
+        proj[2:, 2:] = proj[:2, :2]
+        if count == 2:
+            proj = np.eye(4)
+        k = proj @ k
+        x = x + k * z
+        ikh = np.eye(4) - np.outer(k, h)
+        p = ikh @ p @ ikh.T + r * np.outer(k, k)
+    return x, 0.5 * (p + p.T)
+
+
+@numba.njit(cache=True)
+def _observed(lam, min_ratio):
+    """The unit directions the registration's information ``lam`` observes: both eigenvectors
+    where the faces seen span the plane (a box's corner, a post), only the strong one where
+    they are nearly parallel (a wall: the weak direction's information, below ``min_ratio``
+    of the strong one's, comes from the noise on the scanned faces' normals)."""
+    a, b, d = lam[0, 0], lam[0, 1], lam[1, 1]
+    out = np.zeros((2, 2))
+    tr = a + d
+    if tr <= 1e-12:
+        return out, 0
+    disc = np.sqrt(max(0.25 * (a - d) ** 2 + b * b, 0.0))
+    big, small = 0.5 * tr + disc, 0.5 * tr - disc
+    if abs(b) > 1e-15:
+        vx, vy = big - d, b
+    elif a >= d:
+        vx, vy = 1.0, 0.0
+    else:
+        vx, vy = 0.0, 1.0
+    nrm = np.sqrt(vx * vx + vy * vy)
+    out[0, 0], out[0, 1] = vx / nrm, vy / nrm
+    out[1, 0], out[1, 1] = -vy / nrm, vx / nrm
+    return out, 2 if small >= min_ratio * big else 1
+
+
+@dataclass
+class _Motion:
+    """One track's motion estimate: the faces of a keyframe of its returns (world,
+    :func:`_fit_lines`), and the Kalman filter of its offset since then and its velocity."""
+
+    key_lines: np.ndarray
+    key_ends: np.ndarray
+    key_age: int
+    x: np.ndarray
+    p: np.ndarray
+    moving: float = 0.0
+    """Belief in [0, 1] that the track moves (``TrackMotion._moving``)."""
+
+
+class TrackMotion:
+    """Each track's velocity from the agent's own scans (beyond the paper, which takes obstacle
+    points as static within a step): every step a track's returns are registered, point to
+    line, against a keyframe of that track's earlier returns, and a constant-velocity Kalman
+    filter per track takes the translation along the directions the faces observe. Its
+    keyframe is renewed after ``motion_keyframe_s`` or when too few returns overlap it. A
+    wall seen while the load slides along it does not move: the slide is along its face,
+    where the registration has no information (the nearest point's own slide along a face is
+    handled by the barrier's geometry, not here)."""
+
+    def __init__(self, config: PerceptionConfig, dt: float) -> None:
+        self.config = config
+        self.dt = float(dt)
+        self._keyframe_steps = max(1, round(config.motion_keyframe_s / self.dt))
+        self._speed_var = config.motion_speed_std**2
+        self._accel_var = config.motion_accel_std**2
+        self._range_var = config.range_std**2
+        self.reset()
+
+    def reset(self) -> None:
+        self._tracks: dict[int, _Motion] = {}
+
+    def velocity(self, track: int) -> np.ndarray:
+        """The track's estimated velocity (world, m/s); zero for a track not seen before."""
+        m = self._tracks.get(track)
+        return m.x[2:].copy() if m is not None else np.zeros(2)
+
+    def velocity_std(self, track: int) -> float:
+        """Square root of the largest eigenvalue of the track's velocity covariance (m/s)."""
+        m = self._tracks.get(track)
+        if m is None:
+            return math.inf
+        return float(np.sqrt(max(np.linalg.eigvalsh(m.p[2:, 2:]).max(), 0.0)))
+
+    def shift(self, track: int) -> np.ndarray:
+        """Where the track is predicted to move in one period (for association)."""
+        m = self._tracks.get(track)
+        return self.dt * m.x[2:] if m is not None else np.zeros(2)
+
+    def update(self, tracks: list[Track], ends: np.ndarray | None = None) -> None:
+        """Advance every track present by one period with its returns and the scans'
+        silhouette ends (:func:`_silhouette_ends`, rows (E, 5)); forget the other tracks."""
+        cfg = self.config
+        out: dict[int, _Motion] = {}
+        tol = 3.0 * cfg.range_std
+        ends = np.zeros((0, 5)) if ends is None else ends
+        for t in tracks:
+            seg = t.segments if t.segments is not None else np.zeros((0, 2), dtype=np.int64)
+            mine = _ends_of(t.points, ends)
+            m = self._tracks.get(t.id)
+            if m is None:
+                p = np.zeros((4, 4))
+                p[0, 0] = p[1, 1] = self._range_var
+                p[2, 2] = p[3, 3] = self._speed_var
+                out[t.id] = _Motion(_fit_lines(t.points, seg, tol, 0.15), mine, 0, np.zeros(4), p)
+                continue
+            gate = 4.0 * cfg.range_std + 0.05
+            lam, eta, count = _registration(
+                t.points,
+                m.key_lines,
+                mine,
+                m.key_ends,
+                m.x[:2] + self.dt * m.x[2:],
+                gate,
+                cfg.cluster_tolerance_m,
+                self._range_var,
+                cfg.motion_end_gap_m,
+            )
+            m.x, m.p = _motion_update(
+                m.x,
+                m.p,
+                lam,
+                eta,
+                self.dt,
+                self._accel_var,
+                cfg.motion_speed_time_s,
+                0.1,
+                m.moving,
+            )
+            m.key_age += 1
+            if m.key_age >= self._keyframe_steps or count < max(3, t.points.shape[0] // 2):
+                # a new keyframe: the current returns, the offset since it zero
+                m.key_lines, m.key_ends, m.key_age = _fit_lines(t.points, seg, tol, 0.15), mine, 0
+                m.x = np.concatenate([np.zeros(2), m.x[2:]])
+                p = np.zeros((4, 4))
+                p[0, 0] = p[1, 1] = self._range_var
+                p[2:, 2:] = m.p[2:, 2:]
+                m.p = p
+            self._moving(m)
+            out[t.id] = m
+        self._tracks = out
+
+    def barrier_velocity(self, track: int) -> np.ndarray:
+        """The velocity the barriers use: p v, with v the estimate and p in [0, 1] the
+        track's belief that it moves (:meth:`_moving`): 0 for an obstacle whose estimated
+        speed is within its noise (a static obstacle's estimation noise is not read as
+        motion), 1 for one confirmed moving, which then keeps its whole estimated speed (a
+        shrunk speed would let a moving obstacle gain on the load at the difference)."""
+        m = self._tracks.get(track)
+        if m is None:
+            return np.zeros(2)
+        return m.moving * m.x[2:]
+
+    def _moving(self, m: _Motion) -> None:
+        """Update the track's belief that it moves: towards 1 while its estimated speed
+        exceeds ``speed_deadband_mps`` and three standard deviations of the estimate along it,
+        towards 0 while it is below half of both, at 1 / ``motion_confirm_s`` per second
+        either way (hysteresis: an estimate in between keeps the belief)."""
+        v = m.x[2:]
+        speed = float(np.hypot(v[0], v[1]))
+        sigma = 0.0
+        if speed > 1e-12:
+            u = v / speed
+            sigma = math.sqrt(max(float(u @ m.p[2:, 2:] @ u), 0.0))
+        band = self.config.speed_deadband_mps
+        step = self.dt / self.config.motion_confirm_s
+        if speed > band and speed > 3.0 * sigma:
+            m.moving = min(1.0, m.moving + step)
+        elif speed < 0.5 * band or speed < 1.5 * sigma:
+            m.moving = max(0.0, m.moving - step)
+
+
 @dataclass(frozen=True, slots=True)
 class Track:
     """An obstacle as one agent currently sees it."""
@@ -372,13 +1073,20 @@ class ObstacleTracker:
         self._next_id = 0
 
     def update(
-        self, clusters: list[np.ndarray], segments: list[np.ndarray] | None = None
+        self,
+        clusters: list[np.ndarray],
+        segments: list[np.ndarray] | None = None,
+        shifts: dict[int, np.ndarray] | None = None,
     ) -> list[Track]:
+        """The tracks of this step's clusters; ``shifts`` moves each last track (by id) by its
+        predicted motion before the gate is applied."""
         gate2 = self.config.track_gate_m**2
         pairs = []
-        for ci, c in enumerate(clusters):
-            for tj, t in enumerate(self.tracks):
-                d2 = _min_d2(c, t.points)
+        for tj, t in enumerate(self.tracks):
+            shift = shifts.get(t.id) if shifts else None
+            pts = t.points if shift is None else t.points + shift
+            for ci, c in enumerate(clusters):
+                d2 = _min_d2(c, pts)
                 if d2 <= gate2:
                     pairs.append((d2, ci, tj))
         pairs.sort()
@@ -403,30 +1111,41 @@ class ObstacleTracker:
 
 @dataclass(frozen=True, slots=True)
 class ObstaclePoint:
-    """The point of obstacle ``track`` nearest to protected point ``point`` (index)."""
+    """Row ``point`` of obstacle ``track``: its obstacle point ``position`` (world) and the
+    load's point ``body`` (load frame) nearest to it, ``distance`` apart."""
 
     track: int
     point: int
     position: np.ndarray
     distance: float
+    body: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class ObstaclePoints:
-    """:class:`ObstaclePoint` rows as arrays: ``track`` (K,), ``point`` (K,), ``position``
-    (K, 2) in the world frame, ``distance`` (K,)."""
+    """The barrier rows of a step as arrays, row i of (K,) or (K, 2) each: ``track`` and
+    ``point`` (the row within its track: a body vertex or protected point, then with
+    ``geometry: outline`` a body edge), the obstacle point ``position`` (world), the load's
+    point ``body`` (load frame), ``distance``; the obstacle's velocity ``velocity`` (world),
+    the unit tangent ``obstacle_tangent`` (world) of the face the obstacle point slides on and
+    ``body_tangent`` (load frame) of the edge the body point slides on (zero where it does
+    not slide). The barrier's derivatives (cotransport_agent.barrier) use all of them."""
 
     track: np.ndarray
     point: np.ndarray
     position: np.ndarray
     distance: np.ndarray
+    body: np.ndarray
+    velocity: np.ndarray
+    obstacle_tangent: np.ndarray
+    body_tangent: np.ndarray
 
     def __len__(self) -> int:
         return self.track.size
 
     def as_list(self) -> list[ObstaclePoint]:
         return [
-            ObstaclePoint(int(t), int(k), self.position[i], float(d))
+            ObstaclePoint(int(t), int(k), self.position[i], float(d), self.body[i])
             for i, (t, k, d) in enumerate(
                 zip(self.track.tolist(), self.point.tolist(), self.distance.tolist(), strict=True)
             )
@@ -442,106 +1161,195 @@ def _point_indices(points: int, tracks: int) -> np.ndarray:
 
 
 _NO_POINTS = ObstaclePoints(
-    np.zeros(0, dtype=int), np.zeros(0, dtype=int), np.zeros((0, 2)), np.zeros(0)
+    np.zeros(0, dtype=int),
+    np.zeros(0, dtype=int),
+    np.zeros((0, 2)),
+    np.zeros(0),
+    np.zeros((0, 2)),
+    np.zeros((0, 2)),
+    np.zeros((0, 2)),
+    np.zeros((0, 2)),
 )
 
 
 class Perception:
-    """One agent's obstacle perception: its scans only, its own load-pose estimate."""
+    """One agent's obstacle perception: its scans only, its own load-pose estimate.
 
-    def __init__(self, config: PerceptionConfig, protected_points) -> None:
+    ``protected_points`` (load frame) are the rows of ``geometry: points``; ``outline`` (the
+    load's polygon, load frame; default: the protected points in order) gives the vertex and
+    edge rows of ``geometry: outline``. ``dt`` is the control period."""
+
+    def __init__(
+        self,
+        config: PerceptionConfig,
+        protected_points,
+        outline=None,
+        dt: float = 0.01,
+    ) -> None:
         self.config = config
-        self.protected = np.asarray(protected_points, dtype=float)
+        self.dt = float(dt)
+        self.protected = np.asarray(protected_points, dtype=float).reshape(-1, 2)
+        if config.geometry == "outline":
+            verts = self.protected if outline is None else outline
+            self.vertices = np.ascontiguousarray(verts, dtype=float).reshape(-1, 2)
+            nv = self.vertices.shape[0]
+            self.edges = (
+                np.array([(i, (i + 1) % nv) for i in range(nv)], dtype=np.int64)
+                if nv >= 2
+                else np.zeros((0, 2), dtype=np.int64)
+            )
+        else:
+            self.vertices = np.ascontiguousarray(self.protected)
+            self.edges = np.zeros((0, 2), dtype=np.int64)
+        self.rows_per_track = self.vertices.shape[0] + self.edges.shape[0]
+        tau = config.point_filter_s
+        self.gain = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.dt / tau)
+        # Kalata's alpha-beta pair: beta = alpha^2 / (2 - alpha), a critically damped filter
+        self.beta = self.gain**2 / (2.0 - self.gain) if self.gain < 1.0 else 0.0
+        self.fusion_scans = max(1, round(config.fusion_s / self.dt) + 1)
+        self.jump = 3.0 * config.range_std
         self.tracker = ObstacleTracker(config)
+        self.motion = TrackMotion(config, self.dt) if config.obstacle_motion == "tracked" else None
         self.reset()
 
     def reset(self) -> None:
         self.tracker.reset()
-        self._smoothed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._held: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        if self.motion is not None:
+            self.motion.reset()
+        self._smoothed: dict[int, np.ndarray] = {}
+        self._fused: dict[int, tuple[np.ndarray, ...]] = {}
+        self._held: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
         """:meth:`points` as a list of :class:`ObstaclePoint`."""
         return self.points(state, scans).as_list()
 
-    def points(self, state: LoadState, scans: tuple[Scan, ...]) -> ObstaclePoints:
-        """Nearest obstacle points per (track, protected point), nearest tracks first, at most
-        ``max_obstacles`` tracks. With ``point_smoothing`` < 1 each (track, protected point)
-        keeps an alpha-beta filter (constant velocity per step) of its obstacle point in the
-        world frame: alpha = ``point_smoothing``, beta = ``point_velocity_gain``; a feature
-        that moves steadily (a moving obstacle, or the nearest point sliding along a wall) is
-        followed without lag, and beam-to-beam jitter is averaged."""
+    def _returns(self, state: LoadState, scans: tuple[Scan, ...]):
+        """Every scan's returns (world), surface links and silhouette ends, dropouts held
+        (``dropout_hold_steps``)."""
         pose = (state.x, state.y, state.theta)
-        surface = self.config.nearest == "surface"
-        parts, links, offset = [], [], 0
+        parts, links, ends, offset = [], [], [], 0
         for scan in scans:
             held = self._held.get(scan.frame_id)
             if (
                 scan.ranges.size == 0
                 and held is not None
-                and held[2] < self.config.dropout_hold_steps
+                and held[3] < self.config.dropout_hold_steps
             ):
-                pts, seg = held[0], held[1]
-                self._held[scan.frame_id] = (pts, seg, held[2] + 1)
+                pts, seg, end = held[0], held[1], held[2]
+                self._held[scan.frame_id] = (pts, seg, end, held[3] + 1)
             else:
-                pts, seg = scan_surface(scan, pose, self.config.cluster_tolerance_m)
+                pts, seg, end = _scan_surface(
+                    *_scan_args(scan, pose), float(self.config.cluster_tolerance_m)
+                )
                 if scan.ranges.size:
-                    self._held[scan.frame_id] = (pts, seg, 0)
+                    self._held[scan.frame_id] = (pts, seg, end, 0)
             parts.append(pts)
             links.append(seg + offset)
+            ends.append(end)
             offset += pts.shape[0]
         if not parts:
-            pts, seg = np.zeros((0, 2)), np.zeros((0, 2), dtype=int)
-        else:
-            pts = np.concatenate(parts) if len(parts) > 1 else parts[0]
-            seg = np.concatenate(links) if len(links) > 1 else links[0]
+            return np.zeros((0, 2)), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 5))
+        if len(parts) == 1:
+            return parts[0], links[0], ends[0]
+        return np.concatenate(parts), np.concatenate(links), np.concatenate(ends)
+
+    def points(self, state: LoadState, scans: tuple[Scan, ...]) -> ObstaclePoints:
+        """The barrier rows of this step (:class:`ObstaclePoints`), nearest tracks first, at
+        most ``max_obstacles`` tracks, ``rows_per_track`` rows each. With ``point_filter_s`` >
+        0 each row's obstacle point is low-passed in the world frame with that time constant,
+        its prediction moving it with the track's velocity and, on a face, along the face, so
+        that a steadily moving or sliding point is followed without lag."""
+        cfg = self.config
+        pts, seg, ends = self._returns(state, scans)
         c, s = math.cos(state.theta), math.sin(state.theta)
-        prot = self.protected @ np.array([[c, s], [-s, c]]) + np.array([state.x, state.y])
-        reach = self.config.activation_range_m
+        center = np.array([state.x, state.y])
+        prot = self.vertices @ np.array([[c, s], [-s, c]]) + center
+        reach = cfg.activation_range_m
         ordered, starts, links, link_starts = _clusters(
             np.ascontiguousarray(pts, float),
             np.ascontiguousarray(seg, np.int64).reshape(-1, 2),
             prot,
             -1.0 if reach is None else float(reach),
-            float(self.config.cluster_tolerance_m),
-            surface,
+            float(cfg.cluster_tolerance_m),
+            cfg.nearest != "points" or self.motion is not None,
         )
         if ordered.shape[0] == 0:
             self.tracker.update([], [])
+            if self.motion is not None:
+                self.motion.update([], ends)
             self._smoothed = {}
+            self._fused = {}
             return _NO_POINTS
         bounds = starts.tolist()
         link_bounds = link_starts.tolist()
         clusters = [ordered[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
         per_cluster = [links[link_bounds[i] : link_bounds[i + 1]] for i in range(len(bounds) - 1)]
-        tracks = self.tracker.update(clusters, per_cluster)
-        gain, vgain = self.config.point_smoothing, self.config.point_velocity_gain
-        smoothed = {}
+        shifts = None
+        if self.motion is not None:
+            shifts = {t.id: self.motion.shift(t.id) for t in self.tracker.tracks}
+        tracks = self.tracker.update(clusters, per_cluster, shifts)
+        if self.motion is not None:
+            self.motion.update(tracks, ends)
+        surface = cfg.nearest == "surface"
+        faces = cfg.nearest == "faces"
+        tol = 3.0 * cfg.range_std
+        band = 2.0 * cfg.range_std
+        fused_next: dict[int, tuple[np.ndarray, ...]] = {}
+        no_links = np.zeros((0, 2), dtype=np.int64)
+        vel = np.array([state.vx, state.vy])
+        smoothed: dict[int, np.ndarray] = {}
         found = []
+        zero = np.zeros(2)
         for t in tracks:
-            old = self._smoothed.get(t.id) if gain < 1.0 else None
-            nearest, vel, dist, dmin = _nearest_smoothed(
-                prot,
-                t.points,
-                t.segments,
-                old[0] if old is not None else prot,
-                old[1] if old is not None else prot,
+            old = self._smoothed.get(t.id)
+            # the barriers take the shrunk velocity; the geometry (the fused returns, the
+            # low-pass's prediction) moves with the estimate itself, which lags nothing
+            vm = self.motion.barrier_velocity(t.id) if self.motion is not None else zero
+            v_est = self.motion.velocity(t.id) if self.motion is not None else zero
+            links_t = t.segments if t.segments is not None else no_links
+            if faces:
+                past = self._fused.get(t.id, ())
+                fused = np.concatenate(past) if past else np.zeros((0, 2))
+                pts_t, links_t = _faces(t.points, links_t, tol, fused, band)
+                if self.fusion_scans > 1:
+                    shift = self.dt * v_est
+                    kept = [q + shift for q in past[-(self.fusion_scans - 2) :]]
+                    fused_next[t.id] = (*kept, t.points + shift)
+            else:
+                pts_t, links_t = t.points, (links_t if surface else no_links)
+            body, pos, otan, btan, dist, filt = _track_rows(
+                center,
+                float(state.theta),
+                vel,
+                float(state.omega),
+                self.vertices,
+                self.vertices.shape[0],
+                self.edges,
+                pts_t,
+                links_t,
+                old if old is not None else np.zeros((self.rows_per_track, 4)),
                 old is not None,
-                gain,
-                vgain,
+                self.gain,
+                self.beta,
+                self.dt,
+                v_est,
+                self.jump,
             )
-            if gain < 1.0:
-                smoothed[t.id] = (nearest, vel)
-            found.append((dmin, t.id, nearest, dist))
+            smoothed[t.id] = filt
+            found.append((float(dist.min()), t.id, body, pos, otan, btan, dist, vm))
         self._smoothed = smoothed
+        self._fused = fused_next
         found.sort(key=lambda x: x[0])
-        kept = found[: self.config.max_obstacles]
-        if not kept:
-            return _NO_POINTS
-        n = self.protected.shape[0]
+        kept = found[: cfg.max_obstacles]
+        n = self.rows_per_track
         return ObstaclePoints(
-            np.array([t for _, t, _, _ in kept], np.int64).repeat(n),
+            np.array([f[1] for f in kept], np.int64).repeat(n),
             _point_indices(n, len(kept)),
-            np.concatenate([p for _, _, p, _ in kept]),
-            np.concatenate([d for _, _, _, d in kept]),
+            np.concatenate([f[3] for f in kept]),
+            np.concatenate([f[6] for f in kept]),
+            np.concatenate([f[2] for f in kept]),
+            np.concatenate([np.tile(f[7], (n, 1)) for f in kept]),
+            np.concatenate([f[4] for f in kept]),
+            np.concatenate([f[5] for f in kept]),
         )

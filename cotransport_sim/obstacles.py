@@ -9,6 +9,7 @@ import numpy as np
 from cotransport_msgs_py.obstacle_wire import POLYGON, SEGMENT, ObstacleShape
 from cotransport_sim.scenario import (
     ConstantVelocity,
+    CrossingMotion,
     MovingObstacle,
     PolygonShape,
     SegmentShape,
@@ -35,6 +36,10 @@ class Trajectory2D:
             self.start = np.asarray(spec.start, dtype=float)
             self.velocity = np.asarray(m.velocity, dtype=float)
             return
+        if isinstance(m, CrossingMotion):
+            self.start = np.asarray(m.start(), dtype=float)
+            self.velocity = np.asarray(m.velocity(), dtype=float)
+            return
         pts = np.asarray(m.points, dtype=float)
         if spec.start is not None:
             pts = np.vstack([np.asarray(spec.start, dtype=float), pts])
@@ -52,7 +57,7 @@ class Trajectory2D:
         m = self.spec.motion
         tau = max(0.0, t - self.delay)
         moving = 1.0 if t >= self.delay else 0.0
-        if isinstance(m, ConstantVelocity):
+        if isinstance(m, ConstantVelocity | CrossingMotion):
             return self.start + self.velocity * tau, self.velocity * moving
         s = m.speed * tau
         direction = 1.0
@@ -71,7 +76,7 @@ def _max_speed(spec: MovingObstacle) -> float:
     m = spec.motion
     if isinstance(m, ConstantVelocity):
         return float(np.hypot(*m.velocity))
-    return float(m.speed)
+    return float(m.speed)  # path and crossing
 
 
 class ObstacleField:

@@ -17,6 +17,7 @@ import numpy as np
 
 from cotransport_agent.allocation import wrench_limits
 from cotransport_msgs_py.types import Wrench
+from cotransport_sim.safety import is_collision_free, safety_failures
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import Truth
 
@@ -125,6 +126,33 @@ def _longest_run(mask: np.ndarray) -> int:
     return longest
 
 
+def barrier_stats(h: np.ndarray, dt: float) -> dict[str, float | None]:
+    """Time below zero, longest stretch below zero (s) and minimum of one barrier's trace
+    (non-finite samples are not counted)."""
+    h = np.asarray(h, dtype=float)
+    h = h[np.isfinite(h)]
+    below = h < 0.0
+    return {
+        "below_zero_s": float(np.count_nonzero(below) * dt),
+        "longest_below_zero_s": _longest_run(below) * dt,
+        "min": float(h.min()) if h.size else None,
+    }
+
+
+def true_barriers(
+    states: np.ndarray, clearance: np.ndarray, delta_p: float, delta_v: float, delta_omega: float
+) -> dict[str, np.ndarray]:
+    """The barriers (27)-(29) of the ground truth at every step: h_d from the clearance between
+    the load's outline and the nearest obstacle, h_v and h_omega from the true velocity."""
+    st = np.asarray(states, dtype=float).reshape(-1, 6)
+    clear = np.asarray(clearance, dtype=float)
+    return {
+        "d": clear * clear - delta_p * delta_p,
+        "v": delta_v * delta_v - (st[:, 3] ** 2 + st[:, 4] ** 2),
+        "omega": delta_omega * delta_omega - st[:, 5] ** 2,
+    }
+
+
 def force_total_variation(forces: np.ndarray, duration_s: float) -> float:
     """Mean of sum_k |F[k] - F[k-1]| per second (N/s) of an (K, >=2) force history."""
     if len(forces) < 2 or duration_s <= 0.0:
@@ -196,6 +224,11 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
     traces = [np.asarray(tr.h_d_min, dtype=float) for tr in rec.agents.values() if tr.h_d_min]
     # fmin: a step where some agent reported nothing (NaN) still counts the others' h_d
     worst_h_d = np.fmin.reduce(np.vstack(traces), axis=0) if traces else np.zeros(0)
+    truth = true_barriers(
+        st, np.asarray(rec.clearance, dtype=float), follower.delta_p, follower.delta_v,
+        follower.delta_omega,
+    )  # fmt: skip
+    barriers = {kind: barrier_stats(h, dt) for kind, h in truth.items()}
     track = math.nan
     if rec.desired and st.size:
         n = min(len(rec.desired), st.shape[0])
@@ -203,7 +236,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         sq = sq[np.isfinite(sq)]
         track = float(np.sqrt(np.mean(sq))) if sq.size else math.nan
     clear = np.asarray(rec.clearance, dtype=float)
-    return {
+    m = {
         "status": rec.status,
         "status_time_s": rec.status_time_s,
         "status_reason": rec.status_reason,
@@ -217,9 +250,18 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "control_hz": sc.timing.control_hz,
         "collisions": rec.collisions,
         "min_clearance_m": float(np.nanmin(clear)) if clear.size else math.inf,
-        "min_h_d": min(h_d) if h_d else None,
-        "h_d_violation_s": float(np.count_nonzero(worst_h_d < 0.0) * dt),
-        "h_d_longest_violation_s": _longest_run(worst_h_d < 0.0) * dt,
+        "barriers": barriers,
+        **{
+            f"{name}{kind}{suffix}": barriers[kind][key]
+            for kind in ("d", "v", "omega")
+            for name, key, suffix in (
+                ("min_h_", "min", ""),
+                ("h_", "below_zero_s", "_violation_s"),
+                ("h_", "longest_below_zero_s", "_longest_violation_s"),
+            )
+        },
+        "perceived_min_h_d": min(h_d) if h_d else None,
+        "perceived_h_d_violation_s": float(np.count_nonzero(worst_h_d < 0.0) * dt),
         "max_speed_mps": fmax(speed),
         "max_omega_radps": fmax(omega),
         "speed_violation_s": _violation_time(speed[finite], follower.delta_v, dt),
@@ -240,6 +282,11 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         "faults": dict(rec.faults),
         "agents": agents,
     }
+    failures = safety_failures(m)
+    m["barrier_safe"] = not failures
+    m["collision_free"] = is_collision_free(m)
+    m["safety_failures"] = failures
+    return m
 
 
 def _json_safe(x: Any) -> Any:

@@ -33,7 +33,16 @@ from cotransport_sim.team import LaserView, Outline, plan_team, uncovered
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
-_TAGS = {"circle", "waypoints", "segment", "polygon", "rectangle", "constant_velocity", "path"}
+_TAGS = {
+    "circle",
+    "waypoints",
+    "segment",
+    "polygon",
+    "rectangle",
+    "constant_velocity",
+    "path",
+    "crossing",
+}
 
 Point = tuple[FiniteFloat, FiniteFloat]
 
@@ -154,6 +163,31 @@ class ConstantVelocity(Strict):
     """Velocity of the obstacle's origin [m/s]."""
 
 
+class CrossingMotion(Strict):
+    """Constant velocity at ``speed`` along ``heading_deg`` (from the world's +x axis,
+    counter-clockwise), through the point ``through`` at time ``at_s``: an encounter fixed in
+    place and time, whatever the speed (the moving-obstacle sweeps vary speed and heading)."""
+
+    type: Literal["crossing"]
+    through: Point
+    """A point on the obstacle origin's line of travel [m]."""
+    at_s: NonNegFloat
+    """When the origin passes ``through`` [s]."""
+    heading_deg: FiniteFloat
+    """Direction of travel, from +x counter-clockwise [deg]."""
+    speed: NonNegFloat
+    """Speed [m/s]."""
+
+    def velocity(self) -> tuple[float, float]:
+        a = math.radians(self.heading_deg)
+        return (self.speed * math.cos(a), self.speed * math.sin(a))
+
+    def start(self) -> tuple[float, float]:
+        """Where the origin is at t = 0."""
+        vx, vy = self.velocity()
+        return (self.through[0] - vx * self.at_s, self.through[1] - vy * self.at_s)
+
+
 class PathMotion(Strict):
     """Move through ``points`` at ``speed``: ``loop`` back to the first or ``back_and_forth``."""
 
@@ -167,7 +201,9 @@ class PathMotion(Strict):
     path."""
 
 
-Motion = Annotated[ConstantVelocity | PathMotion, Field(discriminator="type")]
+Motion = Annotated[
+    ConstantVelocity | PathMotion | CrossingMotion, Field(discriminator="type")
+]
 
 
 class MovingObstacle(Strict):
@@ -185,6 +221,10 @@ class MovingObstacle(Strict):
     def _start(self):
         if self.start is None and isinstance(self.motion, ConstantVelocity):
             raise ValueError("a constant_velocity obstacle needs start")
+        if isinstance(self.motion, CrossingMotion) and (
+            self.start is not None or self.delay_s != 0.0
+        ):
+            raise ValueError("a crossing obstacle takes neither start nor delay_s")
         if isinstance(self.motion, PathMotion):
             pts = ([self.start] if self.start is not None else []) + list(self.motion.points)
             if len(pts) < 2:
@@ -577,7 +617,10 @@ class Scenario(Strict):
 
     def load_model(self) -> LoadModel:
         return LoadModel(
-            mass=self.load.mass, inertia=self.load.moment(), protected_points=self.load.protected()
+            mass=self.load.mass,
+            inertia=self.load.moment(),
+            protected_points=self.load.protected(),
+            outline=self.load.vertices(),
         )
 
     def agent_configs(self) -> dict[str, AgentConfig]:
