@@ -57,6 +57,7 @@ from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
 
+from cotransport_agent.cli import print_help_if_asked
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller, warm_up
 from cotransport_agent.heap import freeze_start_up
@@ -564,10 +565,11 @@ class AgentNode(LeanNode):
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; exit 0 on a normal stop (SIGINT, SIGTERM), 2 for a bad parameter."""
+    args = sys.argv if argv is None else argv
+    if print_help_if_asked(args, "cotransport-agent", __doc__):
+        return 0
     stop = StopSignals().install()
-    rclpy.init(
-        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
-    )
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = AgentNode()
     except ParameterError as e:

@@ -54,17 +54,18 @@ from cotransport_msgs_py.topics import (
 from cotransport_sim.launch import IN_PROCESS_ONLY, node_commands, node_name, write_params
 from cotransport_sim.run import parse_overrides
 from cotransport_sim.scenario import (
-    CONFIG_DIR,
     DEFAULT_CONFIG,
     ConfigError,
     Scenario,
     exit_config_error,
     load_scenario,
 )
+from cotransport_sim.share import SOURCE_ROOT
 from cotransport_sim.sim_control import SERVICES as SIMULATION_SERVICES
 from cotransport_sim.sim_control import TRIGGER_SERVICES
 
-REPO = CONFIG_DIR.parent
+REPO = SOURCE_ROOT
+"""The checkout: the compose files build the image from it."""
 IMAGE = "cotransport:jazzy"
 NETWORK = "cotransport"
 CONTAINER_PARAMS = "/cotransport/params"

@@ -29,9 +29,11 @@ from cotransport_agent.config import (
     NonNegFloat,
     PositiveFloat,
 )
+from cotransport_sim.share import data_dir
 from cotransport_sim.team import LaserView, Outline, plan_team, uncovered
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+CONFIG_DIR = data_dir("config")
+"""The scenarios: ``share/cotransport/config`` of a ROS install, else the checkout's ``config/``."""
 DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 _TAGS = {"circle", "waypoints", "segment", "polygon", "rectangle", "constant_velocity", "path"}
 

@@ -55,6 +55,7 @@ from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from cotransport_agent.cli import print_help_if_asked
 from cotransport_agent.heap import freeze_start_up
 from cotransport_agent.params import ParameterError, unknown_overrides
 from cotransport_agent.stop import StopSignals
@@ -787,10 +788,11 @@ class SimNode(LeanNode):
 def main(argv: list[str] | None = None) -> int:
     """Entry point: 0 for a finished or stopped run, 1 when the agents never connected, 2 for a
     bad configuration. SIGINT/SIGTERM end the run as ``aborted`` and save it."""
+    args = sys.argv if argv is None else argv
+    if print_help_if_asked(args, "cotransport-sim", __doc__):
+        return 0
     stop = StopSignals().install()
-    rclpy.init(
-        args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO
-    )
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = SimNode()
     except ParameterError as e:

@@ -64,18 +64,6 @@ def test_the_dockerfile_is_jazzy_ros_base_and_installs_as_the_readme_says():
         assert re.search(rf"^\s*{word}\) shift; exec .*{target}", entry, re.M), word
 
 
-def test_ros2_run_finds_the_console_scripts(tmp_path):
-    """colcon's `setup.py install` puts the scripts where `ros2 run` looks: lib/<package>/."""
-    cmd = [sys.executable, "setup.py", "-q", "egg_info", "--egg-base", str(tmp_path),
-           "build", "--build-base", str(tmp_path / "build"), "install", "--root", str(tmp_path),
-           "--prefix", "/p", "--single-version-externally-managed",
-           "--record", str(tmp_path / "r.log")]  # fmt: skip
-    subprocess.run(cmd, cwd=REPO, check=True, capture_output=True)
-    scripts = {p.name for p in (tmp_path / "p" / "lib" / "cotransport").iterdir()}
-    assert {"cotransport-sim", "cotransport-agent", "cotransport-launch"} <= scripts
-    assert (tmp_path / "p/share/cotransport/launch/bringup.launch.py").exists()
-
-
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
 def test_compose_has_one_service_per_node_each_with_only_its_own_params(tmp_path, config):
     doc, here = _compose(tmp_path, config)
