@@ -67,6 +67,7 @@ from cotransport_sim.sim_control import TRIGGER_SERVICES
 REPO = SOURCE_ROOT
 """The checkout: the compose files build the image from it."""
 IMAGE = "cotransport:jazzy"
+DOCKERFILE = "docker/Dockerfile"
 NETWORK = "cotransport"
 CONTAINER_PARAMS = "/cotransport/params"
 CONTAINER_OUT = "/cotransport/out"
@@ -75,6 +76,9 @@ SCENARIO_FILE = "scenario.yaml"
 RESULTS_DIR = "runs/compose"
 """Where the simulator's outputs land on the host, relative to the repository."""
 DISCOVERY_RANGE = "SUBNET"
+RUN_AS = "${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}"
+"""The simulator's user: it writes into the bind-mounted results folder, which must be its
+owner's (the image's user is 1000:1000; set COTRANSPORT_UID / COTRANSPORT_GID to yours)."""
 ENCLAVE_ROOT = "/cotransport"
 OPERATOR = "operator"
 """The enclave of a human leader's teleop node (only with a ``cmd_vel`` leader): it may publish
@@ -163,6 +167,13 @@ def service_files(label: str) -> list[str]:
 
 
 # -- compose ------------------------------------------------------------------------------------
+def bind_source(path: str | Path) -> str:
+    """A bind mount's source as Compose reads it: a relative path must start with ``./`` or
+    ``../``, or Compose takes it for the name of a volume ("refers to undefined volume")."""
+    text = Path(path).as_posix()
+    return text if text.startswith(("/", "./", "../", "~")) else f"./{text}"
+
+
 def compose_document(
     scenario: Scenario,
     mode: str,
@@ -175,9 +186,12 @@ def compose_document(
     host_network: bool = False,
 ) -> dict[str, Any]:
     """The compose file (as a mapping) for a compose file in ``compose_dir`` whose params are in
-    ``compose_dir/params``: a service per node (or per node of ``nodes``). ``keystore``
-    (relative to ``compose_dir``) turns on DDS security; ``host_network`` puts the containers
-    on the host's network (discovery across hosts) instead of one bridge network."""
+    ``compose_dir/params``: a service per node (or per node of ``nodes``), all on one image
+    that the first service builds. ``keystore`` (relative to ``compose_dir``) turns on DDS
+    security; ``host_network`` puts the containers on the host's network (discovery across
+    hosts) instead of one bridge network, and in its IPC and PID namespaces: Fast DDS takes
+    participants with the same host id for one machine and talks to them over shared memory,
+    which only works when they share /dev/shm and see each other's processes."""
     labels = node_labels(scenario) if nodes is None else nodes
     container_files = {label: Path(CONTAINER_PARAMS) / f"{label}.yaml" for label in labels}
     commands = node_commands(container_files, python="python3")
@@ -191,9 +205,10 @@ def compose_document(
             "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp",
             "PYTHONUNBUFFERED": "1",
         }
-        volumes = [f"./params/{name}:{CONTAINER_PARAMS}/{name}:ro" for name in service_files(label)]
+        volumes = [f"{bind_source(Path('params', name))}:{CONTAINER_PARAMS}/{name}:ro"
+                   for name in service_files(label)]  # fmt: skip
         if label == SIM_NODE:
-            volumes.append(f"{results.as_posix()}:{CONTAINER_OUT}")
+            volumes.append(f"{bind_source(results)}:{CONTAINER_OUT}")
         if keystore is not None:
             env.update(
                 {
@@ -204,14 +219,20 @@ def compose_document(
                 }
             )
             path = f"enclaves{enclave(label)}"
-            volumes.append(f"{keystore}/{path}:{CONTAINER_KEYSTORE}/{path}:ro")
+            volumes.append(f"{bind_source(Path(keystore, path))}:{CONTAINER_KEYSTORE}/{path}:ro")
+        network = (
+            {"network_mode": "host", "ipc": "host", "pid": "host"}
+            if host_network
+            else {"networks": [NETWORK]}
+        )
         services[label] = {
             "image": IMAGE,
-            "build": {"context": context, "dockerfile": "docker/Dockerfile"},
+            **({} if services else {"build": {"context": context, "dockerfile": DOCKERFILE}}),
+            **({"user": RUN_AS} if label == SIM_NODE else {}),
             "command": commands[label],
             "environment": env,
             "volumes": volumes,
-            **({"network_mode": "host"} if host_network else {"networks": [NETWORK]}),
+            **network,
             "init": True,
             "restart": "no",
         }
@@ -221,12 +242,16 @@ def compose_document(
     return doc
 
 
-def render_compose(doc: dict[str, Any], how: str) -> str:
-    """The compose file's text, headed by the command that made it."""
+def render_compose(doc: dict[str, Any], how: str, path: str = "docker/compose.yaml") -> str:
+    """The compose file's text, headed by the command that made it and the one that runs it
+    (``path``: where the file is, from the repository root)."""
+    up = f"docker compose -f {path} up --build"
+    if SIM_NODE in doc["services"]:
+        up = f"mkdir -p {RESULTS_DIR} && {up} --exit-code-from {SIM_NODE}"
     head = (
         f"# Generated by: {how}\n"
         "# Do not edit: regenerate it (tests/test_deploy.py checks that it is current).\n"
-        "# docker compose -f docker/compose.yaml up --build --exit-code-from cotransport_sim\n"
+        f"# {up}\n"
     )
     return head + yaml.safe_dump(doc, sort_keys=False, width=100)
 
@@ -580,7 +605,10 @@ def compose_files(
     )
     params = container_params(scenario, scenario.sim.mode, duration)
     wanted = {name for label in doc["services"] for name in service_files(label)}
-    text = render_compose(doc, generator_command(args))
+    where = Path(args.out) if args.out else compose_dir / "compose.yaml"
+    if where.resolve().is_relative_to(REPO.resolve()):
+        where = where.resolve().relative_to(REPO.resolve())
+    text = render_compose(doc, generator_command(args), where.as_posix())
     return text, {k: v for k, v in params.items() if k in wanted}
 
 

@@ -4,6 +4,7 @@ the SROS2 permissions against the no-communication rule."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -25,6 +26,7 @@ from cotransport_msgs_py.topics import (
 from cotransport_sim import deploy
 from cotransport_sim.launch import write_params
 from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, load_scenario
+from tests.deploy_tools import compose_binary
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
@@ -124,9 +126,80 @@ def test_secure_compose_mounts_only_each_services_own_enclave(tmp_path):
         env = svc["environment"]
         assert env["ROS_SECURITY_ENABLE"] == "true" and env["ROS_SECURITY_STRATEGY"] == "Enforce"
         assert env["ROS_SECURITY_ENCLAVE"] == deploy.enclave(label)
-        keys = [v for v in svc["volumes"] if v.startswith("sros2/keystore")]
-        assert keys == [f"sros2/keystore/enclaves{deploy.enclave(label)}:"
+        keys = [v for v in svc["volumes"] if "keystore" in v]
+        assert keys == [f"./sros2/keystore/enclaves{deploy.enclave(label)}:"
                         f"/cotransport/keystore/enclaves{deploy.enclave(label)}:ro"]  # fmt: skip
+
+
+COMPOSE_CASES = {
+    "default": [],
+    "team": ["--config", "config/team.yaml"],
+    "secure": ["--secure", "sros2/keystore"],
+    "host-network": ["--host-network"],
+    "host-network-secure": ["--host-network", "--secure", "sros2/keystore", "--domain-id", "7"],
+    "host-b": ["--host-network", "--node", "leader", "--node", "follower_1"],
+    "human-leader": ["--config", "config/human_leader.yaml", "--mode", "realtime"],
+}
+
+
+def _compose_config(path: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``docker compose -f PATH config EXTRA``, by the real Compose v2 binary (no engine)."""
+    return subprocess.run([compose_binary(), "-f", str(path), "config", *extra],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+
+
+@pytest.mark.parametrize("case", COMPOSE_CASES, ids=str)
+def test_compose_v2_accepts_every_generated_compose_file(tmp_path, case):
+    """Each file the generator writes passes ``docker compose config -q``, and what Compose
+    makes of it is what we mean: every volume a bind mount of a file the generator wrote (or
+    of the results folder, or a keystore enclave), one image that exactly one service builds
+    from the Dockerfile, and on the host network the host's IPC and PID namespaces too."""
+    out = tmp_path / "deploy" / "compose.yaml"
+    args = ["compose", *COMPOSE_CASES[case], "--out", str(out)]
+    assert deploy.main(args) == 0
+    check = _compose_config(out, "-q")
+    assert check.returncode == 0, check.stderr
+    model = json.loads(_compose_config(out, "--format", "json").stdout)
+    services = model["services"]
+    assert {svc["image"] for svc in services.values()} == {deploy.IMAGE}
+    (builder,) = [name for name, svc in services.items() if "build" in svc]
+    assert builder == next(iter(yaml.safe_load(out.read_text())["services"]))  # the first
+    assert services[builder]["build"]["context"] == str(REPO)
+    assert (REPO / services[builder]["build"]["dockerfile"]).is_file()
+    for name, svc in services.items():
+        for volume in svc["volumes"]:
+            assert volume["type"] == "bind", (name, volume)
+            source = Path(volume["source"])
+            assert source.is_relative_to(out.parent) or source == REPO / deploy.RESULTS_DIR
+            if source.is_relative_to(out.parent / "params"):
+                assert source.is_file() and volume["read_only"]
+        if "--host-network" in args:
+            assert (svc["network_mode"], svc["ipc"], svc["pid"]) == ("host", "host", "host")
+        else:
+            assert list(svc["networks"]) == ["cotransport"] and "ipc" not in svc
+        if "--secure" in args:
+            (enclave,) = [v for v in svc["volumes"] if "keystore" in v["target"]]
+            assert enclave["source"].startswith(str(out.parent / "sros2" / "keystore"))
+    if deploy.SIM_NODE in services:
+        assert services[deploy.SIM_NODE]["user"] == "1000:1000"
+
+
+def test_compose_v2_accepts_the_committed_compose_file():
+    check = _compose_config(REPO / "docker" / "compose.yaml", "-q")
+    assert check.returncode == 0, check.stderr
+
+
+def test_compose_v2_rejects_a_relative_bind_source_without_dot_slash(tmp_path):
+    """The check can fail: a volume source ``sros2/...`` (what --secure wrote before) is the
+    name of an undefined volume to Compose, which refuses the file."""
+    out = tmp_path / "compose.yaml"
+    assert deploy.main(["compose", "--secure", "sros2/keystore", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "- ./sros2/keystore/" in text
+    out.write_text(text.replace("- ./sros2/keystore/", "- sros2/keystore/"))
+    check = _compose_config(out, "-q")
+    assert check.returncode != 0
+    assert "refers to undefined volume sros2/keystore/enclaves/" in check.stderr
 
 
 def _grant_topics(path: Path) -> tuple[str, set[str], set[str]]:
