@@ -1,11 +1,10 @@
-"""Deployment files (docker/, cotransport_sim.deploy) checked against the code, without Docker
-or ROS: the Dockerfile against the README, the compose file against the launcher's params files,
-the SROS2 permissions against the no-communication rule."""
+"""Deployment files (cotransport_sim.deploy) checked against the code, without Docker or ROS:
+the compose files against the launcher's params files and by the real Compose v2, the SROS2
+permissions against the no-communication rule. The Dockerfile: tests/test_docker.py."""
 
 from __future__ import annotations
 
 import json
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -30,40 +29,12 @@ from tests.deploy_tools import compose_binary
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
-DOCKERFILE = (REPO / "docker" / "Dockerfile").read_text()
 
 
 def _compose(tmp_path: Path, config: Path, *extra: str) -> tuple[dict, Path]:
     out = tmp_path / "compose.yaml"
     assert deploy.main(["compose", "--config", str(config), "--out", str(out), *extra]) == 0
     return yaml.safe_load(out.read_text()), out.parent
-
-
-def _run_lines(dockerfile: str) -> list[str]:
-    joined = dockerfile.replace("\\\n", " ")
-    return [ln.strip()[4:] for ln in joined.splitlines() if ln.strip().startswith("RUN ")]
-
-
-def test_the_dockerfile_is_jazzy_ros_base_and_installs_as_the_readme_says():
-    froms = re.findall(r"^FROM\s+(\S+)", DOCKERFILE, re.M)
-    assert froms == ["ros:jazzy-ros-base"]
-    readme = (REPO / "README.md").read_text()
-    para = next(p for p in readme.split("\n\n") if "apt install of ROS 2 Jazzy" in p)
-    readme_cmds = re.findall(r"`(pip install [^`]+)`", para)
-    assert readme_cmds, para
-    runs = _run_lines(DOCKERFILE)
-    for cmd in readme_cmds:
-        assert cmd in runs, f"{cmd!r} is not a RUN line of the Dockerfile"
-    pip_runs = [r for r in runs if "pip install" in r]
-    assert pip_runs == readme_cmds  # nothing else is pip-installed, no ROS wheels
-    assert "[ros" not in DOCKERFILE and "ros-jazzy-rclpy" in DOCKERFILE  # apt's rclpy
-    assert any("colcon build" in r for r in runs)
-    assert "ros-jazzy-tf2-msgs" in DOCKERFILE
-    entry = (REPO / "docker" / "entrypoint.sh").read_text()
-    assert "source /opt/ros/jazzy/setup.bash" in entry
-    for word, target in (("launch", "cotransport_sim.launch"), ("sim", "cotransport-sim"),
-                         ("agent", "cotransport-agent")):  # fmt: skip
-        assert re.search(rf"^\s*{word}\) shift; exec .*{target}", entry, re.M), word
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
@@ -333,16 +304,3 @@ def test_a_cmd_vel_leader_gets_an_operator_enclave_that_may_publish_only_its_cmd
     assert op.subscribe == {"/clock"} and not op.reply and not op.request
     assert "/leader/cmd_vel" in human["leader"].subscribe
     assert OPERATOR not in grants(load_scenario(DEFAULT_CONFIG))  # no cmd_vel leader
-
-
-def test_the_image_compiles_the_kernels_at_build_with_a_command_that_runs():
-    """The image's containers start with numba's cache filled: the build runs the in-process
-    runner's ``--compile-only``, which compiles and exits without running a scene."""
-    (cmd,) = [r for r in _run_lines(DOCKERFILE) if "--compile-only" in r]
-    argv = cmd.split()
-    assert argv[:3] == ["python3", "-m", "cotransport_sim.run"], cmd
-    done = subprocess.run(
-        [sys.executable, *argv[1:]], cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith("compiled the kernels in "), done.stdout

@@ -95,6 +95,7 @@ def rosdep(tmp_path_factory):
         cmd = [script, *args, "--rosdistro", "jazzy", "--os", "ubuntu:noble"]
         return subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=300)
 
+    run.env = env | {"PATH": f"{Path(script).parent}:{env['PATH']}"}
     return run
 
 
@@ -115,6 +116,20 @@ def test_rosdep_resolves_every_key_of_package_xml_for_noble_jazzy(rosdep):
         if key in OWN_KEYS:
             assert f"pip3 install -U -I {INSTALL_REQUIRES[pip_name]}\n" in install.stdout, key
     assert "apt-get install -y python3-pydantic\n" not in install.stdout  # 1.10 on noble
+
+
+def test_the_images_apt_packages_are_package_xmls(rosdep):
+    """docker/rosdep-apt-packages.sh, which the Dockerfile runs, gives the apt packages of
+    package.xml's exec_depends: every ROS package and Ubuntu's Python packages, no pip key, no
+    test dependency."""
+    done = subprocess.run(
+        ["bash", "docker/rosdep-apt-packages.sh", ".", "--rosdistro", "jazzy", "--os",
+         "ubuntu:noble"], cwd=REPO, env=rosdep.env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    want = {f"ros-jazzy-{name.replace('_', '-')}" for name in ROS_IMPORTS}
+    want |= {key for key, _, _ in PYTHON_IMPORTS.values() if not key.endswith("-pip")}
+    assert done.stdout.splitlines() == sorted(want)
 
 
 def test_the_projects_rosdep_keys_are_pip_keys_with_setup_cfgs_requirements():
