@@ -49,8 +49,8 @@ def _build(root: Path, mode: str) -> Workspace:
     cmd = [*colcon(), "--log-base", str(root / "log"), "build", "--base-paths", str(REPO),
            "--build-base", str(root / "build"), "--install-base", str(root / "install"),
            *MODES[mode]]  # fmt: skip
-    built = subprocess.run(cmd, cwd=root, env=clean_env(), capture_output=True, text=True,
-                           timeout=300)  # fmt: skip
+    env = clean_env(COLCON_HOME=str(root / "colcon-home"))  # no user's colcon defaults
+    built = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stdout + built.stderr
     assert "Finished <<< cotransport" in built.stdout, built.stdout
     sourced = subprocess.run(

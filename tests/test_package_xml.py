@@ -136,8 +136,9 @@ def test_the_projects_rosdep_keys_are_pip_keys_with_setup_cfgs_requirements():
     """rosdep.yaml only adds what the public database lacks (a key it gains later shows up
     here), each key a pip package with setup.cfg's requirement, floor included."""
     data = rosdep_data()
-    public = set(yaml.safe_load((data / "base.yaml").read_text())) | set(
-        yaml.safe_load((data / "python.yaml").read_text())
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # python.yaml is 10k lines
+    public = set(yaml.load((data / "base.yaml").read_text(), Loader=loader)) | set(
+        yaml.load((data / "python.yaml").read_text(), Loader=loader)
     )
     assert not set(OWN_KEYS) & public, "keys the public rosdep database now has"
     for key, rules in OWN_KEYS.items():
