@@ -77,8 +77,9 @@ RESULTS_DIR = "runs/compose"
 """Where the simulator's outputs land on the host, relative to the repository."""
 DISCOVERY_RANGE = "SUBNET"
 RUN_AS = "${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}"
-"""The simulator's user: it writes into the bind-mounted results folder, which must be its
-owner's (the image's user is 1000:1000; set COTRANSPORT_UID / COTRANSPORT_GID to yours)."""
+"""Every container's user: the owner of what they bind-mount, the results folder the simulator
+writes and the enclaves' private keys (the image's user is 1000:1000; set COTRANSPORT_UID and
+COTRANSPORT_GID to yours if they differ)."""
 ENCLAVE_ROOT = "/cotransport"
 OPERATOR = "operator"
 """The enclave of a human leader's teleop node (only with a ``cmd_vel`` leader): it may publish
@@ -228,7 +229,7 @@ def compose_document(
         services[label] = {
             "image": IMAGE,
             **({} if services else {"build": {"context": context, "dockerfile": DOCKERFILE}}),
-            **({"user": RUN_AS} if label == SIM_NODE else {}),
+            "user": RUN_AS,
             "command": commands[label],
             "environment": env,
             "volumes": volumes,

@@ -82,6 +82,9 @@ RUN sed "1s|.*|#!${VIRTUAL_ENV}/bin/python3|" "/opt/ros/${ROS_DISTRO}/bin/ros2" 
     && chmod 755 "${VIRTUAL_ENV}/bin/ros2" \
     && install -d -o cotransport -g cotransport "${NUMBA_CACHE_DIR}"
 COPY --from=build /opt/cotransport/install /opt/cotransport/install
+# colcon's install does not byte-compile, and the nodes' user cannot write there: compile now,
+# or every node start compiles the package again
+RUN python3 -m compileall -q /opt/cotransport/install
 COPY docker/entrypoint.sh /entrypoint.sh
 
 USER ${USER_UID}:${USER_UID}

@@ -31,6 +31,7 @@ services:
     restart: 'no'
   leader:
     image: cotransport:jazzy
+    user: ${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}
     command:
     - python3
     - -m
@@ -53,6 +54,7 @@ services:
     restart: 'no'
   follower_1:
     image: cotransport:jazzy
+    user: ${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}
     command:
     - python3
     - -m
@@ -75,6 +77,7 @@ services:
     restart: 'no'
   follower_2:
     image: cotransport:jazzy
+    user: ${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}
     command:
     - python3
     - -m
@@ -97,6 +100,7 @@ services:
     restart: 'no'
   follower_3:
     image: cotransport:jazzy
+    user: ${COTRANSPORT_UID:-1000}:${COTRANSPORT_GID:-1000}
     command:
     - python3
     - -m

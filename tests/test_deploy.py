@@ -151,8 +151,7 @@ def test_compose_v2_accepts_every_generated_compose_file(tmp_path, case):
         if "--secure" in args:
             (enclave,) = [v for v in svc["volumes"] if "keystore" in v["target"]]
             assert enclave["source"].startswith(str(out.parent / "sros2" / "keystore"))
-    if deploy.SIM_NODE in services:
-        assert services[deploy.SIM_NODE]["user"] == "1000:1000"
+    assert {svc["user"] for svc in services.values()} == {"1000:1000"}  # the image's user
 
 
 def test_compose_v2_accepts_the_committed_compose_file():
