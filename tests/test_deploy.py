@@ -1,10 +1,10 @@
-"""Deployment files (docker/, cotransport_sim.deploy) checked against the code, without Docker
-or ROS: the Dockerfile against the README, the compose file against the launcher's params files,
-the SROS2 permissions against the no-communication rule."""
+"""Deployment files (cotransport_sim.deploy) checked against the code, without Docker or ROS:
+the compose files against the launcher's params files and by the real Compose v2, the SROS2
+permissions against the no-communication rule. The Dockerfile: tests/test_docker.py."""
 
 from __future__ import annotations
 
-import re
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -25,55 +25,16 @@ from cotransport_msgs_py.topics import (
 from cotransport_sim import deploy
 from cotransport_sim.launch import write_params
 from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, load_scenario
+from tests.deploy_tools import compose_binary
 
 REPO = Path(__file__).resolve().parent.parent
 CONFIGS = sorted((REPO / "config").glob("*.yaml"))
-DOCKERFILE = (REPO / "docker" / "Dockerfile").read_text()
 
 
 def _compose(tmp_path: Path, config: Path, *extra: str) -> tuple[dict, Path]:
     out = tmp_path / "compose.yaml"
     assert deploy.main(["compose", "--config", str(config), "--out", str(out), *extra]) == 0
     return yaml.safe_load(out.read_text()), out.parent
-
-
-def _run_lines(dockerfile: str) -> list[str]:
-    joined = dockerfile.replace("\\\n", " ")
-    return [ln.strip()[4:] for ln in joined.splitlines() if ln.strip().startswith("RUN ")]
-
-
-def test_the_dockerfile_is_jazzy_ros_base_and_installs_as_the_readme_says():
-    froms = re.findall(r"^FROM\s+(\S+)", DOCKERFILE, re.M)
-    assert froms == ["ros:jazzy-ros-base"]
-    readme = (REPO / "README.md").read_text()
-    para = next(p for p in readme.split("\n\n") if "apt install of ROS 2 Jazzy" in p)
-    readme_cmds = re.findall(r"`(pip install [^`]+)`", para)
-    assert readme_cmds, para
-    runs = _run_lines(DOCKERFILE)
-    for cmd in readme_cmds:
-        assert cmd in runs, f"{cmd!r} is not a RUN line of the Dockerfile"
-    pip_runs = [r for r in runs if "pip install" in r]
-    assert pip_runs == readme_cmds  # nothing else is pip-installed, no ROS wheels
-    assert "[ros" not in DOCKERFILE and "ros-jazzy-rclpy" in DOCKERFILE  # apt's rclpy
-    assert any("colcon build" in r for r in runs)
-    assert "ros-jazzy-tf2-msgs" in DOCKERFILE
-    entry = (REPO / "docker" / "entrypoint.sh").read_text()
-    assert "source /opt/ros/jazzy/setup.bash" in entry
-    for word, target in (("launch", "cotransport_sim.launch"), ("sim", "cotransport-sim"),
-                         ("agent", "cotransport-agent")):  # fmt: skip
-        assert re.search(rf"^\s*{word}\) shift; exec .*{target}", entry, re.M), word
-
-
-def test_ros2_run_finds_the_console_scripts(tmp_path):
-    """colcon's `setup.py install` puts the scripts where `ros2 run` looks: lib/<package>/."""
-    cmd = [sys.executable, "setup.py", "-q", "egg_info", "--egg-base", str(tmp_path),
-           "build", "--build-base", str(tmp_path / "build"), "install", "--root", str(tmp_path),
-           "--prefix", "/p", "--single-version-externally-managed",
-           "--record", str(tmp_path / "r.log")]  # fmt: skip
-    subprocess.run(cmd, cwd=REPO, check=True, capture_output=True)
-    scripts = {p.name for p in (tmp_path / "p" / "lib" / "cotransport").iterdir()}
-    assert {"cotransport-sim", "cotransport-agent", "cotransport-launch"} <= scripts
-    assert (tmp_path / "p/share/cotransport/launch/bringup.launch.py").exists()
 
 
 @pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
@@ -136,9 +97,79 @@ def test_secure_compose_mounts_only_each_services_own_enclave(tmp_path):
         env = svc["environment"]
         assert env["ROS_SECURITY_ENABLE"] == "true" and env["ROS_SECURITY_STRATEGY"] == "Enforce"
         assert env["ROS_SECURITY_ENCLAVE"] == deploy.enclave(label)
-        keys = [v for v in svc["volumes"] if v.startswith("sros2/keystore")]
-        assert keys == [f"sros2/keystore/enclaves{deploy.enclave(label)}:"
+        keys = [v for v in svc["volumes"] if "keystore" in v]
+        assert keys == [f"./sros2/keystore/enclaves{deploy.enclave(label)}:"
                         f"/cotransport/keystore/enclaves{deploy.enclave(label)}:ro"]  # fmt: skip
+
+
+COMPOSE_CASES = {
+    "default": [],
+    "team": ["--config", "config/team.yaml"],
+    "secure": ["--secure", "sros2/keystore"],
+    "host-network": ["--host-network"],
+    "host-network-secure": ["--host-network", "--secure", "sros2/keystore", "--domain-id", "7"],
+    "host-b": ["--host-network", "--node", "leader", "--node", "follower_1"],
+    "human-leader": ["--config", "config/human_leader.yaml", "--mode", "realtime"],
+}
+
+
+def _compose_config(path: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``docker compose -f PATH config EXTRA``, by the real Compose v2 binary (no engine)."""
+    return subprocess.run([compose_binary(), "-f", str(path), "config", *extra],
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+
+
+@pytest.mark.parametrize("case", COMPOSE_CASES, ids=str)
+def test_compose_v2_accepts_every_generated_compose_file(tmp_path, case):
+    """Each file the generator writes passes ``docker compose config -q``, and what Compose
+    makes of it is what we mean: every volume a bind mount of a file the generator wrote (or
+    of the results folder, or a keystore enclave), one image that exactly one service builds
+    from the Dockerfile, and on the host network the host's IPC and PID namespaces too."""
+    out = tmp_path / "deploy" / "compose.yaml"
+    args = ["compose", *COMPOSE_CASES[case], "--out", str(out)]
+    assert deploy.main(args) == 0
+    check = _compose_config(out, "-q")
+    assert check.returncode == 0, check.stderr
+    model = json.loads(_compose_config(out, "--format", "json").stdout)
+    services = model["services"]
+    assert {svc["image"] for svc in services.values()} == {deploy.IMAGE}
+    (builder,) = [name for name, svc in services.items() if "build" in svc]
+    assert builder == next(iter(yaml.safe_load(out.read_text())["services"]))  # the first
+    assert services[builder]["build"]["context"] == str(REPO)
+    assert (REPO / services[builder]["build"]["dockerfile"]).is_file()
+    for name, svc in services.items():
+        for volume in svc["volumes"]:
+            assert volume["type"] == "bind", (name, volume)
+            source = Path(volume["source"])
+            assert source.is_relative_to(out.parent) or source == REPO / deploy.RESULTS_DIR
+            if source.is_relative_to(out.parent / "params"):
+                assert source.is_file() and volume["read_only"]
+        if "--host-network" in args:
+            assert (svc["network_mode"], svc["ipc"], svc["pid"]) == ("host", "host", "host")
+        else:
+            assert list(svc["networks"]) == ["cotransport"] and "ipc" not in svc
+        if "--secure" in args:
+            (enclave,) = [v for v in svc["volumes"] if "keystore" in v["target"]]
+            assert enclave["source"].startswith(str(out.parent / "sros2" / "keystore"))
+    assert {svc["user"] for svc in services.values()} == {"1000:1000"}  # the image's user
+
+
+def test_compose_v2_accepts_the_committed_compose_file():
+    check = _compose_config(REPO / "docker" / "compose.yaml", "-q")
+    assert check.returncode == 0, check.stderr
+
+
+def test_compose_v2_rejects_a_relative_bind_source_without_dot_slash(tmp_path):
+    """The check can fail: a volume source ``sros2/...`` (what --secure wrote before) is the
+    name of an undefined volume to Compose, which refuses the file."""
+    out = tmp_path / "compose.yaml"
+    assert deploy.main(["compose", "--secure", "sros2/keystore", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "- ./sros2/keystore/" in text
+    out.write_text(text.replace("- ./sros2/keystore/", "- sros2/keystore/"))
+    check = _compose_config(out, "-q")
+    assert check.returncode != 0
+    assert "refers to undefined volume sros2/keystore/enclaves/" in check.stderr
 
 
 def _grant_topics(path: Path) -> tuple[str, set[str], set[str]]:
@@ -272,16 +303,3 @@ def test_a_cmd_vel_leader_gets_an_operator_enclave_that_may_publish_only_its_cmd
     assert op.subscribe == {"/clock"} and not op.reply and not op.request
     assert "/leader/cmd_vel" in human["leader"].subscribe
     assert OPERATOR not in grants(load_scenario(DEFAULT_CONFIG))  # no cmd_vel leader
-
-
-def test_the_image_compiles_the_kernels_at_build_with_a_command_that_runs():
-    """The image's containers start with numba's cache filled: the build runs the in-process
-    runner's ``--compile-only``, which compiles and exits without running a scene."""
-    (cmd,) = [r for r in _run_lines(DOCKERFILE) if "--compile-only" in r]
-    argv = cmd.split()
-    assert argv[:3] == ["python3", "-m", "cotransport_sim.run"], cmd
-    done = subprocess.run(
-        [sys.executable, *argv[1:]], cwd=REPO, capture_output=True, text=True, timeout=300
-    )
-    assert done.returncode == 0, done.stderr
-    assert done.stdout.startswith("compiled the kernels in "), done.stdout
