@@ -47,15 +47,11 @@ noise:
 
 controller:
   leader:
-    kp: [15.0, 15.0]
-    kd: [20.0, 20.0]
-    k_theta: 20.0
-    k_omega: 15.0
     max_point_force_n: 100.0   # actuator bound per attachment point (a mobile base's push)
     trajectory: {type: circle, center: [0.0, 3.0], radius: 3.0, period_s: 30.0,
                  phase: -1.5707963267948966, direction: ccw}
   follower:
-    k_a: 10.0
+    assist_accel_mps2: 0.5     # the push (25): k_a = m 0.5 m/s^2, 10 N on 20 kg
     delta_p: 0.3
     delta_v: 1.0
     delta_omega: 0.6

@@ -7,8 +7,16 @@ extends: default.yaml
 name: paper
 controller:
   leader:
+    law: paper               # the PD force (20) and heading moment (21) with force gains
+    kp: [15.0, 15.0]
+    kd: [20.0, 20.0]
+    k_theta: 20.0
+    k_omega: 15.0
+    governor: {enabled: false}
     max_point_force_n: null
   follower:
+    k_a: 10.0
+    assist_accel_mps2: null
     max_point_force_n: null
     estimator: {kind: finite_difference}
     robust: {kappa: 0.0}

@@ -308,6 +308,32 @@ def _approaching(dx, dy, vx, vy):
     return vx, vy
 
 
+def approaching_velocities(
+    z: np.ndarray, points_body: np.ndarray, obstacles: np.ndarray, velocity: np.ndarray
+) -> np.ndarray:
+    """Each row's obstacle velocity as the barrier uses it (:func:`_approaching`), for load
+    state ``z``: what the margins (cotransport_agent.robust) differentiate."""
+    n = np.asarray(points_body).reshape(-1, 2).shape[0]
+    return _approaching_rows(
+        np.ascontiguousarray(z, dtype=float),
+        np.ascontiguousarray(points_body, dtype=float).reshape(n, 2),
+        np.ascontiguousarray(obstacles, dtype=float).reshape(n, 2),
+        _rows_or_zeros(velocity, n),
+    )
+
+
+@numba.njit(cache=True)
+def _approaching_rows(z, points, obstacles, vo):
+    c, s = np.cos(z[4]), np.sin(z[4])
+    out = np.empty_like(vo)
+    for p in range(points.shape[0]):
+        rx = points[p, 0] * c - points[p, 1] * s
+        ry = points[p, 0] * s + points[p, 1] * c
+        dx, dy = z[0] + rx - obstacles[p, 0], z[2] + ry - obstacles[p, 1]
+        out[p, 0], out[p, 1] = _approaching(dx, dy, vo[p, 0], vo[p, 1])
+    return out
+
+
 def _rows_or_zeros(a: np.ndarray | None, n: int) -> np.ndarray:
     if a is None:
         return np.zeros((n, 2))

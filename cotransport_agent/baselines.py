@@ -47,7 +47,12 @@ class AssistFollower:
             )
         vel = np.array([s.vx, s.vy])
         r1, r2 = rotate(s.theta, self.a1), rotate(s.theta, self.a2)
-        u = allocate(follower_force(vel, self.g.k_a, self.g.v_smoothing), 0.0, r1, r2)
+        u = allocate(
+            follower_force(vel, self.g.assist_force(self.config.load.mass), self.g.v_smoothing),
+            0.0,
+            r1,
+            r2,
+        )
         fx, fy, mz = wrench_of(u, r1, r2)
         diag = {
             "status": "ok",

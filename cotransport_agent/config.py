@@ -73,9 +73,71 @@ class TimedTwist(Strict):
     """Yaw rate (Twist angular.z) [rad/s]."""
 
 
+class ReferenceGovernor(Strict):
+    """The clock of the leader's desired trajectory (beyond the paper): it runs at rate
+    sigma = g(e) min(sigma_max, 1 + catch_up_per_s (t - tau)), tau the reference time, e the
+    leader's own tracking error and g(e) = 1 up to ``error_free_m``, falling linearly to
+    ``sigma_min`` at ``error_stop_m`` (never to 0: an obstacle standing on the path would
+    hold the reference, and the team, in front of it for good). A team held back (by its
+    followers at an obstacle) does not fall behind a reference that runs on, and afterwards
+    catches up at up to ``sigma_max`` rather than cut a chord. The leader's own data only; it
+    stays blind to obstacles."""
+
+    enabled: bool = False
+    """``true``: the reference's clock is governed; ``false``: tau = t (the paper's
+    time-indexed p_d(t))."""
+    error_free_m: NonNegFloat = 0.3
+    """Tracking error up to which the reference runs at full rate [m]."""
+    error_stop_m: PositiveFloat = 1.0
+    """Tracking error at which the reference runs at its slowest [m]."""
+    sigma_min: Annotated[float, Field(gt=0.0, le=1.0)] = 0.3
+    """Slowest rate of the reference clock."""
+    sigma_max: Annotated[float, Field(ge=1.0, le=2.0)] = 1.25
+    """Fastest rate of the reference clock while it catches up (1: never catch up)."""
+    catch_up_per_s: NonNegFloat = 0.25
+    """How much faster the reference runs per second it is behind (until sigma_max) [1/s]."""
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.error_stop_m <= self.error_free_m:
+            raise ValueError("error_stop_m must exceed error_free_m")
+        return self
+
+
 class LeaderGains(Strict):
     """Nominal leader, eqs. (20)-(24), or (``input: cmd_vel``) a velocity-tracking leader
-    driven by an operator's planar Twist (beyond the paper; docs/method.md)."""
+    driven by an operator's planar Twist (beyond the paper; docs/method.md).
+
+    ``law: rates`` (the default, beyond the paper) gives the tracking law as rates scaled by
+    the load's mass and inertia, with the desired acceleration fed forward and a bounded
+    integral term; ``law: paper`` is (20)-(21) with the force gains ``kp``, ``kd``,
+    ``k_theta``, ``k_omega``."""
+
+    law: Literal["rates", "paper"] = "rates"
+    """``rates``: F = m (a_d + 2 zeta omega_n e_dot + omega_n^2 e + ki int e), M = I
+    (heading_omega_n^2 beta + 2 heading_zeta heading_omega_n (omega_d - omega)); ``paper``:
+    the PD forces (20)-(21)."""
+    omega_n: PositiveFloat = 1.5
+    """Natural frequency of the position loop of ``law: rates`` [rad/s]."""
+    zeta: PositiveFloat = 0.9
+    """Damping ratio of the position loop of ``law: rates``."""
+    ki: NonNegFloat = 1.0
+    """Integral gain of ``law: rates`` [1/s^3]: removes the steady error the followers' push
+    along the motion (25) would leave. Stable below 2 zeta omega_n^3."""
+    integral_limit_mps2: NonNegFloat = 1.0
+    """Bound on the integral term's acceleration, ki |int e| (anti-windup) [m/s^2]."""
+    heading_omega_n: PositiveFloat = 2.0
+    """Natural frequency of the heading loop of ``law: rates`` [rad/s]."""
+    heading_zeta: PositiveFloat = 0.9
+    """Damping ratio of the heading loop of ``law: rates``."""
+    governor: ReferenceGovernor = ReferenceGovernor()
+    odometry_filter: bool = True
+    """Track on the load state filtered by the agent's own disturbance observer
+    (``estimator``, as a follower's; beyond the paper): the raw odometry's noise times the
+    loop's gains is otherwise the leader's force chatter, which every follower's prediction
+    then takes for the team's. ``false``: the raw odometry (the paper)."""
+    estimator: EstimatorConfig = Field(default_factory=lambda: EstimatorConfig())
+    """The leader's filter of its odometry (``odometry_filter``)."""
 
     kp: tuple[NonNegFloat, NonNegFloat] = (40.0, 40.0)
     """Position gains (x, y) of the PD force (20): F = -kp (p - p_d) - kd (v - v_d) [N/m]."""
@@ -128,9 +190,18 @@ class LeaderGains(Strict):
             raise ValueError("cmd_vel_script times must be strictly increasing")
         return v
 
+    @model_validator(mode="after")
+    def _integral_stable(self):
+        # s^3 + 2 zeta wn s^2 + wn^2 s + ki is Hurwitz iff ki < 2 zeta wn^3 (Routh)
+        if self.law == "rates" and self.ki >= 2.0 * self.zeta * self.omega_n**3:
+            raise ValueError(
+                f"ki must be below 2 zeta omega_n^3 = {2.0 * self.zeta * self.omega_n**3:.6g} "
+                "(else the position loop with its integral is unstable)"
+            )
+        return self
+
 
 ERROR_SCALE_DEFAULT = {"d": 0.01, "v": 0.01, "omega": 0.01}
-SLACK_WEIGHTS_DEFAULT = {"d": 1e6, "v": 1e3, "omega": 1e3}
 
 
 def _complete_kinds(value: object, default: dict[str, float]) -> object:
@@ -286,17 +357,6 @@ class QPConfig(Strict):
     """OSQP iteration limit."""
     polish: bool = True
     """OSQP solution polishing (an active-set refinement of the ADMM result)."""
-    slack_weights: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
-        default_factory=lambda: dict(SLACK_WEIGHTS_DEFAULT)
-    )
-    """Fallback QP: weight of each barrier kind's squared slack (slacks in N along the
-    unit-normalised constraint row; collision is kept hardest); kinds not given keep their
-    default."""
-
-    @field_validator("slack_weights", mode="before")
-    @classmethod
-    def _all_kinds(cls, v):
-        return _complete_kinds(v, SLACK_WEIGHTS_DEFAULT)
 
 
 class PerceptionConfig(Strict):
@@ -374,7 +434,17 @@ class FollowerGains(Strict):
     """``false``: the assist law (25)-(26) alone, no QP and no trust (the ``no_safety``
     baseline: the communication-free follower of Force-ANTS, Wang and Schwager 2016)."""
     k_a: NonNegFloat = 20.0
-    """Magnitude of the assistive push along the load's motion, eq. (25) [N]."""
+    """Magnitude of the assistive push along the load's motion, eq. (25) [N] (with
+    ``assist_accel_mps2`` unset)."""
+    assist_accel_mps2: PositiveFloat | None = 0.5
+    """The push (25) as the acceleration it gives the load, k_a = m assist_accel_mps2 (beyond
+    the paper: the same help, and the same steady load on the leader's loop, at any mass)
+    [m/s^2]; ``None``: ``k_a`` in newtons."""
+
+    def assist_force(self, mass: float) -> float:
+        """k_a of eq. (25) for a load of ``mass`` [N]."""
+        return self.k_a if self.assist_accel_mps2 is None else mass * self.assist_accel_mps2
+
     v_smoothing: PositiveFloat = 0.05
     """F_d = k_a v / sqrt(|v|^2 + v_smoothing^2): eq. (25), smooth at v = 0."""
     delta_p: PositiveFloat = 0.5
@@ -398,6 +468,10 @@ class FollowerGains(Strict):
     """Class-K gain of the spin barrier: h_omega_dot >= -alpha_omega h_omega [1/s]."""
     max_point_force_n: PositiveFloat | None = None
     """Actuator bound (beyond the paper) on each attachment point's force (N)."""
+    backup_brake_s: PositiveFloat = 0.5
+    """Where the QP cannot keep h_d (bounded inputs, a teammate that failed), the input is the
+    one nearest a brake that would stop the load's motion in this time, kept clear of contact
+    (the backup; docs/method.md) [s]."""
     estimator: EstimatorConfig = EstimatorConfig()
     robust: RobustConfig = RobustConfig()
     trust: TrustConfig = TrustConfig()
@@ -441,6 +515,9 @@ class LaserSpec(Strict):
         if self.fov_deg >= 360:
             return fov / self.beams
         return fov / (self.beams - 1) if self.beams > 1 else 0.0
+
+
+LeaderGains.model_rebuild()
 
 
 class LoadModel(Strict):

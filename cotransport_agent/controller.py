@@ -17,16 +17,19 @@ from typing import Any, Protocol
 import numpy as np
 
 from cotransport_agent.allocation import allocate, within_limits, wrench_limits, wrench_of
-from cotransport_agent.barrier import BarrierSet, step_barriers
+from cotransport_agent.barrier import BarrierSet, approaching_velocities, step_barriers
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import (
     commanded_velocity,
+    desired_yaw_rate,
     follower_force,
     heading_error,
     leader_force,
     leader_moment,
+    tracking_force,
+    tracking_moment,
     velocity_force,
     yaw_rate_moment,
 )
@@ -57,7 +60,12 @@ def _idle(obs: Observation, reason: str) -> Command:
 
 
 class LeaderController:
-    """Nominal leader: PD on position (20), heading law (21)-(23), least-norm allocation (24)."""
+    """Nominal leader: tracks its trajectory blindly, section IV-A, and allocates the wrench
+    by the least-norm (24). ``law: paper`` is the PD force (20) and heading moment (21)-(23);
+    ``law: rates`` (the default) the same loops with rates scaled by the load's mass and
+    inertia, the desired acceleration fed forward and a bounded integral
+    (:func:`~cotransport_agent.nominal.tracking_force`). The reference's clock runs at the rate
+    of the reference governor (``leader.governor``), from the leader's own tracking error."""
 
     def __init__(self, config: AgentConfig) -> None:
         if config.role != "leader" or config.leader.trajectory is None:
@@ -68,23 +76,76 @@ class LeaderController:
         self.trajectory = make_trajectory(config.leader.trajectory)
         self.a1 = np.asarray(config.attachments[0], dtype=float)
         self.a2 = np.asarray(config.attachments[1], dtype=float)
+        self.dt = 1.0 / config.control_hz
+        self.estimator = (
+            make_estimator(g.estimator, config.load.mass, config.load.inertia, config.control_hz)
+            if (g := config.leader).odometry_filter and g.law == "rates"
+            else None
+        )
+        self.reset()
 
     def reset(self) -> None:
-        """The leader keeps no state between steps."""
+        if self.estimator is not None:
+            self.estimator.reset()
+        self._tau: float | None = None
+        self._last_t: float | None = None
+        self._prev_tau: float | None = None
+        self._prev_t = -math.inf
+        self._integral = np.zeros(2)
+
+    def _reference_time(self, t: float, pos: np.ndarray) -> float:
+        """tau, the reference governor's clock (``leader.governor``), advanced to ``t``."""
+        gov = self.gains.governor
+        if self._tau is None or self._last_t is None or not gov.enabled:
+            self._tau, self._last_t = t, t
+            return t
+        dt = t - self._last_t
+        self._last_t = t
+        if dt <= 0.0:
+            return self._tau
+        p_d, _ = self.trajectory(self._tau)
+        err = float(np.hypot(*(p_d - pos)))
+        frac = min(1.0, max(0.0, (gov.error_stop_m - err) / (gov.error_stop_m - gov.error_free_m)))
+        slow = gov.sigma_min + (1.0 - gov.sigma_min) * frac
+        rate = slow * min(gov.sigma_max, 1.0 + gov.catch_up_per_s * max(0.0, t - self._tau))
+        self._tau = min(self._tau + rate * dt, t)  # never ahead of the time-indexed reference
+        return self._tau
 
     def step(self, obs: Observation) -> Command:
         s = obs.odom
         if not s.is_finite():
             return _idle(obs, "invalid_observation")
-        p_d, v_d = self.trajectory(obs.t)
+        g = self.gains
+        if self.estimator is not None:
+            s = self.estimator.update(obs.stamp_ns, s, obs.previous).state
         pos, vel = np.array([s.x, s.y]), np.array([s.vx, s.vy])
-        force = leader_force(pos, vel, p_d, v_d, self.gains)
+        tau = self._reference_time(obs.t, pos)
+        p_d, v_d = self.trajectory(tau)
         r1, r2 = rotate(s.theta, self.a1), rotate(s.theta, self.a2)
-        beta = heading_error(0.5 * (r1 + r2), p_d, v_d, self.gains.heading_sign_from)
-        moment = leader_moment(beta, s.omega, self.gains)
-        u, saturated = scale_into_octagon(
-            allocate(force, moment, r1, r2), self.gains.max_point_force_n
-        )
+        beta = heading_error(0.5 * (r1 + r2), p_d, v_d, g.heading_sign_from)
+        if g.law == "paper":
+            force = leader_force(pos, vel, p_d, v_d, g)
+            moment = leader_moment(beta, s.omega, g)
+        else:
+            load = self.config.load
+            a_d = self.trajectory.acceleration(tau)
+            # the governor's rate scales the reference's velocity; its acceleration is taken
+            # at full rate (the governor changes slowly)
+            rate = 1.0
+            if self._prev_tau is not None and obs.t > self._prev_t:
+                rate = (tau - self._prev_tau) / (obs.t - self._prev_t)
+            v_d = v_d * rate
+            a_d = a_d * rate * rate
+            force = tracking_force(pos, vel, p_d, v_d, a_d, self._integral, load.mass, g)
+            moment = tracking_moment(beta, s.omega, desired_yaw_rate(v_d, a_d), load.inertia, g)
+        u, saturated = scale_into_octagon(allocate(force, moment, r1, r2), g.max_point_force_n)
+        if g.law == "rates" and g.ki > 0.0:
+            # integrate the error, bounded (anti-windup); not while the actuators saturate
+            if not saturated:
+                self._integral = _clamp_norm(
+                    self._integral + (p_d - pos) * self.dt, g.integral_limit_mps2 / g.ki
+                )
+        self._prev_tau, self._prev_t = tau, obs.t
         fx, fy, mz = wrench_of(u, r1, r2)
         diag = {
             "status": "ok",
@@ -92,6 +153,7 @@ class LeaderController:
             "p_d": [float(p_d[0]), float(p_d[1])],
             "tracking_error_m": float(np.hypot(*(pos - p_d))),
             "heading_error_rad": beta,
+            "path_delay_s": float(obs.t - tau),
         }
         return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
 
@@ -257,9 +319,6 @@ class FollowerController:
         geometry[:, 2] = ops.velocity
         geometry[:, 3] = ops.obstacle_tangent
         geometry[:, 4] = ops.body_tangent
-        import os
-        if os.environ.get("NOSLIDE"):
-            geometry[:, 3:] = 0.0
         layout = (ops.track.tobytes(), ops.point.tobytes())
         if layout == self._layout:
             keys = self._layout_keys
@@ -305,8 +364,11 @@ class FollowerController:
                 k[2:],
                 est.cov,
                 kappa,
+                approaching_velocities(pd.z, geometry[:, 0], geometry[:, 1], geometry[:, 2]),
+                geometry[:, 3],
+                geometry[:, 4],
             )
-        return a, b
+        return a, b, k
 
     def step(self, obs: Observation) -> Command:
         if obs.cmd_vel is not None:
@@ -318,16 +380,35 @@ class FollowerController:
         pd = self.predictor.update(obs.stamp_ns, s, self._as_applied(obs.previous))
         s = self.predictor.estimate.state
         vel = np.array([s.vx, s.vy])
-        u_nom = allocate(follower_force(vel, self.g.k_a, self.g.v_smoothing), 0.0, pd.r1, pd.r2)
+        u_nom = allocate(
+            follower_force(vel, self.g.assist_force(self.config.load.mass), self.g.v_smoothing),
+            0.0,
+            pd.r1,
+            pd.r2,
+        )
         barriers, geometry = self._barriers(s, obs.scans, pd)
-        a, b = self._rows(barriers, geometry, pd, u_nom)
+        a, b, k = self._rows(barriers, geometry, pd, u_nom)
         engaged = a @ u_nom < b
         psi, per_barrier = self.trust.aggregate_rows(barriers, engaged)
         increment = self.g.trust.apply_to == "increment"
         share = u_nom
         if increment:
             share = u_nom / (self.trust.initial if self.g.trust.nominal_share == "initial" else psi)
-        res = self.qp.solve(share, a, b, barriers.kinds)
+        # the contact rows (delta_p = 0) and the braking target of the priority fallback
+        delta = self.g.delta_p + self.g.robust.obstacle_margin_m
+        contact = b - k[:, 0] * delta * delta
+        # the brake is a team quantity, shared like the assist: each follower brakes with its
+        # share of the whole team's brake (the others brake too)
+        brake = (
+            allocate(
+                -self.config.load.mass / self.g.backup_brake_s * vel,
+                -self.config.load.inertia / self.g.backup_brake_s * s.omega,
+                pd.r1,
+                pd.r2,
+            )
+            / self.trust.initial
+        )
+        res = self.qp.solve(share, a, b, barriers.kinds, contact, brake)
         u, saturated = scale_into_octagon(
             apply_trust(res.u, share, psi, self.g.trust.apply_to, self._correction),
             self.g.max_point_force_n,
@@ -346,6 +427,7 @@ class FollowerController:
             "step_time_s": time.perf_counter() - t0,
             "psi": psi,
             "saturated": saturated,
+            "backup": res.status == "backup",
             "h_v": h[0],
             "h_omega": h[1],
             "h_d_min": min(h[2:]) if len(h) > 2 else math.inf,

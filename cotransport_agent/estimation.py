@@ -109,6 +109,21 @@ def measurement_noise(config: EstimatorConfig) -> np.ndarray:
     return r
 
 
+def ramp_lag(config: EstimatorConfig, scale: np.ndarray, dt: float, rw_scale: float) -> np.ndarray:
+    """Per axis, the steady error of the observer's w (steady-state gain K) while the true w
+    ramps at unit rate, in seconds: the fixed point of e+ = (I - K H)(A e + [0, 0, dt])."""
+    a, _ = transition(dt, scale)
+    q = process_noise(dt, scale, config, rw_scale)
+    r = measurement_noise(config)
+    out = np.zeros(3)
+    for ax in range(3):
+        k = steady_gain(a[ax], q[ax], r[ax])
+        ikh = np.eye(3) - k @ _H
+        e = np.linalg.solve(np.eye(3) - ikh @ a[ax], ikh @ np.array([0.0, 0.0, dt]))
+        out[ax] = abs(float(e[2]))
+    return out
+
+
 def steady_gain(a: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Steady-state Kalman gain (2-D measurement of [q, q_dot]) for one axis, from the
     discrete algebraic Riccati equation of the prior covariance."""
@@ -153,10 +168,21 @@ class KalmanEstimator:
         self.r = measurement_noise(config)
         self.rw_scale = 1.0
         if config.stabilize_team and reacting_others > 0:
-            self.rw_scale = _stable_rw_scale(
-                config, tuple(self.scale), 1.0 / control_hz, reacting_others / psi_min
-            )
+            try:
+                self.rw_scale = _stable_rw_scale(
+                    config, tuple(self.scale), 1.0 / control_hz, reacting_others / psi_min
+                )
+            except UnstableTeamLoop as e:
+                raise UnstableTeamLoop(
+                    f"a team of {reacting_others + 2} agents ({reacting_others} others "
+                    f"reacting): {e}"
+                ) from None
         self._model_dt: float | None = None
+        dt = 1.0 / control_hz
+        self.lag_s = ramp_lag(config, self.scale, dt, self.rw_scale)
+        """Per axis, how far the observer's w lags a ramp of the team's wrench, per unit rate
+        (s): its steady error for w = R t is R lag_s."""
+        self._rate_gain = 1.0 - math.exp(-dt / max(0.25 * float(self.lag_s.max()), dt))
         self.reset()
 
     def reset(self) -> None:
@@ -164,6 +190,8 @@ class KalmanEstimator:
         self.p = np.zeros((3, 3, 3))
         self._prev_ns: int | None = None
         self._steady: tuple[float, np.ndarray] | None = None
+        self._rate = np.zeros(3)
+        self._prev_w: np.ndarray | None = None
 
     def _model(self, dt: float):
         if self._model_dt != dt:
@@ -193,10 +221,25 @@ class KalmanEstimator:
                 p.flags.writeable = False
                 self.p = p
             self.x = _predict_correct(self.x, y, a, b, own, k)
+            if self._prev_w is not None:
+                self._rate += self._rate_gain * ((self.x[:, 2] - self._prev_w) / dt - self._rate)
         self._prev_ns = stamp_ns
         x = self.x
+        self._prev_w = x[:, 2].copy()
         est = LoadState(x[0, 0], x[1, 0], x[2, 0], x[0, 1], x[1, 1], x[2, 1])
-        return LoadEstimate(est, x[:, 2].copy(), self.p)
+        return LoadEstimate(est, x[:, 2].copy(), self.reported_covariance())
+
+    def reported_covariance(self) -> np.ndarray:
+        """P with each axis' w variance raised by the square of the lag error the team's
+        present rate of change costs the observer, (lag_s |w_dot|)^2 (w_dot its own smoothed
+        estimate of the rate). The random walk's P describes a team whose wrench wanders; a
+        team ramping its wrench up (at an obstacle) leaves the estimate behind by rate times
+        lag, which P alone does not show (measured against the simulator's truth: without the
+        term the normalised error is 2 to 4.5 on default.yaml; tests/test_estimation.py)."""
+        cov = self.p.copy()
+        cov[:, 2, 2] += (self.lag_s * self._rate) ** 2
+        cov.flags.writeable = False
+        return cov
 
 
 @numba.njit(cache=True)
@@ -247,14 +290,20 @@ def _stable_rw_scale(config: EstimatorConfig, scale: tuple[float, ...], dt: floa
     return stable_rw_scale(config, np.asarray(scale), dt, gain)
 
 
+class UnstableTeamLoop(ValueError):
+    """No random-walk scale keeps the worst-case team prediction loop decaying fast enough."""
+
+
 def stable_rw_scale(
     config: EstimatorConfig, scale: np.ndarray, dt: float, loop_gain: float
 ) -> float:
     """Largest factor (1, 1/2, 1/4, ... 2^-39) on the random-walk intensity for which the
     worst-case team loop of :func:`team_loop_radius` is below exp(-``config.loop_decay_per_s``
     dt) on every axis. The radius is not monotone in the factor (too little intensity freezes
-    the observer, whose force mode then tends to 1), so where no factor meets the limit (very
-    low control rates with large teams) the factor with the smallest radius is returned."""
+    the observer, whose force mode then tends to 1), so there may be none (very low control
+    rates with large teams): then :class:`UnstableTeamLoop` is raised, naming the loop gain,
+    the rate and the best radius found, rather than a nearly frozen observer whose covariance,
+    and so every margin, would vanish."""
     r = measurement_noise(config)
     a, _ = transition(dt, scale)
     limit = math.exp(-config.loop_decay_per_s * dt)
@@ -269,7 +318,13 @@ def stable_rw_scale(
             return factor
         if worst < best_radius:
             best, best_radius = factor, worst
-    return best
+    raise UnstableTeamLoop(
+        f"no random-walk scale keeps the worst-case team loop (gain {loop_gain:g}: the other "
+        f"reacting followers over psi_min) stable at {1.0 / dt:g} Hz: the best spectral radius "
+        f"{best_radius:.6f} per step (scale {best:g}) is not below exp(-loop_decay_per_s dt) = "
+        f"{limit:.6f}; raise the control rate or trust.psi_min, lower loop_decay_per_s, or "
+        "set stabilize_team: false"
+    )
 
 
 def make_estimator(

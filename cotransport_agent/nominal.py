@@ -19,6 +19,45 @@ def leader_force(
     return -kp * (pos - p_d) - kd * (vel - v_d)
 
 
+def tracking_force(
+    pos: np.ndarray,
+    vel: np.ndarray,
+    p_d: np.ndarray,
+    v_d: np.ndarray,
+    a_d: np.ndarray,
+    integral: np.ndarray,
+    mass: float,
+    gains: LeaderGains,
+) -> np.ndarray:
+    """The leader's position law with its gains as rates (``law: rates``, beyond the paper):
+    F = m (a_d + 2 zeta omega_n (v_d - v) + omega_n^2 (p_d - p) + ki int (p_d - p) dt).
+
+    (20) with kp = m omega_n^2 and kd = 2 m zeta omega_n, so that the loop's response is the
+    same at any mass, with the desired acceleration fed forward (a circle's centripetal
+    acceleration is not left to the error to supply) and an integral term, which cancels the
+    followers' steady push along the motion (25) instead of leaving an error of k_a / kp."""
+    wn, zeta = gains.omega_n, gains.zeta
+    return mass * (
+        a_d + 2.0 * zeta * wn * (v_d - vel) + wn * wn * (p_d - pos) + gains.ki * integral
+    )
+
+
+def desired_yaw_rate(v_d: np.ndarray, a_d: np.ndarray) -> float:
+    """The rate at which the path tangent turns, (v_d x a_d) / |v_d|^2 (0 at rest)."""
+    speed2 = float(v_d @ v_d)
+    if speed2 < _TINY:
+        return 0.0
+    return float(v_d[0] * a_d[1] - v_d[1] * a_d[0]) / speed2
+
+
+def tracking_moment(beta: float, omega: float, omega_d: float, inertia: float, gains) -> float:
+    """The leader's heading law as rates (``law: rates``): M = I (heading_omega_n^2 beta +
+    2 heading_zeta heading_omega_n (omega_d - omega)); (21) with k_theta = I omega_n^2 and
+    k_omega = 2 I zeta omega_n, about the tangent's own turn rate omega_d."""
+    wn, zeta = gains.heading_omega_n, gains.heading_zeta
+    return inertia * (wn * wn * beta + 2.0 * zeta * wn * (omega_d - omega))
+
+
 def heading_error(r_l: np.ndarray, p_d: np.ndarray, v_d: np.ndarray, sign_from: str) -> float:
     """Signed angle beta that rotates the leader direction r_l onto the path tangent.
 

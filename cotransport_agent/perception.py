@@ -413,8 +413,22 @@ def _edge_distance(ax, ay, ex, ey, px, py):
 
 @numba.njit(cache=True)
 def _track_rows(
-    center, theta, vel, omega, verts, nv, edges, points, segments, old, has_old, gain, beta,
-    dt, vm, jump,
+    center,
+    theta,
+    vel,
+    omega,
+    verts,
+    nv,
+    edges,
+    points,
+    segments,
+    old,
+    has_old,
+    gain,
+    beta,
+    dt,
+    vm,
+    jump,
 ):
     """The barrier rows of one track (``Perception.points``): a row per body vertex (the
     nearest point of the track's scanned surface to it) then a row per body edge (the track's
@@ -459,9 +473,10 @@ def _track_rows(
             cvx, cvy = old[i, 2], old[i, 3]
             qx = old[i, 0] + dt * (vm[0] + slide * tang[i, 0] + cvx)
             qy = old[i, 1] + dt * (vm[1] + slide * tang[i, 1] + cvy)
-            if np.hypot(world[i, 0] - px, world[i, 1] - py) > np.hypot(
-                world[i, 0] - qx, world[i, 1] - qy
-            ) - jump:
+            if (
+                np.hypot(world[i, 0] - px, world[i, 1] - py)
+                > np.hypot(world[i, 0] - qx, world[i, 1] - qy) - jump
+            ):
                 resx, resy = px - qx, py - qy
                 px, py = qx + gain * resx, qy + gain * resy
                 cvx, cvy = cvx + beta / dt * resx, cvy + beta / dt * resy
@@ -488,7 +503,10 @@ def _track_rows(
         if has_old and gain < 1.0:
             cvx, cvy = old[row, 2], old[row, 3]
             qx, qy = old[row, 0] + dt * (vm[0] + cvx), old[row, 1] + dt * (vm[1] + cvy)
-            if _edge_distance(ax, ay, ex, ey, bx, by) > _edge_distance(ax, ay, ex, ey, qx, qy) - jump:
+            if (
+                _edge_distance(ax, ay, ex, ey, bx, by)
+                > _edge_distance(ax, ay, ex, ey, qx, qy) - jump
+            ):
                 resx, resy = bx - qx, by - qy
                 bx, by = qx + gain * resx, qy + gain * resy
                 cvx, cvy = cvx + beta / dt * resx, cvy + beta / dt * resy
@@ -737,7 +755,13 @@ def _faces(points, segments, tol, fused, band):
             nv += 1
             nl += 1
         hi = pieces[last, 1]
-        cx, cy, tx, ty, s_hi = lines[m - 1, 0], lines[m - 1, 1], lines[m - 1, 2], lines[m - 1, 3], lines[m - 1, 5]
+        cx, cy, tx, ty, s_hi = (
+            lines[m - 1, 0],
+            lines[m - 1, 1],
+            lines[m - 1, 2],
+            lines[m - 1, 3],
+            lines[m - 1, 5],
+        )
         half = 0.5 * np.hypot(points[hi, 0] - points[hi - 1, 0], points[hi, 1] - points[hi - 1, 1])
         verts[nv, 0], verts[nv, 1] = cx + (s_hi + half) * tx, cy + (s_hi + half) * ty
         links[nl, 0], links[nl, 1] = nv - 1, nv

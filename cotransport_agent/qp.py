@@ -9,10 +9,11 @@ fixed, padded sparsity pattern (unused rows are zero with bounds (-inf, inf)); e
 updates q, l and the values of A, and OSQP warm starts from the previous solution. Rows are
 normalised to unit length, so every tolerance and slack is in newtons. Every solution is
 checked against the constraints before it is used. If the exact QP is infeasible or not
-solved, the slack-relaxed QP
-    minimize ||u - u_nom||^2 + sum_r w_kind(r) s_r^2  s.t.  A u + s >= b, s >= 0, bounds
-is solved instead, exactly, by a dense active-set method (collision rows have the largest
-weight, so they are given up last) and the result says so. If that fails as well the agent
+solved, the rows are kept by a documented priority instead of an arbitrary slack weighting
+(:data:`PRIORITY`: no contact, then h_d, then the speed limit, then the spin limit), each
+level's least violation found with the levels above held (a lexicographic QP, solved level by
+level by DAQP), and the result says so (``relaxed``); where h_d itself cannot be kept the
+input is chosen nearest a braking ``backup`` (``backup``). If DAQP fails as well the agent
 applies no force (``failed``).
 
 A nominal input that already satisfies every constraint is the optimum; it is returned without
@@ -187,8 +188,19 @@ class SafetyQP:
         """``a u >= b - tol`` and every octagon bound within a relative ``tol``."""
         return bool(_feasible(a, b, u, self.bound_a, self.bound_c, tol))
 
-    def solve(self, u_nom: np.ndarray, a: np.ndarray, b: np.ndarray, kinds: list[str]) -> QPResult:
-        """Minimise |u - u_nom|^2 s.t. ``a @ u >= b`` (rows of kinds ``d``/``v``/``omega``)."""
+    def solve(
+        self,
+        u_nom: np.ndarray,
+        a: np.ndarray,
+        b: np.ndarray,
+        kinds: Sequence[str],
+        contact: np.ndarray | None = None,
+        backup: np.ndarray | None = None,
+    ) -> QPResult:
+        """Minimise |u - u_nom|^2 s.t. ``a @ u >= b`` (rows of kinds ``d``/``v``/``omega``).
+        If that is infeasible, the rows are kept by priority (:meth:`_solve_prioritized`):
+        ``contact`` (the bounds of the ``d`` rows with delta_p = 0, one per row, ignored for
+        other kinds) first, and ``backup`` is the target when even h_d cannot be kept."""
         k = a.shape[0]
         if k > self.m:
             raise ValueError(f"{k} constraints exceed qp.max_constraints = {self.m}")
@@ -206,7 +218,9 @@ class SafetyQP:
         if ok:
             if np.all(np.isfinite(u)) and self.feasible(a, b, u, CHECK_TOL):
                 return QPResult(u, "optimal", True, np.zeros(k), time.perf_counter() - t0, iters)
-        return self._solve_relaxed(u_nom, a, b, kinds, t0, iters)
+        if contact is not None:
+            contact = contact * scale
+        return self._solve_prioritized(u_nom, a, b, tuple(kinds), contact, backup, t0, iters)
 
     def _solve_daqp(self, u_nom, a, b) -> tuple[bool, np.ndarray, int]:
         k = a.shape[0]
@@ -229,79 +243,98 @@ class SafetyQP:
         ok = res.info.status_val == 1 and res.x is not None
         return ok, (np.asarray(res.x, dtype=float) if ok else np.zeros(self.n)), res.info.iter
 
-    def _solve_relaxed(self, u_nom, a, b, kinds, t0, iters) -> QPResult:
-        """Slack-relaxed QP, solved exactly by a dense primal active-set method (a small,
-        badly scaled problem that ADMM converges on slowly): x = [u, s],
-        min 1/2 |u - u_nom|^2 + 1/2 sum w_r s_r^2, A u + s >= b, s >= 0, bounds."""
-        k, n = a.shape[0], self.n
-        w = np.array([self.config.slack_weights[kind] for kind in kinds])
-        hdiag = np.concatenate([np.ones(n), w])
-        g = np.concatenate([-u_nom, np.zeros(k)])
-        rows = [np.hstack([a, np.eye(k)]), np.hstack([np.zeros((k, n)), np.eye(k)])]
-        rhs = [b, np.zeros(k)]
-        if self.nb:
-            bound = np.hstack([self.bound_a, np.zeros((self.nb, k))])
-            rows += [bound, -bound]
-            rhs += [-self.bound_c, -self.bound_c]
-        x0 = np.concatenate([np.zeros(n), np.maximum(b, 0.0)])
-        x, ok, it = active_set_qp(hdiag, g, np.vstack(rows), np.concatenate(rhs), x0)
+    def _solve_prioritized(self, u_nom, a, b, kinds, contact, backup, t0, iters) -> QPResult:
+        """When the exact QP is infeasible: the rows kept lexicographically, in the order of
+        :data:`PRIORITY` (no contact, then h_d's margin delta_p, then the speed limit, then the
+        spin limit), within the actuator bound. Level by level, the least squared violation
+        of that level's rows (in newtons along the unit rows) is found with the levels above
+        held at theirs, by DAQP on [u, slacks]; then the input nearest the target meets every
+        row to its level's least violation. The target is u_nom, or ``backup`` (braking the
+        load to rest) when h_d itself cannot be kept: the load is then brought to rest by
+        the best input that keeps contact, rather than steered on."""
+        n = self.n
+        levels = _levels(kinds, contact is not None)
+        rows_a, rows_b, level_of = [a], [b], list(levels)
+        if contact is not None:
+            d_rows = np.flatnonzero(np.asarray([k == "d" for k in kinds]))
+            rows_a.append(a[d_rows])
+            rows_b.append(contact[d_rows])
+            level_of += [0] * d_rows.size
+        aa, bb = np.vstack(rows_a), np.concatenate(rows_b)
+        level_of = np.asarray(level_of)
+        achieved = np.zeros(bb.size)
+        total = iters
+        for level in range(len(PRIORITY)):
+            mine = np.flatnonzero(level_of == level)
+            if mine.size == 0:
+                continue
+            fixed = np.flatnonzero(level_of < level)
+            ok, slack, it = self._least_violation(u_nom, aa, bb, mine, fixed, achieved)
+            total += it
+            if not ok:
+                return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0),
+                                time.perf_counter() - t0, total)  # fmt: skip
+            achieved[mine] = slack
+        keeps_d = not np.any(achieved[level_of <= 1] > SLACK_TOL)
+        target = u_nom if keeps_d or backup is None else backup
+        ok, u, it = self._nearest(target, aa, bb - achieved - SLACK_TOL)
+        total += it
         dt = time.perf_counter() - t0
-        u = x[:n]
-        no_rows = np.zeros((0, n))
-        if ok and np.all(np.isfinite(u)) and self.feasible(no_rows, np.zeros(0), u, CHECK_TOL):
-            residual = np.maximum(b - a @ u, 0.0)
-            safe = bool(np.all(residual <= CHECK_TOL))
-            return QPResult(u, "relaxed", safe, residual, dt, iters + it)
-        return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0), dt, iters + it)
+        if not (ok and np.all(np.isfinite(u))):
+            return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0), dt, total)
+        residual = np.maximum(b - a @ u, 0.0)
+        safe = bool(np.all(residual[np.asarray([k == "d" for k in kinds])] <= CHECK_TOL))
+        status = "relaxed" if keeps_d or backup is None else "backup"
+        return QPResult(u, status, safe, residual, dt, total)
+
+    def _least_violation(self, u_nom, a, b, mine, fixed, achieved):
+        """min |s|^2 + EPS |u - u_nom|^2 over [u, s], s >= 0, a[mine] u + s >= b[mine],
+        a[fixed] u >= b[fixed] - achieved[fixed], within the octagon: the least violation of
+        one priority level's rows."""
+        n, m = self.n, mine.size
+        h = np.diag(np.concatenate([np.full(n, LEVEL_REG), np.ones(m)]))
+        f = np.concatenate([-LEVEL_REG * u_nom, np.zeros(m)])
+        rows = [np.hstack([a[mine], np.eye(m)])]
+        low = [b[mine]]
+        up = [np.full(m, _DAQP_INF)]
+        if fixed.size:
+            rows.append(np.hstack([a[fixed], np.zeros((fixed.size, m))]))
+            low.append(b[fixed] - achieved[fixed] - SLACK_TOL)
+            up.append(np.full(fixed.size, _DAQP_INF))
+        if self.nb:
+            rows.append(np.hstack([self.bound_a, np.zeros((self.nb, m))]))
+            low.append(-self.bound_c)
+            up.append(self.bound_c)
+        amat = np.vstack(rows)
+        # simple bounds first: u free, s >= 0
+        lower = np.concatenate([np.full(n, -_DAQP_INF), np.zeros(m), *low])
+        upper = np.concatenate([np.full(n + m, _DAQP_INF), *up])
+        sense = np.zeros(n + m + amat.shape[0], dtype=np.int32)
+        x, _, flag, info = daqp.solve(h, f, amat, upper, lower, sense)
+        x = np.asarray(x, dtype=float)
+        return flag == 1, np.maximum(x[n:], 0.0), int(info["iterations"])
+
+    def _nearest(self, target, a, low):
+        """min |u - target|^2 s.t. a u >= low, within the octagon (DAQP)."""
+        amat = np.concatenate([a, self.bound_a]) if self.nb else a
+        lower = np.concatenate([low, -self.bound_c])
+        upper = np.concatenate([np.full(a.shape[0], _DAQP_INF), self.bound_c])
+        sense = np.zeros(amat.shape[0], dtype=np.int32)
+        x, _, flag, info = daqp.solve(self._eye, -target, amat, upper, lower, sense)
+        return flag == 1, np.asarray(x, dtype=float), int(info["iterations"])
 
 
-def active_set_qp(
-    hdiag: np.ndarray,
-    g: np.ndarray,
-    c: np.ndarray,
-    d: np.ndarray,
-    x: np.ndarray,
-    max_iter: int = 500,
-    tol: float = 1e-10,
-) -> tuple[np.ndarray, bool, int]:
-    """Primal active-set method (Nocedal & Wright, Alg. 16.3) for
-    min 1/2 x^T diag(hdiag) x + g^T x  s.t.  c x >= d, from a feasible ``x``.
+PRIORITY = ("contact", "d", "v", "omega")
+"""What an infeasible QP keeps first: no contact (each h_d row with delta_p = 0), then h_d
+(27), then the speed limit h_v (28), then the spin limit h_omega (29)."""
+LEVEL_REG = 1e-6
+"""Weight of |u - u_nom|^2 beside the slacks while a level's least violation is found (it
+makes the problem strictly convex; the slacks are in newtons)."""
+SLACK_TOL = 1e-7
+"""Violation (N, along a unit row) within which a level counts as kept."""
 
-    Returns (x, converged, iterations)."""
-    x = x.astype(float).copy()
-    n = x.size
-    work: list[int] = []
-    for it in range(1, max_iter + 1):
-        grad = hdiag * x + g
-        cw = c[work]
-        m = len(work)
-        kkt = np.zeros((n + m, n + m))
-        kkt[np.arange(n), np.arange(n)] = hdiag
-        kkt[:n, n:] = -cw.T
-        kkt[n:, :n] = cw
-        rhs = np.concatenate([-grad, np.zeros(m)])
-        try:
-            sol = np.linalg.solve(kkt, rhs)
-        except np.linalg.LinAlgError:
-            sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-        p, lam = sol[:n], sol[n:]
-        if np.max(np.abs(p)) <= tol * max(1.0, np.max(np.abs(x))):
-            if m == 0 or np.min(lam) >= -tol:
-                return x, True, it
-            work.pop(int(np.argmin(lam)))
-            continue
-        cp = c @ p
-        slack = c @ x - d
-        alpha, block = 1.0, -1
-        inactive = np.ones(c.shape[0], dtype=bool)
-        inactive[work] = False
-        cand = np.flatnonzero(inactive & (cp < -1e-14))
-        if cand.size:
-            steps = np.maximum(slack[cand], 0.0) / -cp[cand]
-            j = int(np.argmin(steps))
-            if steps[j] < alpha:
-                alpha, block = float(steps[j]), int(cand[j])
-        x += alpha * p
-        if block >= 0:
-            work.append(block)
-    return x, False, max_iter
+
+@functools.lru_cache(maxsize=256)
+def _levels(kinds: tuple[str, ...], with_contact: bool) -> tuple[int, ...]:
+    """Each row's priority level (an index into :data:`PRIORITY`)."""
+    return tuple(PRIORITY.index(k) for k in kinds)

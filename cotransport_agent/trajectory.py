@@ -1,4 +1,5 @@
-"""Desired load trajectories for the leader, with analytic p_d(t) and p_d_dot(t)."""
+"""Desired load trajectories for the leader, with analytic p_d(t), p_d_dot(t) and, for the
+feed-forward of the leader's tracking law, p_d_ddot(t)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,15 @@ class Trajectory(Protocol):
         """Desired position (2,) and velocity (2,) at time ``t`` (s)."""
         ...
 
+    def acceleration(self, t: float) -> np.ndarray:
+        """Desired acceleration (2,) at time ``t`` (s)."""
+        ...
+
+    @property
+    def end_s(self) -> float:
+        """When the trajectory comes to rest for good (inf: never)."""
+        ...
+
 
 class Circle:
     """p_d = c + R (cos phi, sin phi), phi = phase + s 2 pi t / T, s = +1 (ccw) or -1 (cw)."""
@@ -29,6 +39,14 @@ class Circle:
         phi = self.phase + self.w * t
         c, s = math.cos(phi), math.sin(phi)
         return self.c + self.r * np.array([c, s]), self.r * self.w * np.array([-s, c])
+
+    def acceleration(self, t: float) -> np.ndarray:
+        phi = self.phase + self.w * t
+        return -self.r * self.w * self.w * np.array([math.cos(phi), math.sin(phi)])
+
+    @property
+    def end_s(self) -> float:
+        return math.inf
 
 
 class Waypoints:
@@ -47,6 +65,20 @@ class Waypoints:
         if len(self.t) > 2:
             m[1:-1] = (self.p[2:] - self.p[:-2]) / (self.t[2:] - self.t[:-2])[:, None]
         self.m = m
+
+    @property
+    def end_s(self) -> float:
+        return float(self.t[-1])
+
+    def acceleration(self, t: float) -> np.ndarray:
+        if t <= self.t[0] or t >= self.t[-1]:
+            return np.zeros(2)
+        k = int(np.searchsorted(self.t, t, side="right") - 1)
+        h = self.t[k + 1] - self.t[k]
+        s = (t - self.t[k]) / h
+        e00, e10, e01, e11 = 12 * s - 6, 6 * s - 4, -12 * s + 6, 6 * s - 2
+        p0, p1, m0, m1 = self.p[k], self.p[k + 1], self.m[k] * h, self.m[k + 1] * h
+        return (e00 * p0 + e10 * m0 + e01 * p1 + e11 * m1) / (h * h)
 
     def __call__(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         if t <= self.t[0]:

@@ -193,7 +193,12 @@ class CentralizedOracle:
         u_nom = np.concatenate(
             [
                 allocate(
-                    follower_force(vel, c.follower.k_a, c.follower.v_smoothing), 0.0, pd.r1, pd.r2
+                    follower_force(
+                        vel, c.follower.assist_force(c.load.mass), c.follower.v_smoothing
+                    ),
+                    0.0,
+                    pd.r1,
+                    pd.r2,
                 )
                 for c, pd in zip(self.followers.values(), pds, strict=True)
             ]

@@ -32,6 +32,9 @@ class AgentTrace:
     h_d_min: list[float] = field(default_factory=list)
     qp_failures: int = 0
     qp_relaxed: int = 0
+    backup_steps: int = 0
+    """Steps on which the agent's QP could not keep h_d and it braked (the backup)."""
+    backup: list[bool] = field(default_factory=list)
     saturated_steps: int = 0
     """Steps whose command had an attachment force at the actuator bound."""
     missed_commands: int = 0
@@ -58,6 +61,9 @@ class RunRecord:
     clearance: list[float] = field(default_factory=list)
     collisions: int = 0
     desired: list[tuple[float, float]] = field(default_factory=list)
+    """The leader's reference p_d(tau) per step, as it reported it."""
+    path_delay: list[float] = field(default_factory=list)
+    """The leader's reference governor delay t - tau per step (s)."""
     obstacles: list[np.ndarray] = field(default_factory=list)
     """Moving obstacles' origins per step (M, 2)."""
     hits: list[np.ndarray] = field(default_factory=list)
@@ -101,6 +107,7 @@ class RunRecord:
             tr.rejected_inputs = max(tr.rejected_inputs, int(d.get("rejected_inputs", 0)))
             if tr.role == "leader":
                 self.desired.append(tuple(d.get("p_d", (nan, nan))))
+                self.path_delay.append(float(d.get("path_delay_s", nan)))
             else:
                 tr.trust.append(float(d.get("psi", nan)))
                 tr.h_v.append(float(d.get("h_v", nan)))
@@ -108,6 +115,9 @@ class RunRecord:
                 tr.h_d_min.append(float(d.get("h_d_min", nan)))
                 tr.qp_failures += d.get("qp_status") == "failed"
                 tr.qp_relaxed += d.get("qp_status") == "relaxed"
+                on_backup = d.get("qp_status") == "backup"
+                tr.backup_steps += on_backup
+                tr.backup.append(on_backup)
                 if self.first_intervention_s is None and d.get("qp_status", "nominal") != "nominal":
                     self.first_intervention_s = self.t[-1]
             if "step_time_s" in d:
@@ -178,6 +188,76 @@ def actuator_bounds(sc: Scenario) -> dict[str, float | None]:
     return {name: None if lim is None else lim[0] for name, lim in command_limits(sc).items()}
 
 
+def leader_trajectory(sc: Scenario):
+    """The leader's desired trajectory of the scenario (its own config, ``None`` for a leader
+    driven by ``cmd_vel`` or a team without a leader)."""
+    from cotransport_agent.trajectory import make_trajectory
+
+    for cfg in sc.agent_configs().values():
+        if cfg.role == "leader" and not cfg.takes_cmd_vel and cfg.leader.trajectory is not None:
+            return make_trajectory(cfg.leader.trajectory)
+    return None
+
+
+def path_deviation(positions: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each position (K, 2) from the polyline ``path`` (P, 2): how far the load is
+    from the desired path as a curve, whenever it is there."""
+    pos = np.asarray(positions, dtype=float).reshape(-1, 2)
+    if path.shape[0] < 2:
+        return np.hypot(*(pos - path[:1]).T) if path.size else np.full(len(pos), np.nan)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    out = np.empty(len(pos))
+    for i in range(0, len(pos), 512):
+        p = pos[i : i + 512, None, :]
+        t = np.clip(np.einsum("kij,ij->ki", p - a, ab) / len2, 0.0, 1.0)
+        foot = a + t[..., None] * ab
+        out[i : i + 512] = np.min(np.hypot(*(p - foot).transpose(2, 0, 1)), axis=1)
+    return out
+
+
+def tracking_metrics(rec: RunRecord, st: np.ndarray) -> dict[str, float | None]:
+    """The transport's tracking: ``tracking_rmse_m`` against the time-indexed p_d(t) of the
+    leader's trajectory (or, without one, against what the leader reported), the deviation
+    from the desired path as a curve (RMS and max, ``path_deviation_*``) and the reference
+    governor's delay (``path_delay_*``: t - tau as the leader reports it)."""
+    out: dict[str, float | None] = {
+        "tracking_rmse_m": math.nan,
+        "path_deviation_rms_m": None,
+        "path_deviation_max_m": None,
+        "path_delay_max_s": None,
+        "path_delay_final_s": None,
+    }
+    if not st.size:
+        return out
+    traj = leader_trajectory(rec.scenario)
+    t = np.asarray(rec.t, dtype=float) - 1.0 / rec.scenario.timing.control_hz
+    pos = st[:, :2]
+    if traj is not None:
+        desired = np.array([traj(float(tk))[0] for tk in t])
+        end = min(float(rec.t[-1]), traj.end_s)
+        grid = np.linspace(0.0, end, max(2, int(end * 50) + 1))
+        curve = np.array([traj(float(tk))[0] for tk in grid])
+        dev = path_deviation(pos, curve)
+        out["path_deviation_rms_m"] = float(np.sqrt(np.nanmean(dev**2)))
+        out["path_deviation_max_m"] = float(np.nanmax(dev))
+    elif rec.desired:
+        desired = np.asarray(rec.desired, dtype=float)[: len(pos)]
+    else:
+        return out
+    n = min(len(desired), len(pos))
+    sq = np.sum((pos[:n] - desired[:n]) ** 2, axis=1)
+    sq = sq[np.isfinite(sq)]
+    out["tracking_rmse_m"] = float(np.sqrt(np.mean(sq))) if sq.size else math.nan
+    delay = np.asarray(rec.path_delay, dtype=float)
+    delay = delay[np.isfinite(delay)]
+    if delay.size:
+        out["path_delay_max_s"] = float(delay.max())
+        out["path_delay_final_s"] = float(delay[-1])
+    return out
+
+
 def compute_metrics(rec: RunRecord) -> dict[str, Any]:
     """The metrics.json schema (key names are fixed; tools read them)."""
     sc = rec.scenario
@@ -214,6 +294,8 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             "min_trust": float(np.min(trust)) if trust.size else None,
             "qp_failures": tr.qp_failures,
             "qp_relaxed": tr.qp_relaxed,
+            "backup_steps": tr.backup_steps,
+            "backup_s": tr.backup_steps * dt,
             "missed_commands": tr.missed_commands,
             "late_commands": tr.late_commands,
             "rejected_commands": tr.rejected_commands,
@@ -229,12 +311,7 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
         follower.delta_omega,
     )  # fmt: skip
     barriers = {kind: barrier_stats(h, dt) for kind, h in truth.items()}
-    track = math.nan
-    if rec.desired and st.size:
-        n = min(len(rec.desired), st.shape[0])
-        sq = np.sum((st[:n, :2] - np.asarray(rec.desired[:n], dtype=float)) ** 2, axis=1)
-        sq = sq[np.isfinite(sq)]
-        track = float(np.sqrt(np.mean(sq))) if sq.size else math.nan
+    tracking = tracking_metrics(rec, st)
     clear = np.asarray(rec.clearance, dtype=float)
     m = {
         "status": rec.status,
@@ -275,8 +352,9 @@ def compute_metrics(rec: RunRecord) -> dict[str, Any]:
             (a["force_tv_nps"] for a in agents.values() if a["role"] == "follower"), default=0.0
         ),
         "saturation_s": max((a["saturation_s"] for a in agents.values()), default=0.0),
-        "tracking_rmse_m": track,
+        **tracking,
         "qp_failures": sum(a["qp_failures"] for a in agents.values()),
+        "backup_steps": sum(a["backup_steps"] for a in agents.values()),
         "rejected_commands": sum(a["rejected_commands"] for a in agents.values()),
         "lost_agents": [dict(x) for x in rec.lost_agents],
         "faults": dict(rec.faults),

@@ -30,6 +30,7 @@ from matplotlib.patches import Patch, Rectangle
 
 from cotransport_sim.obstacles import ObstacleField
 from cotransport_sim.recording import RunRecord, compute_metrics
+from cotransport_sim.safety import verdict
 
 FIGSIZE = (13.0, 9.0)
 DPI = 110
@@ -45,6 +46,8 @@ DESIRED_COLOR = "tab:green"
 HIT_COLOR = "red"
 MARGIN_COLOR = "#f2b8b8"
 NOTE_COLOR = "#b03030"
+BACKUP_COLOR = "#e08a2c"
+"""Shading of the time-series panels where a follower was on the backup."""
 
 
 def plot_report(rec: RunRecord, path: Path) -> None:
@@ -260,6 +263,24 @@ class _Report:
         if self.rec.status in ("diverged", "aborted") and self.rec.status_time_s is not None:
             for ax in ax_ts:
                 ax.axvline(self.rec.status_time_s, color=NOTE_COLOR, lw=0.8, ls="--", alpha=0.7)
+        for start, end in self._backup_spans():
+            for ax in ax_ts:
+                ax.axvspan(start, end, color=BACKUP_COLOR, alpha=0.18, lw=0, zorder=0)
+
+    def _backup_spans(self) -> list[tuple[float, float]]:
+        """The stretches of time in which some follower was on the backup (braking because
+        its QP could not keep h_d), as (start, end) in seconds."""
+        on = np.zeros(self.n, dtype=bool)
+        for tr in self.rec.agents.values():
+            flags = np.asarray(tr.backup[: self.n], dtype=bool)
+            on[: flags.size] |= flags
+        if not on.any():
+            return []
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
+        dt = 1.0 / self.rec.scenario.timing.control_hz
+        t = np.asarray(self.t, dtype=float)
+        pairs = zip(edges[::2], edges[1::2], strict=True)
+        return [(float(t[a] - dt), float(t[b - 1])) for a, b in pairs]
 
     def _title(self) -> None:
         m, rec = self.metrics, self.rec
@@ -277,13 +298,16 @@ class _Report:
             self.fig.text(x + 0.01, 0.965, f"({rec.status_reason})", fontsize=10.5,
                           color=color, ha="left", va="center")  # fmt: skip
         safety = [
+            verdict(m),
             f"collisions {m['collisions']}",
             f"min clearance {_fmt(m['min_clearance_m'], 'm')}",
             f"min h_d {_fmt(m['min_h_d'], 'm²')}",
             f"peak force {_force(m['peak_force_n'])}",
             f"QP failures {m['qp_failures']}",
+            f"h_d < 0 for {m['h_d_violation_s']:.2f} s",
             f"|v| > δv for {m['speed_violation_s']:.2f} s",
             f"|ω| > δω for {m['omega_violation_s']:.2f} s",
+            f"backup {m.get('backup_steps', 0)} steps",
         ]
         run = [
             f"tracking RMSE {_fmt(m['tracking_rmse_m'], 'm')}",
@@ -480,6 +504,8 @@ class _Report:
             h.append(Line2D([], [], color=self.colors[name], marker="^" if leader else "o",
                             lw=1.2, ms=6, mec="white", label=name))  # fmt: skip
         h.append(Line2D([], [], color="black", ls=":", lw=1.2, label="safety margin (0)"))
+        if self._backup_spans():
+            h.append(Patch(fc=BACKUP_COLOR, ec="none", alpha=0.35, label="backup (braking)"))
         ax.legend(handles=h, fontsize=7.5, loc="center left", frameon=False,
                   ncol=1 if len(h) <= 16 else 2, borderaxespad=0.0, handlelength=2.0,
                   bbox_to_anchor=(0.0, 0.5))  # fmt: skip

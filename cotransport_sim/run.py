@@ -34,12 +34,14 @@ from cotransport_sim.episode import Episode
 from cotransport_sim.oracle import CentralizedOracle
 from cotransport_sim.progress import progress_bar
 from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.safety import safety_failures, verdict
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
     ConfigError,
     Scenario,
     exit_config_error,
     load_scenario,
+    warn_authority,
 )
 from cotransport_sim.world import SensorReading
 
@@ -369,6 +371,7 @@ def scenario_from_args(args: argparse.Namespace, overrides: dict[str, Any] | Non
     if args.seed is not None:
         values["seed"] = args.seed
     scenario = load_scenario(args.config, values)
+    warn_authority(scenario)
     if args.duration is not None and not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError("--duration", "must be a positive number of seconds")
     duration = scenario.timing.duration_s if args.duration is None else args.duration
@@ -400,12 +403,21 @@ def paced(observer: Callable[[Episode], None], speed: float) -> Callable[[Episod
 
 
 def summary(m: dict[str, Any], out: Path, mode: str = "") -> str:
-    """The one line a run prints at the end."""
+    """The one line a run prints at the end: status, the verdict (barrier-safe,
+    collision-free, or which rule broke), collisions, clearance, the barriers' time below zero
+    and peak force."""
     how = f" ({mode})" if mode else ""
+    failures = safety_failures(m)
+    verdict_text = verdict(m)
+    if failures and verdict_text != "unsafe":
+        verdict_text += " (" + "; ".join(failures) + ")"
+    elif failures:
+        verdict_text = "unsafe (" + "; ".join(failures) + ")"
     return (
         f"{m['status']}: {m['sim_time_s']:.2f} s simulated in {m['wall_time_s']:.2f} s{how}, "
-        f"collisions {m['collisions']}, min clearance {m['min_clearance_m']:.3f} m, "
-        f"peak force {m['peak_force_n']:.1f} N -> {out}"
+        f"{verdict_text}, collisions {m['collisions']}, "
+        f"min clearance {m['min_clearance_m']:.3f} m, "
+        f"h_d < 0 for {m['h_d_violation_s']:.2f} s, peak force {m['peak_force_n']:.1f} N -> {out}"
     )
 
 

@@ -203,9 +203,7 @@ class PathMotion(Strict):
     path."""
 
 
-Motion = Annotated[
-    ConstantVelocity | PathMotion | CrossingMotion, Field(discriminator="type")
-]
+Motion = Annotated[ConstantVelocity | PathMotion | CrossingMotion, Field(discriminator="type")]
 
 
 class MovingObstacle(Strict):
@@ -625,6 +623,61 @@ class Scenario(Strict):
             outline=self.load.vertices(),
         )
 
+    def check_estimators(self) -> None:
+        """Every agent's config builds (``agents[i]...`` errors), and every follower's
+        disturbance observer has a random-walk scale that keeps the worst-case team loop
+        stable (``controller.follower.estimator``: a clear error, not a silently frozen
+        observer)."""
+        from cotransport_agent.estimation import UnstableTeamLoop, make_estimator
+
+        for cfg in self.agent_configs().values():
+            if cfg.role != "follower" or not cfg.follower.safety_filter:
+                continue
+            trust = cfg.follower.trust
+            try:
+                make_estimator(
+                    cfg.follower.estimator,
+                    cfg.load.mass,
+                    cfg.load.inertia,
+                    cfg.control_hz,
+                    reacting_others=max(0, cfg.team_size - 2),
+                    psi_min=trust.psi_min if trust.enabled else 1.0,
+                )
+            except UnstableTeamLoop as e:
+                raise ConfigError("controller.follower.estimator", str(e)) from None
+
+    def authority_warnings(self) -> list[str]:
+        """Where the followers' summed actuator bound cannot overpower the leader's (section
+        V: with bounded inputs no follower law can then keep h >= 0 against a leader pushing
+        into an obstacle): one line each, for the loaders to print."""
+        from cotransport_agent.allocation import wrench_limits
+
+        leader, followers = None, []
+        for cfg in self.agent_configs().values():
+            gains = cfg.leader if cfg.role == "leader" else cfg.follower
+            lim = wrench_limits(cfg.attachments, gains.max_point_force_n)
+            if cfg.role == "leader":
+                leader = lim
+            elif cfg.follower.safety_filter:
+                followers.append(lim)
+        if leader is None or any(f is None for f in followers):
+            return []
+        total_f = sum(f[0] for f in followers)
+        total_m = sum(f[1] for f in followers)
+        out = []
+        if total_f <= leader[0]:
+            out.append(
+                f"the followers' summed force bound {total_f:g} N cannot overpower the "
+                f"leader's {leader[0]:g} N: no follower law can keep h_d >= 0 against a leader "
+                "pushing into an obstacle (controller.*.max_point_force_n)"
+            )
+        if total_m <= leader[1]:
+            out.append(
+                f"the followers' summed moment bound {total_m:g} N m cannot overpower the "
+                f"leader's {leader[1]:g} N m (controller.*.max_point_force_n)"
+            )
+        return out
+
     def agent_configs(self) -> dict[str, AgentConfig]:
         """Each agent's own knowledge (validated; errors name ``agents[i]...``)."""
         return {name: _agent_config(self, i, name) for i, name in enumerate(self.agent_names())}
@@ -835,7 +888,7 @@ def scenario_from_dict(data: Any, overrides: Mapping[str, Any] | None = None) ->
         raise ConfigError(*_first_error(e)) from None
     sc.check_team()
     sc.check_faults()
-    sc.agent_configs()
+    sc.check_estimators()
     return sc
 
 
@@ -896,8 +949,16 @@ def exit_config_error(err: ConfigError) -> NoReturn:
     raise SystemExit(2)
 
 
+def warn_authority(sc: Scenario) -> None:
+    """Print the scenario's :meth:`Scenario.authority_warnings` to stderr."""
+    for line in sc.authority_warnings():
+        print(f"warning: {line}", file=sys.stderr)
+
+
 def load_scenario_or_exit(path: str | Path, overrides: Mapping[str, Any] | None = None) -> Scenario:
     try:
-        return load_scenario(path, overrides)
+        sc = load_scenario(path, overrides)
     except ConfigError as e:
         exit_config_error(e)
+    warn_authority(sc)
+    return sc

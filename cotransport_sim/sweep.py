@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 import yaml
 
 from cotransport_sim.progress import progress_bar
-from cotransport_sim.safety import safety_failures
+from cotransport_sim.safety import is_collision_free, safety_failures
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
     ConfigError,
@@ -67,8 +67,10 @@ MAX_SEEDS = 100_000
 SEED_LIMIT = 2**63
 CONNECT_TIMEOUT_S = 5.0
 SPEC_VERSION = 1
-FIXED_COLUMNS = ("run_id", "seed", "status", "safe", "failures", "error")
-"""results.csv starts with ``run_id``, then one column per axis, then the rest of these."""
+FIXED_COLUMNS = ("run_id", "seed", "status", "safe", "collision_free", "failures", "error")
+"""results.csv starts with ``run_id``, then one column per axis, then the rest of these:
+``safe`` is the barrier-safe verdict, ``collision_free`` the weaker one beside it
+(:mod:`cotransport_sim.safety`)."""
 
 _NUMBER = re.compile(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?")
 _SLUG_CHARS = re.compile(r"[^A-Za-z0-9.+-]+")
@@ -664,6 +666,7 @@ def result_row(job: Job, metrics: Mapping[str, Any] | None, error: str | None) -
     row: dict[str, Any] = {"run_id": job.id, **job.point, "seed": job.seed}
     row["status"] = m.get("status")
     row["safe"] = not safety_failures(m) if error is None else False
+    row["collision_free"] = is_collision_free(m) if error is None else False
     row["failures"] = "; ".join(safety_failures(m))
     row["error"] = error or ""
     for k, v in flatten(metrics or {}).items():
@@ -742,11 +745,17 @@ def default_jobs() -> int:
 def validate_points(
     config: Path, axes: Sequence[Axis], sets: Mapping[str, Any]
 ) -> dict[str, Scenario]:
-    """Every grid point's validated scenario, keyed by the point's canonical text."""
+    """Every grid point's validated scenario, keyed by the point's canonical text (each
+    distinct authority warning, :meth:`Scenario.authority_warnings`, printed once)."""
     scenarios = {}
+    warned: set[str] = set()
     for point in grid_points(axes):
         try:
-            scenarios[canonical(point)] = load_scenario(config, {**sets, **dict(point)})
+            scenarios[canonical(point)] = sc = load_scenario(config, {**sets, **dict(point)})
+            for line in sc.authority_warnings():
+                if line not in warned:
+                    warned.add(line)
+                    print(f"warning: {line}", file=sys.stderr)
         except ConfigError as e:
             if not point:
                 raise

@@ -1,9 +1,12 @@
 """The plots of a sweep, drawn from its results rows (see :mod:`cotransport_sim.sweep`).
 
-- ``axis_<key>.png`` per axis: success rate (fraction ``safe``), min clearance, peak force and
-  violation time (``speed_violation_s + omega_violation_s``) against the axis value. Each dot is
-  a run; the line is the mean over seeds (and the other axes' values), the band the min-max.
-- ``heatmap_<key1>__<key2>.png`` per pair of axes: success rate and the worst min clearance.
+- ``axis_<key>.png`` per axis: the verdicts' rates (barrier-safe, the ``safe`` column, and
+  collision-free beside it), min clearance, peak force and the barriers' time below zero
+  (``h_d_violation_s + h_v_violation_s + h_omega_violation_s``) against the axis value. Each
+  dot is a run; the line is the mean over seeds (and the other axes' values), the band the
+  min-max.
+- ``heatmap_<key1>__<key2>.png`` per pair of axes: barrier-safe rate and the worst min
+  clearance.
 - ``summary.png`` when nothing is swept (seeds only): the same four quantities per seed.
 
 Numeric axes are drawn to scale; any other values (strings, lists) as evenly spaced categories.
@@ -29,10 +32,10 @@ from matplotlib.figure import Figure
 
 DPI = 100
 QUANTITIES = (
-    ("success", "success rate", None),
+    ("success", "barrier-safe (and collision-free) rate", None),
     ("min_clearance_m", "min clearance (m)", 0.0),
     ("peak_force_n", "peak force (N)", None),
-    ("violation_s", "speed + spin violation (s)", None),
+    ("violation_s", "h_d + h_v + h_omega below zero (s)", None),
 )
 """(key, label, reference line) of each panel."""
 
@@ -68,10 +71,12 @@ def quantity(row: Row, key: str) -> float:
     """One panel's value for a run (NaN when the run has none)."""
     if key == "success":
         return 1.0 if row.get("safe") else 0.0
+    if key == "collision_free":
+        return 1.0 if row.get("collision_free") else 0.0
     if row.get("status") == "error":
         return math.nan
     if key == "violation_s":
-        return _number(row.get("speed_violation_s")) + _number(row.get("omega_violation_s"))
+        return sum(_number(row.get(f"h_{k}_violation_s")) for k in ("d", "v", "omega"))
     return _number(row.get(key))
 
 
@@ -113,6 +118,13 @@ def _panel(ax: Axes, x: np.ndarray, groups: list[np.ndarray], key: str, ref: flo
         ax.set_ylim(-0.05, 1.05)
 
 
+def _collision_free_line(ax: Axes, x: np.ndarray, groups: list[np.ndarray]) -> None:
+    """The collision-free rate beside the barrier-safe one (dashed)."""
+    means = np.asarray([g.mean() if g.size else math.nan for g in groups])
+    order = np.argsort(x)
+    ax.plot(x[order], means[order], "--s", color="C1", ms=4, label="collision-free")
+
+
 def plot_axis(rows: Sequence[Row], key: str, values: Sequence[Any], path: Path) -> Path:
     """The four quantities against one axis' values."""
     x, numeric = _positions(values)
@@ -124,6 +136,12 @@ def plot_axis(rows: Sequence[Row], key: str, values: Sequence[Any], path: Path) 
     for ax, (q, label, ref) in zip(subplots, QUANTITIES, strict=True):
         groups = [np.asarray([quantity(r, q) for r in by_value[_key(v)]]) for v in values]
         _panel(ax, x, groups, q, ref)
+        if q == "success":
+            free = [
+                np.asarray([quantity(r, "collision_free") for r in by_value[_key(v)]])
+                for v in values
+            ]
+            _collision_free_line(ax, x, free)
         ax.set_ylabel(label)
         ax.set_xlabel(key)
         ax.set_xticks(x, [_text(v) for v in values], rotation=0 if numeric else 20)
@@ -153,10 +171,11 @@ def _cells(
 def plot_heatmap(
     rows: Sequence[Row], a: tuple[str, Sequence[Any]], b: tuple[str, Sequence[Any]], path: Path
 ) -> Path:
-    """Success rate and worst min clearance over a pair of axes (``a`` down, ``b`` across)."""
+    """Barrier-safe rate and worst min clearance over a pair of axes (``a`` down, ``b``
+    across)."""
     fig = Figure(figsize=(11.0, 4.8))
     panels = (
-        ("success", "success rate", np.mean, "RdYlGn", (0.0, 1.0)),
+        ("success", "barrier-safe rate", np.mean, "RdYlGn", (0.0, 1.0)),
         ("min_clearance_m", "min clearance (m), worst run", np.min, "viridis", (None, None)),
     )
     for ax, (q, title, how, cmap, (lo, hi)) in zip(fig.subplots(1, 2), panels, strict=True):
@@ -194,6 +213,9 @@ def plot_summary(rows: Sequence[Row], path: Path) -> Path:
             ax.axhline(ref, color="k", ls=":", lw=1)
         if q == "success":
             ax.set_ylim(-0.05, 1.05)
+            free = np.asarray([quantity(r, "collision_free") for r in rows])
+            ax.plot(seeds, free, "s", mfc="none", color="C1", label="collision-free")
+            ax.legend(loc="best", fontsize=7)
         ax.set_xlabel("seed")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)

@@ -2,10 +2,11 @@
 
     python -m cotransport_sim.sweep_table DIR [DIR ...] [--label NAME ...] [--per-seed]
 
-Columns: safe runs / runs (cotransport_sim.safety), the worst min clearance, the longest speed
-and spin violations, the largest peak force, saturation time, tracking RMSE and the largest
-follower force total variation (the mean of sum |dF| per second). Prints to stdout; writes
-nothing. docs/robustness.md is made of these tables.
+Columns: barrier-safe runs / runs and collision-free runs / runs (cotransport_sim.safety), the
+worst min clearance, the longest time h_d was below zero and its lowest value, the longest times
+h_v and h_omega were below zero, the largest peak force, saturation time, tracking RMSE, path
+deviation and the largest follower force total variation (the mean of sum |dF| per second).
+Prints to stdout; writes nothing. docs/robustness.md is made of these tables.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-FIXED = {"run_id", "seed", "status", "safe", "failures", "error"}
+FIXED = {"run_id", "seed", "status", "safe", "collision_free", "failures", "error"}
 
 
 def _f(row: dict[str, str], key: str) -> float:
@@ -57,30 +58,39 @@ def table(folder: Path, label: str | None = None, per_seed: bool = False) -> str
     first = axes or ["scene"]
     head = [
         *first,
-        "safe",
+        "barrier-safe",
+        "collision-free",
         "min clearance (m)",
-        "speed / spin viol. (s)",
+        "h_d < 0 (s) / min h_d (m²)",
+        "h_v / h_ω < 0 (s)",
         "peak force (N)",
         "saturated (s)",
         "tracking RMSE (m)",
+        "path dev. max (m)",
         "follower TV (N/s)",
         "statuses",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key, rs in groups.items():
         safe = sum(r["safe"] == "True" for r in rs)
+        free = sum(r.get("collision_free") == "True" for r in rs)
         statuses = sorted({r["status"] for r in rs})
+
+        def worst(key: str, fn, spec: str, rs=rs) -> str:
+            return _fmt(_worst([_f(r, key) for r in rs], fn), spec)
+
         cells = [
             *(key or (label or folder.name,)),
             f"{safe}/{len(rs)}",
-            _fmt(_worst([_f(r, "min_clearance_m") for r in rs], min), ".3f"),
-            _fmt(_worst([_f(r, "speed_violation_s") for r in rs], max), ".2f")
-            + " / "
-            + _fmt(_worst([_f(r, "omega_violation_s") for r in rs], max), ".2f"),
-            _fmt(_worst([_f(r, "peak_force_n") for r in rs], max), ".1f"),
-            _fmt(_worst([_f(r, "saturation_s") for r in rs], max), ".2f"),
-            _fmt(_worst([_f(r, "tracking_rmse_m") for r in rs], max), ".3f"),
-            _fmt(_worst([_f(r, "max_follower_force_tv_nps") for r in rs], max), ".1f"),
+            f"{free}/{len(rs)}",
+            worst("min_clearance_m", min, ".3f"),
+            worst("h_d_violation_s", max, ".2f") + " / " + worst("min_h_d", min, ".4f"),
+            worst("h_v_violation_s", max, ".2f") + " / " + worst("h_omega_violation_s", max, ".2f"),
+            worst("peak_force_n", max, ".1f"),
+            worst("saturation_s", max, ".2f"),
+            worst("tracking_rmse_m", max, ".3f"),
+            worst("path_deviation_max_m", max, ".2f"),
+            worst("max_follower_force_tv_nps", max, ".1f"),
             ", ".join(statuses),
         ]
         lines.append("| " + " | ".join(cells) + " |")
