@@ -5,7 +5,9 @@ timed Twists of a script on ``/<leader>/cmd_vel``, by simulation time::
 
 ``--script`` is a YAML file holding either the list itself or a scenario whose
 ``controller.leader.cmd_vel_script`` holds it (looked up through its ``extends`` chain). The
-publisher (node ``/<ns>/operator``, ``use_sim_time``) sends ``geometry_msgs/Twist`` at
+publisher (node ``/<ns>/operator``, ``use_sim_time``) sends ``geometry_msgs/TwistStamped``
+(stamped with its simulation time, ``frame_id`` empty: the leader's ``cmd_vel_frame``; with
+``--unstamped``, ``geometry_msgs/Twist``, for a leader run with ``cmd_vel_stamped: false``) at
 ``--rate`` Hz of simulation time, reliable keep-last 10 (the teleop_twist_keyboard
 convention), until ``--until`` seconds of simulation time (default: until stopped, or until
 the simulator's ``/clock`` has been silent for 3 s after it started). A bad argument or script
@@ -19,7 +21,7 @@ import sys
 import time
 
 import rclpy
-from geometry_msgs.msg import Twist
+from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -44,6 +46,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--ns", default="/leader", help="the leader's namespace (default /leader)")
     p.add_argument("--rate", type=float, default=20.0, help="Hz of simulation time (default 20)")
     p.add_argument("--until", type=float, default=None, help="stop at this simulation time [s]")
+    p.add_argument("--unstamped", action="store_true", help="publish geometry_msgs/Twist "
+                   "(a leader with cmd_vel_stamped: false) instead of TwistStamped")  # fmt: skip
     return p
 
 
@@ -67,11 +71,18 @@ def main(argv: list[str] | None = None) -> int:
         ns = check_namespace(args.ns)
     except ValueError as e:
         return _fail(f"--ns: {e}")
-    return _publish(ScriptedOperator(script), ns, args.rate, args.until, ros_args)
+    return _publish(
+        ScriptedOperator(script), ns, args.rate, args.until, ros_args, not args.unstamped
+    )
 
 
 def _publish(
-    operator: ScriptedOperator, ns: str, rate: float, until: float | None, ros_args: list[str]
+    operator: ScriptedOperator,
+    ns: str,
+    rate: float,
+    until: float | None,
+    ros_args: list[str],
+    stamped: bool = True,
 ) -> int:
     stop = StopSignals().install()
     rclpy.init(args=["cmd_vel_script", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
@@ -80,7 +91,7 @@ def _publish(
         namespace=ns,
         parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)],
     )
-    pub = node.create_publisher(Twist, "cmd_vel", COMMAND_QOS)
+    pub = node.create_publisher(TwistStamped if stamped else Twist, "cmd_vel", COMMAND_QOS)
     heard: list[float] = []
     last_clock = [time.monotonic()]
     done = [False]
@@ -99,9 +110,14 @@ def _publish(
         e = operator.entry(t_ns)
         if e is None:
             return
-        msg = Twist()
-        msg.linear.x, msg.linear.y, msg.angular.z = float(e.vx), float(e.vy), float(e.omega)
-        pub.publish(msg)
+        twist = Twist()
+        twist.linear.x, twist.linear.y, twist.angular.z = float(e.vx), float(e.vy), float(e.omega)
+        if stamped:
+            msg = TwistStamped(twist=twist)
+            msg.header.stamp = node.get_clock().now().to_msg()
+            pub.publish(msg)
+        else:
+            pub.publish(twist)
 
     node.create_timer(1.0 / rate, tick)
     node.get_logger().info(

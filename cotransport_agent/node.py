@@ -42,7 +42,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import Twist, WrenchStamped
+from geometry_msgs.msg import Twist, TwistStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
@@ -56,6 +56,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import LaserScan
+from std_srvs.srv import Trigger
 
 from cotransport_agent.cli import print_help_if_asked
 from cotransport_agent.config import AgentConfig
@@ -67,25 +68,31 @@ from cotransport_agent.params import (
     DOUBLE,
     DOUBLE_ARRAY,
     INTEGER,
+    RUNTIME_NOTE,
     STRING,
     ParameterError,
     ParamSpec,
+    fixed_reason,
     from_parameters,
+    interface_parameters,
+    node_interface,
     parameter_specs,
     unknown_overrides,
 )
 from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import parameter_descriptor, range_text, safety_summary_msg
 from cotransport_msgs_py.diagnostics_cdr import BatchWriter
-from cotransport_msgs_py.diagnostics_wire import level_of, status_fields
+from cotransport_msgs_py.diagnostics_wire import INACTIVE, WARN, level_of, status_fields
 from cotransport_msgs_py.lean import LeanExecutor, LeanNode
 from cotransport_msgs_py.qos import (
+    BUS_QOS,
     CLOCK_QOS,
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
+    LIVELINESS_LEASE_S,
     MODES,
-    command_qos,
     sensor_qos,
+    wrench_publisher_qos,
 )
 from cotransport_msgs_py.step_cdr import (
     read_clock,
@@ -98,6 +105,10 @@ from cotransport_msgs_py.topics import (
     AGENT_NODE,
     CLOCK_TOPIC,
     DIAGNOSTICS_BUS,
+    LOAD_FRAME,
+    WORLD_FRAME,
+    agent_load_frame,
+    agent_odom_frame,
     check_agent_name,
     check_namespace,
     cmd_vel_topic,
@@ -144,10 +155,24 @@ def load_factory(spec: str) -> Callable[[AgentConfig], Controller]:
         raise ParameterError("controller_factory", f"cannot load {spec!r} ({e})") from None
 
 
+def _plain_value(param: Parameter, kind: str) -> Any:
+    """A parameter's value as the configuration takes it (``None``: declared without one)."""
+    try:
+        value = param.value
+    except ParameterUninitializedException:
+        return None
+    if value is None:
+        return None
+    return list(value) if kind == DOUBLE_ARRAY else value
+
+
 class AgentNode(LeanNode):
     """One agent. Raises :class:`ParameterError` for a bad parameter or namespace."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, argv: list[str] | None = None, **kwargs: Any) -> None:
+        """``argv``: the command line given to ``rclpy.init`` (default ``sys.argv``), read
+        for the parameters it names (unknown ones are an error); ``kwargs`` go to
+        :class:`rclpy.node.Node`."""
         super().__init__(AGENT_NODE, **kwargs)
         team_ns, _, name = self.get_namespace().rpartition("/")
         try:
@@ -159,12 +184,13 @@ class AgentNode(LeanNode):
                 "run the node in the namespace [/<team>]/<agent name>, "
                 f"not {self.get_namespace()!r}",
             ) from None
+        fixed = "it is fixed once the node runs (restart it)"
         self.mode = self._declare(
-            ParamSpec("mode", STRING, "lockstep", "Timing: " + " or ".join(MODES) + ".")
+            ParamSpec("mode", STRING, "lockstep", "Timing: " + " or ".join(MODES) + "."), fixed
         )
         if self.mode not in MODES:
             raise ParameterError("mode", f"must be one of {', '.join(MODES)}")
-        factory = load_factory(
+        self.factory = load_factory(
             self._declare(
                 ParamSpec(
                     "controller_factory",
@@ -172,7 +198,8 @@ class AgentNode(LeanNode):
                     "",
                     "package.module:function building a Controller from the AgentConfig; "
                     "empty for the built-in leader/follower.",
-                )
+                ),
+                fixed,
             )
         )
         self.diagnostics_barriers = self._declare(
@@ -195,22 +222,77 @@ class AgentNode(LeanNode):
                 low=1,
             )
         )
+        self.cmd_vel_stamped = self._declare(
+            ParamSpec(
+                "cmd_vel_stamped",
+                BOOL,
+                True,
+                "A cmd_vel leader takes geometry_msgs/TwistStamped (Nav2's default in Jazzy; "
+                "header.frame_id empty or the cmd_vel_frame's); false: geometry_msgs/Twist "
+                "(teleop_twist_keyboard without its stamped parameter).",
+            ),
+            "it decides the cmd_vel subscription's type, fixed once the node runs (restart it)",
+        )
+        self.liveliness_lease_s = self._declare(
+            ParamSpec(
+                "liveliness_lease_s",
+                DOUBLE,
+                LIVELINESS_LEASE_S,
+                "QoS liveliness lease of the wrench publisher (AUTOMATIC) [s]: a simulator "
+                "that watches it (sim.liveliness_lease_s at least this) notices a killed "
+                "agent within it; 0: none (DDS's infinite).",
+                low=0,
+            ),
+            "it is the wrench publisher's QoS, fixed once the node runs (restart it)",
+        )
+        self.active = self._declare(
+            ParamSpec(
+                "start_active",
+                BOOL,
+                True,
+                "Start active; false: answer every step with a zero wrench until ~/activate.",
+            ),
+            "it holds at start-up only; use ~/activate and ~/deactivate",
+        )
         values: dict[str, Any] = {}
+        self._config_specs: dict[str, ParamSpec] = {}
         for spec in parameter_specs(values.get):
-            values[spec.name] = self._declare(spec)
-        unknown = unknown_overrides(self)
+            values[spec.name] = self._declare(spec, fixed_reason(spec) or None)
+            self._config_specs[spec.name] = spec
+        self.config = from_parameters(self.agent, values)
+        for pname, reason in interface_parameters(self.agent, values).items():
+            self._make_read_only(self._config_specs[pname], reason)
+        self._make_read_only(
+            ParamSpec(
+                "use_sim_time",
+                BOOL,
+                None,
+                "Run on the simulator's /clock (ROS time). Its one /clock subscription also "
+                "tells the agent that the simulator lives.",
+            ),
+            "the node's clock subscription belongs to the time source it started with",
+        )
+        unknown = unknown_overrides(
+            self,
+            sys.argv if argv is None else argv,
+            [p.name for p in kwargs.get("parameter_overrides") or ()],
+        )
         if unknown:
             raise ParameterError(unknown[0], "unknown parameter (a typo?)")
-        self.config = from_parameters(self.agent, values)
-        self.controller = factory(self.config)
-        if factory is make_controller:  # a drop-in controller is stepped on real data only
+        self.controller = self.factory(self.config)
+        if self.factory is make_controller:  # a drop-in controller is stepped on real data only
             warm_up(self.controller, self.config)
+        self._pending: AgentConfig | None = None
+        self.reconfigured = 0
+        """Configurations applied since start-up (:meth:`_apply_pending`)."""
         self.frames = [laser_frame(self.agent, k) for k in range(len(self.config.lasers))]
         self.mounts = {
             f: tuple(las.mount) for f, las in zip(self.frames, self.config.lasers, strict=True)
         }
         self.beams = {f: las.beams for f, las in zip(self.frames, self.config.lasers, strict=True)}
         self.rejected_inputs = 0
+        self._rejected_causes: set[str] = set()
+        self.inactive_steps = 0
         self._diagnostics = BatchWriter()
         self._diagnostics_stamp = 0
         self._diagnostics_since = 0.0
@@ -232,10 +314,15 @@ class AgentNode(LeanNode):
             )
         self.cmd_vel: Twist2D | None = None
         if self.config.takes_cmd_vel:  # the leader's own input device; no follower has one
-            self.create_subscription(Twist, "cmd_vel", self._on_cmd_vel, COMMAND_QOS)
-        self.wrench_pub = self.create_publisher(WrenchStamped, "wrench", command_qos(self.mode))
+            kind = TwistStamped if self.cmd_vel_stamped else Twist
+            self.create_subscription(kind, "cmd_vel", self._on_cmd_vel, COMMAND_QOS)
+        self.wrench_pub = self.create_publisher(
+            WrenchStamped, "wrench", wrench_publisher_qos(self.mode, self.liveliness_lease_s)
+        )
         self.diag_pub = self.create_publisher(DiagnosticArray, "diagnostics", DIAGNOSTICS_QOS)
-        self.bus_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_BUS, 10)
+        self.bus_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_BUS, BUS_QOS)
+        self.create_service(Trigger, "~/activate", self._srv_activate)
+        self.create_service(Trigger, "~/deactivate", self._srv_deactivate)
         self._new_window()
         self.create_timer(
             BUS_PERIOD_S, self._publish_summary, clock=Clock(clock_type=ClockType.STEADY_TIME)
@@ -248,12 +335,14 @@ class AgentNode(LeanNode):
         self._checked_at: float | None = None
         if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
-        self.add_on_set_parameters_callback(self._keep_use_sim_time)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._parameters_set)
         self.create_timer(
             HOUSEKEEPING_S, self._housekeeping, clock=Clock(clock_type=ClockType.STEADY_TIME)
         )
         self.get_logger().info(
             f"{self.config.role} {self.agent}: {len(self.frames)} laser(s), mode {self.mode}"
+            + ("" if self.active else ", inactive until ~/activate")
         )
 
     def create_subscription(
@@ -283,21 +372,22 @@ class AgentNode(LeanNode):
             self.clock_sub = sub
         return sub
 
-    def _keep_use_sim_time(self, params: list[Parameter]) -> SetParametersResult:
-        """``use_sim_time`` is fixed once the node runs, as every other parameter of an agent
-        (all read-only): its one ``/clock`` subscription, and with it the check that the
-        simulator lives, belong to the time source it started with."""
-        if any(p.name == "use_sim_time" for p in params):
-            return SetParametersResult(
-                successful=False, reason="use_sim_time is fixed at start-up (read-only)"
-            )
-        return SetParametersResult(successful=True)
-
     # -- parameters ----------------------------------------------------------------------------
-    def _declare(self, spec: ParamSpec) -> Any:
-        desc = parameter_descriptor(
-            spec.description, integer=spec.kind == INTEGER, low=spec.low, high=spec.high
+    def _descriptor(self, spec: ParamSpec, read_only: str | None) -> Any:
+        note = f"Read-only: {read_only}." if read_only else RUNTIME_NOTE
+        text = f"{spec.description} {note}".strip()
+        return parameter_descriptor(
+            text,
+            integer=spec.kind == INTEGER,
+            low=spec.low,
+            high=spec.high,
+            read_only=bool(read_only),
         )
+
+    def _declare(self, spec: ParamSpec, read_only: str | None = None) -> Any:
+        """Declare ``spec``; ``read_only``: why it cannot be set while the node runs (in its
+        descriptor's description; ``None``: it can, applied at the next control step)."""
+        desc = self._descriptor(spec, read_only)
         default = _TYPES[spec.kind] if spec.default is None else spec.default
         try:
             param = self.declare_parameter(spec.name, default, desc)
@@ -305,13 +395,100 @@ class AgentNode(LeanNode):
             raise ParameterError(spec.name, f"must be of type {spec.kind}") from None
         except InvalidParameterValueException:
             raise ParameterError(spec.name, f"must be {range_text(spec.low, spec.high)}") from None
+        return _plain_value(param, spec.kind)
+
+    def _make_read_only(self, spec: ParamSpec, reason: str) -> None:
+        """Give a declared parameter (with a value) a read-only descriptor saying why."""
+        desc = self._descriptor(spec, reason)
+        desc.type = self.get_parameter(spec.name).type_.value
+        self.set_descriptor(spec.name, desc)
+
+    def _value(self, name: str, kind: str) -> Any:
         try:
-            value = param.value
+            return _plain_value(self.get_parameter(name), kind)
         except ParameterUninitializedException:
             return None
-        if value is None:
-            return None
-        return list(value) if spec.kind == DOUBLE_ARRAY else value
+
+    def _config_values(self, changes: list[Parameter] = ()) -> dict[str, Any]:
+        """The configuration's parameter values now, with ``changes`` on top."""
+        values = {name: self._value(name, spec.kind) for name, spec in self._config_specs.items()}
+        for p in changes:
+            if p.name in self._config_specs:
+                values[p.name] = _plain_value(p, self._config_specs[p.name].kind)
+        return values
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        """A set (``ros2 param set``, rqt_reconfigure, ``set_parameters[_atomically]``) that
+        got past the descriptors (read-only, type, range): the whole configuration it makes is
+        validated as at start-up, so a value that breaks a strict bound (``c1 > 0``) or a rule
+        spanning several parameters is refused, naming the parameter and the rule. Several
+        parameters that must change together go in one ``set_parameters_atomically``."""
+        if any(p.name == "use_sim_time" for p in params):  # read-only too: kept for clarity
+            return SetParametersResult(
+                successful=False, reason="use_sim_time is fixed at start-up (read-only)"
+            )
+        if not any(p.name in self._config_specs for p in params):
+            return SetParametersResult(successful=True)
+        try:
+            config = from_parameters(self.agent, self._config_values(params))
+        except ParameterError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        if node_interface(config) != node_interface(self.config):
+            return SetParametersResult(
+                successful=False,
+                reason="the change would alter the node's subscriptions: restart the agent",
+            )
+        return SetParametersResult(successful=True)
+
+    def _parameters_set(self, params: list[Parameter]) -> None:
+        """After a successful set: the node's own settings take effect now; a new
+        configuration at the agent's next control step (:meth:`_apply_pending`)."""
+        names = {p.name for p in params}
+        if "diagnostics_barriers" in names:
+            self.diagnostics_barriers = self.get_parameter("diagnostics_barriers").value
+        if "diagnostics_batch" in names:
+            self.diagnostics_batch = self.get_parameter("diagnostics_batch").value
+        if names & self._config_specs.keys():
+            self._pending = from_parameters(self.agent, self._config_values())
+            text = ", ".join(f"{p.name} = {p.value}" for p in params)
+            self.get_logger().info(f"parameters set: {text}; applied at the next control step")
+
+    def _apply_pending(self) -> None:
+        """Hand a newly set configuration to the controller: ``controller.reconfigure(config)``
+        where the controller has such a method (it keeps its state as it sees fit), else a new
+        controller from the node's factory, whose state (estimator, trust, filters) starts
+        afresh, as after a reset."""
+        config, self._pending = self._pending, None
+        reconfigure = getattr(self.controller, "reconfigure", None)
+        if callable(reconfigure):
+            reconfigure(config)
+        else:
+            self.controller = self.factory(config)
+        self.config = config
+        self.reconfigured += 1
+
+    # -- activation ----------------------------------------------------------------------------
+    def _srv_activate(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        res.success, res.message = True, self.set_active(True)
+        return res
+
+    def _srv_deactivate(self, req: Trigger.Request, res: Trigger.Response) -> Trigger.Response:
+        res.success, res.message = True, self.set_active(False)
+        return res
+
+    def set_active(self, active: bool) -> str:
+        """``~/activate`` and ``~/deactivate``: an inactive agent answers every step with a
+        zero wrench (its per-step diagnostics say ``inactive``, which the simulator counts);
+        its controller still steps on its sensors, told that it applied zero, so that its
+        estimates stay true to what the load feels, and an activated agent takes up from
+        them."""
+        t = f"t={(self._last_stamp or 0) * 1e-9:.3f} s"
+        if active == self.active:
+            return f"already {'active' if active else 'inactive'} ({t})"
+        self.active = active
+        what = "active" if active else "inactive: answering every step with a zero wrench"
+        self.get_logger().info(f"{what} from the step after {t}")
+        return f"{'active' if active else 'inactive'} from the step after {t}"
 
     def _check_names(self) -> None:
         """Warn when a remap moves a topic off the contract (``[/<team>]/<agent>/odom`` ...):
@@ -346,22 +523,53 @@ class AgentNode(LeanNode):
         self._odom[stamp] = state
         self._arrived(stamp)
 
-    def _on_cmd_vel(self, msg: Twist) -> None:
-        """The operator's newest command, stamped on arrival (ROS time: simulation time)."""
+    def _on_cmd_vel(self, msg: Twist | TwistStamped) -> None:
+        """The operator's newest command, stamped on arrival (ROS time: simulation time; the
+        header's stamp is not used, as a publisher's clock may not be the simulator's). A
+        TwistStamped in a frame that is not the ``cmd_vel_frame``'s (empty, or ``load`` /
+        ``<agent>/load`` for ``load``, ``world`` / ``<agent>/odom`` for ``world``) is refused,
+        as is a non-finite one: the previous command holds."""
+        twist = msg
+        if isinstance(msg, TwistStamped):
+            frame = msg.header.frame_id
+            expected = self._cmd_vel_frames()
+            if frame and frame not in expected:
+                self._refuse_cmd_vel(
+                    "frame",
+                    f"frame_id {frame!r}",
+                    f"expected {' or '.join(map(repr, expected))} or empty",
+                )
+                return
+            twist = msg.twist
         cmd = Twist2D(
-            float(msg.linear.x),
-            float(msg.linear.y),
-            float(msg.angular.z),
+            float(twist.linear.x),
+            float(twist.linear.y),
+            float(twist.angular.z),
             self.get_clock().now().nanoseconds,
         )
         if not cmd.is_finite():
-            self.rejected_inputs += 1
-            self.get_logger().warning(
-                "rejected a cmd_vel with a non-finite value: keeping the previous one",
-                throttle_duration_sec=5.0,
-            )
+            self._refuse_cmd_vel("non_finite", "a non-finite value", "expected finite numbers")
             return
         self.cmd_vel = cmd
+
+    def _cmd_vel_frames(self) -> tuple[str, ...]:
+        if self.config.leader.cmd_vel_frame == "world":
+            return (WORLD_FRAME, agent_odom_frame(self.agent))
+        return (LOAD_FRAME, agent_load_frame(self.agent))
+
+    def _refuse_cmd_vel(self, cause: str, what: str, expected: str) -> None:
+        """Count a refused cmd_vel (``rejected_inputs``) and log it once per cause."""
+        self.rejected_inputs += 1
+        self._log_once(
+            f"cmd_vel:{cause}",
+            f"rejected a cmd_vel with {what} ({expected}): keeping the previous one "
+            "(counted in rejected_inputs; logged once per cause)",
+        )
+
+    def _log_once(self, cause: str, message: str) -> None:
+        if cause not in self._rejected_causes:
+            self._rejected_causes.add(cause)
+            self.get_logger().warning(message)
 
     def _on_scan(self, data: bytes) -> None:
         try:
@@ -484,6 +692,7 @@ class AgentNode(LeanNode):
         """About 1 Hz: this agent's safety summary on the standard ``/diagnostics`` bus."""
         w = self._window
         w["rejected_inputs"] = self.rejected_inputs
+        w["active"], w["inactive_steps"] = self.active, self.inactive_steps
         stamp = self._last_stamp if self._last_stamp is not None else 0
         self.bus_pub.publish(safety_summary_msg(self.agent, stamp, w))
         self._new_window()
@@ -541,6 +750,8 @@ class AgentNode(LeanNode):
             self.previous = None
             self.cmd_vel = None
             self._drop(lambda s: s > stamp)  # readings from before the reset
+        if self._pending is not None:
+            self._apply_pending()
         scans = self._scans.pop(stamp, {})
         obs = Observation(
             agent=self.agent,
@@ -553,10 +764,18 @@ class AgentNode(LeanNode):
         self._drop(lambda s: s < stamp)
         cmd = self.controller.step(obs)
         self._note_step(cmd)
-        wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
+        diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
+        if self.active:
+            wrench = Wrench(cmd.wrench.fx, cmd.wrench.fy, cmd.wrench.mz, stamp)
+        else:  # what it would have done stays in the diagnostics; it applies zero
+            wrench = Wrench(0.0, 0.0, 0.0, stamp)
+            self.inactive_steps += 1
+            diag["status"], diag["saturated"] = INACTIVE, False
+            w = self._window
+            if w["level"] <= WARN:
+                w["level"], w["message"] = WARN, "inactive: answering with zero"
         self._last_msg = wrench_bytes(wrench)
         self.wrench_pub.publish(self._last_msg)
-        diag = cmd.plain_diagnostics() if self.diagnostics_barriers else cmd.summary_diagnostics()
         diag["rejected_inputs"] = self.rejected_inputs
         self._note_diagnostics(stamp, diag)
         self.previous = wrench
@@ -571,7 +790,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopSignals().install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = AgentNode()
+        node = AgentNode(argv=args)
     except ParameterError as e:
         print(f"parameter error: {e}", file=sys.stderr)
         rclpy.try_shutdown()

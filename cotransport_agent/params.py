@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import types
 import typing
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
+import yaml
 from pydantic import BaseModel, ValidationError
 from pydantic.fields import FieldInfo
 
@@ -34,11 +36,127 @@ BOOL, INTEGER, DOUBLE, STRING, DOUBLE_ARRAY = "bool", "integer", "double", "stri
 _SKIP_TOP = frozenset({"name"})
 
 
-def unknown_overrides(node) -> list[str]:
-    """The parameters given to ``node`` (on the command line or in a ``--params-file``) that it
-    never declared: rclpy drops those silently, so a typo would go unnoticed."""
-    given = getattr(node, "_parameter_overrides", {})
-    return sorted(name for name in given if not node.has_parameter(name))
+QOS_OVERRIDES = "qos_overrides."
+"""Parameters under this prefix are rclpy's QoS overrides (``qos_overrides./topic.publisher.
+depth`` ...): accepted wherever they are given, never an unknown parameter."""
+
+_ROS_ARGS, _END = "--ros-args", "--"
+_PARAM_FLAGS = ("-p", "--param")
+_FILE_FLAG = "--params-file"
+_VALUE_FLAGS = frozenset(
+    {"-r", "--remap", "-e", "--enclave", "--log-level", "--log-config-file", "--log-file-name"}
+)
+
+
+@dataclass(frozen=True)
+class GivenParameters:
+    """The parameter names a node was given: ``explicit`` ones name it (``-p name:=value``,
+    ``-p <node>:name:=value``, a params-file section of its own full name, ``parameter_overrides``)
+    and must be its own; ``shared`` ones come from a params-file section that matches it by a
+    wildcard (``/**``, ``/*/controller``): meant for many nodes, so a name the node does not
+    declare is someone else's."""
+
+    explicit: frozenset[str]
+    shared: frozenset[str]
+
+
+def ros_arguments(argv: Sequence[str]) -> list[str]:
+    """The ROS arguments of a command line: everything after each ``--ros-args`` up to the next
+    ``--`` (rcl's rule)."""
+    out: list[str] = []
+    inside = False
+    for arg in argv:
+        if arg == _ROS_ARGS:
+            inside = True
+        elif arg == _END:
+            inside = False
+        elif inside:
+            out.append(arg)
+    return out
+
+
+def _flatten(prefix: str, value: Any, out: list[str]) -> None:
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            _flatten(f"{prefix}{k}.", v, out)
+    else:
+        out.append(prefix[:-1])
+
+
+def _node_sections(doc: Any, path: tuple[str, ...] = ()) -> Iterator[tuple[str, list[str]]]:
+    """``(node name pattern, parameter names)`` of every ``ros__parameters`` section of a
+    params file, nested namespaces joined with ``/``."""
+    if not isinstance(doc, Mapping):
+        return
+    for key, value in doc.items():
+        if key == "ros__parameters":
+            names: list[str] = []
+            if isinstance(value, Mapping):
+                _flatten("", value, names)
+            yield "/" + "/".join(t for p in path for t in str(p).split("/") if t), names
+        else:
+            yield from _node_sections(value, (*path, str(key)))
+
+
+def _matches(pattern: str, tokens: list[str]) -> bool:
+    """rcl's node-name wildcards: ``*`` one token, ``**`` any number of them (none too)."""
+    pat = [t for t in pattern.split("/") if t]
+
+    def match(i: int, j: int) -> bool:
+        if i == len(pat):
+            return j == len(tokens)
+        if pat[i] == "**":
+            return any(match(i + 1, k) for k in range(j, len(tokens) + 1))
+        return j < len(tokens) and pat[i] in ("*", tokens[j]) and match(i + 1, j + 1)
+
+    return match(0, 0)
+
+
+def given_parameters(
+    argv: Sequence[str], node_name: str, namespace: str, overrides: Iterable[str] = ()
+) -> GivenParameters:
+    """The parameters a command line (``argv``, as passed to ``rclpy.init``) and the node's
+    ``parameter_overrides`` give the node ``node_name`` in ``namespace`` (see
+    :class:`GivenParameters`). Params files are read as rcl reads them (nested namespaces,
+    wildcards); one that cannot be read is left to rcl, which refuses it before any node."""
+    fqn = [t for t in f"{namespace}/{node_name}".split("/") if t]
+    explicit, shared = set(overrides), set()
+    args = ros_arguments(argv)
+    i = 0
+    while i < len(args):
+        flag = args[i]
+        value = args[i + 1] if i + 1 < len(args) else ""
+        i += 2 if flag in _PARAM_FLAGS or flag == _FILE_FLAG or flag in _VALUE_FLAGS else 1
+        if flag in _PARAM_FLAGS:
+            name, sep, _ = value.partition(":=")
+            if not sep:
+                continue
+            node, colon, param = name.rpartition(":")
+            if not colon or node.strip("/") in (node_name, "/".join(fqn)):
+                explicit.add(param)
+        elif flag == _FILE_FLAG:
+            try:
+                doc = yaml.safe_load(Path(value).read_text())
+            except (OSError, yaml.YAMLError):
+                continue
+            for pattern, names in _node_sections(doc):
+                if not _matches(pattern, fqn):
+                    continue
+                (shared if "*" in pattern else explicit).update(names)
+    return GivenParameters(frozenset(explicit), frozenset(shared - explicit))
+
+
+def unknown_overrides(node, argv: Sequence[str], overrides: Iterable[str] = ()) -> list[str]:
+    """The parameters given to ``node`` by name (:func:`given_parameters`) that it never
+    declared: rclpy ignores those silently, so a typo would go unnoticed. A shared params file's
+    (``/**``) and rclpy's ``qos_overrides.*`` are accepted. Public rclpy API only
+    (``get_name``, ``get_namespace``, ``has_parameter``)."""
+    given = given_parameters(argv, node.get_name(), node.get_namespace(), overrides)
+    return sorted(
+        name
+        for name in given.explicit
+        if not name.startswith(QOS_OVERRIDES) and not node.has_parameter(name)
+    )
 
 
 class ParameterError(ValueError):
@@ -67,6 +185,8 @@ class ParamSpec:
     high: float | None = None
     """The schema's bounds of a number (inclusive here; a strict bound of the schema is
     still enforced by the validation), shown as the descriptor's range."""
+    choices: tuple[str, ...] | None = None
+    """The values a string of the schema may take (a ``Literal``), if it names them."""
 
 
 def bounds(constraints: Iterable[Any]) -> tuple[float | None, float | None]:
@@ -286,6 +406,8 @@ def _field_specs(
     low, high = bounds([*field.metadata, *_annotated(annotation)])
     if kind in (INTEGER, DOUBLE):
         yield ParamSpec(name, kind, default, desc, low=low, high=high)
+    elif typing.get_origin(ann) is Literal and kind == STRING:
+        yield ParamSpec(name, kind, default, desc, choices=typing.get_args(ann))
     else:
         yield ParamSpec(name, kind, default, desc)
 
@@ -297,6 +419,62 @@ def _flat(value: Any) -> list[float]:
             out += [float(x) for x in v]
         else:
             out.append(float(v))
+    return out
+
+
+ROLE_SECTIONS = frozenset(
+    r
+    for r in typing.get_args(_unwrap(AgentConfig.model_fields["role"].annotation))
+    if r in AgentConfig.model_fields
+)
+"""The sections of an :class:`AgentConfig` named after a role (its gains): ``leader``,
+``follower``. Everything else in it is what the agent *is*."""
+
+RUNTIME_NOTE = "Settable while the node runs: applied at its next control step."
+
+
+def fixed_reason(spec: ParamSpec) -> str:
+    """Why ``spec`` is read-only while an agent node runs, from its place in the schema alone
+    (empty: it may be set at runtime, unless :func:`interface_parameters` says otherwise):
+    everything outside the role's gains (``role``, ``team_size``, ``control_hz``,
+    ``attachments``, ``load.*``, ``lasers.*``) is what the agent is, and a ``.count`` or
+    ``.type`` decides which other parameters exist."""
+    top = spec.name.split(".")[0]
+    if top not in ROLE_SECTIONS:
+        return f"{top} is part of what the agent is, fixed while its node runs (restart it)"
+    if spec.structural:
+        return "it decides which other parameters exist, fixed while the node runs (restart it)"
+    return ""
+
+
+def node_interface(config: AgentConfig) -> tuple[Any, ...]:
+    """What an agent node builds its subscriptions and sensor buffers from: a change to any
+    of these needs a new node (its role, its lasers, whether it takes ``cmd_vel``)."""
+    return (config.role, len(config.lasers), config.takes_cmd_vel)
+
+
+def interface_parameters(name: str, values: Mapping[str, Any]) -> dict[str, str]:
+    """Of agent ``name``'s parameters (``values`` as declared), the choices (``Literal``
+    strings of its role's gains) of which another value, valid with the rest, would change
+    :func:`node_interface` (the leader's ``input``: a ``cmd_vel`` subscription or none), each
+    with the reason it is read-only."""
+    base = node_interface(from_parameters(name, values))
+    out = {}
+    for spec in parameter_specs(values.get):
+        if not spec.choices or fixed_reason(spec):
+            continue
+        for choice in spec.choices:
+            if choice == values.get(spec.name):
+                continue
+            try:
+                other = from_parameters(name, {**values, spec.name: choice})
+            except ParameterError:
+                continue
+            if node_interface(other) != base:
+                out[spec.name] = (
+                    "it changes the node's subscriptions, fixed while the node runs (restart it)"
+                )
+                break
     return out
 
 

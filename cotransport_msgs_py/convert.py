@@ -237,24 +237,35 @@ def diagnostics_batch_to_msg(
     )
 
 
+def statuses_msg(stamp_ns: int, statuses: Sequence[Any]) -> DiagnosticArray:
+    """Plain statuses (``level``, ``name``, ``message``, ``hardware_id``, ``values`` as
+    ``(key, text)``: :class:`cotransport_sim.health.Status`) as one ``DiagnosticArray`` for the
+    ``/diagnostics`` bus, the header at ``stamp_ns`` (simulation time)."""
+    return DiagnosticArray(
+        header=_header(stamp_ns, ""),
+        status=[
+            DiagnosticStatus(
+                level=bytes([s.level]),
+                name=s.name,
+                message=s.message,
+                hardware_id=s.hardware_id,
+                values=[KeyValue(key=k, value=v) for k, v in s.values],
+            )
+            for s in statuses
+        ],
+    )
+
+
 def safety_summary_msg(agent: str, stamp_ns: int, window: Mapping[str, Any]) -> DiagnosticArray:
     """The 1 Hz ``/diagnostics`` summary of ``agent``'s last second of steps: one status named
     ``<agent>/controller: safety`` with plain-text values (the convention of the diagnostics
     tools). ``window`` holds ``steps``, ``level`` (the worst of the second), ``message``,
-    ``psi``, ``min_h_d`` with its ``worst_barrier``, and the counts ``relaxed``, ``failed``,
-    ``rejected_inputs``."""
-    values = [
-        KeyValue(key=k, value=_plain(window.get(k)))
-        for k in (
-            "steps",
-            "psi",
-            "min_h_d",
-            "worst_barrier",
-            "relaxed",
-            "failed",
-            "rejected_inputs",
-        )
-    ]
+    ``psi``, ``min_h_d`` with its ``worst_barrier``, the counts ``relaxed``, ``failed``,
+    ``rejected_inputs``, and whether it is ``active`` (``~/activate``) with the steps it
+    answered with zero while inactive, ``inactive_steps``, when the window has them."""
+    keys = ["steps", "psi", "min_h_d", "worst_barrier", "relaxed", "failed", "rejected_inputs"]
+    keys += [k for k in ("active", "inactive_steps") if k in window]
+    values = [KeyValue(key=k, value=_plain(window.get(k))) for k in keys]
     status = DiagnosticStatus(
         level=bytes([int(window.get("level", 0))]),
         name=f"{agent}/controller: safety",

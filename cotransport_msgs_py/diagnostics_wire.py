@@ -15,8 +15,10 @@ from typing import Any
 
 STAMP_KEY = "stamp_ns"
 """The last KeyValue of a status in a batch: that step's sensor time [ns]."""
-OK, WARN, ERROR = 0, 1, 2
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
 """``diagnostic_msgs/DiagnosticStatus`` levels."""
+INACTIVE = "inactive"
+"""The ``status`` of a step an inactive agent answered with zero (``~/deactivate``)."""
 
 
 def _plain(v: Any) -> Any:
@@ -96,9 +98,12 @@ def decode_values(pairs: Iterable[tuple[str, str]]) -> dict[str, Any]:
 
 def level_of(diagnostics: Mapping[str, Any]) -> tuple[int, str]:
     """Status level and one-line message: ERROR when the step did not run normally or the QP
-    failed, WARN when the QP had to relax a barrier, else OK."""
+    failed, WARN when the QP had to relax a barrier or the agent is inactive (it answered with
+    zero: ``~/deactivate``), else OK."""
     status = str(diagnostics.get("status", "ok"))
     qp = diagnostics.get("qp_status")
+    if status == INACTIVE:
+        return WARN, "inactive: answering with zero"
     if status != "ok" or qp == "failed":
         return ERROR, status if status != "ok" else "qp failed"
     if qp == "relaxed":

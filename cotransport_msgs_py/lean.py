@@ -11,7 +11,9 @@ single cost of the executor loop: leaving them out took 1.2-1.4 ms off each lock
 What the warnings told is still told: a subscriber with an incompatible QoS never matches, and
 the simulator's start-up check names the agent and topic that stay unmatched
 (``agents never connected``); a tool that subscribes with an incompatible QoS logs the warning on
-its own side. Pass ``event_callbacks`` explicitly to have handlers on one endpoint.
+its own side. Pass ``event_callbacks`` explicitly to have handlers on one endpoint: the
+executor polls them every :data:`EVENT_POLL_S` instead of waiting on them (the simulator's
+liveliness watch on each agent's wrench, :func:`~cotransport_msgs_py.qos.liveliness_watch_qos`).
 
 :class:`LeanExecutor` spins such a node at about a quarter of the CPU per message that rclpy's
 ``SingleThreadedExecutor`` takes: the simulator and every agent run on it.
@@ -21,15 +23,20 @@ from __future__ import annotations
 
 import functools
 import inspect
+import time
 from collections.abc import Iterable
 from typing import Any
 
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import EventHandler, PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.task import Task
+
+EVENT_POLL_S = 0.25
+"""How often :class:`LeanExecutor` polls the QoS events of a node's endpoints (liveliness):
+they are rare, and a wait set with them costs every wake-up (see the module docstring)."""
 
 
 class LeanNode(Node):
@@ -55,10 +62,13 @@ class LeanExecutor:
     wait after each callback returns at once, for nothing: about 75 µs of CPU per message
     taken, against about 18 here (docs/performance.md). This executor serves a node's
     subscriptions, timers, guard conditions and services, as the simulator and the agent
-    nodes have them; it refuses a node with clients or waitables (``TypeError``), which need
-    rclpy's executor. It runs one callback at a time, per wake-up in rclpy's order: timers,
-    subscriptions, guard conditions, services (callback groups change nothing in one thread),
-    after the subscriptions it takes lazily (:meth:`take_lazily`). A coroutine callback (the
+    nodes have them, and the QoS-event handlers an endpoint was given, polled every
+    :data:`EVENT_POLL_S` (an event stays pending in DDS until it is taken, so none is lost; it
+    is only seen up to that much later); it refuses a node with clients or other waitables
+    (``TypeError``), which need rclpy's executor. A subscription may be ignored
+    (:meth:`ignore`): one that exists for its QoS events only. It runs one callback at a time,
+    per wake-up in rclpy's order: timers, subscriptions, guard conditions, services (callback
+    groups change nothing in one thread), after the subscriptions it takes lazily (:meth:`take_lazily`). A coroutine callback (the
     simulator's ``~/step`` service, which answers once its steps are taken) runs as a
     ``Task``: it is resumed at the end of every :meth:`spin_once` until it is done, and a
     service's response goes out then. An entity created or destroyed meanwhile counts from the
@@ -72,6 +82,16 @@ class LeanExecutor:
         self._wait_set: Any = None
         self._tasks: list[Task] = []
         self._lazy: set[Subscription] = set()
+        self._ignored: set[Subscription] = set()
+        self._events: list[EventHandler] = []
+        self._event_wait_set: Any = None
+        self._polled_at = time.monotonic()
+
+    def ignore(self, subscription: Subscription) -> None:
+        """Never wait on ``subscription`` nor take its messages (DDS keeps at most its QoS
+        depth of them): a subscription that exists for its QoS events (a liveliness watch)."""
+        self._ignored.add(subscription)
+        self._entities = None
 
     def take_lazily(self, subscription: Subscription) -> None:
         """Leave ``subscription`` out of the wait set: its messages are taken at every wake-up
@@ -83,19 +103,32 @@ class LeanExecutor:
         self._lazy.add(subscription)
         self._entities = None
 
-    def _current(self) -> tuple[tuple, tuple, tuple, tuple]:
+    def _current(self) -> tuple[tuple, ...]:
         # rclpy's own lists (Node.timers etc. are generators over them): a cheap check per spin
         n = self.node
-        return tuple(n._timers), tuple(n._subscriptions), tuple(n._guards), tuple(n._services)
+        return (
+            tuple(n._timers),
+            tuple(n._subscriptions),
+            tuple(n._guards),
+            tuple(n._services),
+            tuple(n.waitables),
+        )
 
-    def _build(self, entities: tuple[tuple, tuple, tuple, tuple]) -> None:
+    def _build(self, entities: tuple[tuple, ...]) -> None:
         """The wait set and, per entity, what a spin needs of it, looked up once: its handle,
         the handle's pointer (as the wait set reports it ready), its callback and whether that
         is a coroutine function."""
         n = self.node
-        if list(n.clients) or list(n.waitables):
+        timers, subs, guards, services, waitables = entities
+        if list(n.clients) or any(not isinstance(w, EventHandler) for w in waitables):
             raise TypeError(f"LeanExecutor: node {n.get_name()} has clients or waitables")
-        timers, subs, guards, services = entities
+        self._events = list(waitables)
+        self._event_wait_set = (
+            _rclpy.WaitSet(0, 0, 0, 0, 0, len(waitables), self._context.handle)
+            if waitables
+            else None
+        )
+        subs = tuple(s for s in subs if s not in self._ignored)
         self._entities = entities
         self._timers = [(t.handle, t.handle.pointer, t.callback) for t in timers]
         message_only = Subscription.CallbackType.MessageOnly
@@ -208,8 +241,24 @@ class LeanExecutor:
                     if header is not None:
                         send = functools.partial(_respond, v, header)
                         self._call(v.callback, request, srv_type.Response(), then=send)
+        if self._events and time.monotonic() - self._polled_at >= EVENT_POLL_S:
+            self._poll_events()
         if self._tasks:
             self._resume()
+
+    def _poll_events(self) -> None:
+        """Take and hand on the QoS events that are pending (a wait of zero on them alone)."""
+        self._polled_at = time.monotonic()
+        ws = self._event_wait_set
+        ws.clear_entities()
+        for e in self._events:
+            e.add_to_wait_set(ws)
+        ws.wait(0)
+        for e in self._events:
+            if e.is_ready(ws):
+                data = e.take_data()
+                if data is not None and e.callback is not None:
+                    self._call(e.callback, data)
 
     def _resume(self) -> None:
         """Run each task not done on to its next wait; raise the first that failed."""
@@ -231,6 +280,7 @@ class LeanExecutor:
             task.cancel()
         self._tasks = []
         self._wait_set = None
+        self._event_wait_set = None
         self._entities = None
 
 

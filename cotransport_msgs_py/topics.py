@@ -61,6 +61,21 @@ def cmd_vel_topic(agent: str) -> str:
     return f"/{check_agent_name(agent)}/cmd_vel"
 
 
+def agent_odom_frame(agent: str) -> str:
+    """The frame of ``agent``'s odometry (REP-105 ``odom``: world-fixed, its own): the
+    ``header.frame_id`` of ``/<agent>/odom``. It coincides with ``world`` (the simulator's
+    static ``world -> <agent>/odom`` is the identity); what an agent senses drifts from the
+    truth inside it."""
+    return f"{check_agent_name(agent)}/odom"
+
+
+def agent_load_frame(agent: str) -> str:
+    """The load as ``agent`` senses it (REP-105 ``base_link``): the ``child_frame_id`` of
+    ``/<agent>/odom``, apart from the true ``load`` and from every other agent's, so that the
+    truth and several agents' estimates sit in one TF tree."""
+    return f"{check_agent_name(agent)}/load"
+
+
 def laser_frame(agent: str, index: int) -> str:
     """Frame id of ``agent``'s ``index``-th laser."""
     return f"{check_agent_name(agent)}/laser_{index}"

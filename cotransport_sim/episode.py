@@ -46,7 +46,8 @@ class Episode:
         self.world = World()
         self._limits = command_limits(scenario)
         self.on_rejection: Callable[[str], None] | None = None
-        """Called with a message the first time each agent's command is rejected."""
+        """Called with a message the first time each agent's command is rejected for each
+        cause (:meth:`note_rejected`)."""
         self.reset()
 
     def reset(self) -> dict[str, SensorReading]:
@@ -64,6 +65,8 @@ class Episode:
         self._frozen: dict[str, Wrench] = {}
         self.failed_steps = dict.fromkeys(self.world.names, 0)
         self.first_rejection: dict[str, tuple[float, str]] = {}
+        self.rejected_by_cause: dict[str, dict[str, int]] = {n: {} for n in self.world.names}
+        """Per agent, its refused commands by cause (:data:`REJECTION_CAUSES`)."""
         self.status, self.status_time_s, self.status_reason = "completed", None, ""
         self.done = False
         return self.readings
@@ -87,34 +90,43 @@ class Episode:
         ``rejected_commands``: a non-finite value, or a force or moment beyond the agent's
         actuator bound (two attachment points at ``max_point_force_n``). The physics never
         sees a rejected command."""
-        reason = None
         limit = self._limits.get(agent)
         if not wrench.is_finite():
-            reason = "a non-finite wrench"
+            self.note_rejected(agent, "a non-finite wrench", "non_finite", "finite numbers")
         elif not within_limits(wrench, limit, BOUND_RTOL):
             f_max, m_max = limit
-            reason = (
+            self.note_rejected(
+                agent,
                 f"|F| = {math.hypot(wrench.fx, wrench.fy):.4g} N, |M| = {abs(wrench.mz):.4g} N m "
-                f"beyond its bound ({f_max:.4g} N, {m_max:.4g} N m)"
+                "beyond its bound",
+                "bound",
+                f"|F| <= {f_max:.4g} N and |M| <= {m_max:.4g} N m",
             )
-        if reason is None:
+        else:
             return wrench
-        self.note_rejected(agent, reason)
         return Wrench(0.0, 0.0, 0.0, wrench.stamp_ns)
 
-    def note_rejected(self, agent: str, reason: str) -> bool:
-        """Count a command of ``agent`` that was refused; True the first time for that agent
-        (the shells log once per agent)."""
+    def note_rejected(
+        self, agent: str, reason: str, cause: str = "malformed", expected: str = ""
+    ) -> bool:
+        """Count a command of ``agent`` that was refused for ``cause`` (one of
+        :data:`REJECTION_CAUSES`), saying what it was (``reason``) and what was ``expected``;
+        True the first time for that agent and cause: :attr:`on_rejection` is called then (the
+        shells log once per agent and cause, with the expected value)."""
         if agent not in self.rejected:
             return False
         self.rejected[agent] += 1
-        if agent in self.first_rejection:
+        causes = self.rejected_by_cause[agent]
+        causes[cause] = causes.get(cause, 0) + 1
+        self.first_rejection.setdefault(agent, (self.world.t, reason))
+        if causes[cause] > 1:
             return False
-        self.first_rejection[agent] = (self.world.t, reason)
         if self.on_rejection is not None:
+            want = f"; expected {expected}" if expected else ""
             self.on_rejection(
-                f"{agent}: command rejected at t={self.world.t:.3f} s ({reason}); it applies "
-                "zero for that step (counted in rejected_commands; logged once per agent)"
+                f"{agent}: command rejected at t={self.world.t:.3f} s ({reason}{want}); it "
+                "applies zero for that step (counted in rejected_commands; logged once per "
+                f"agent and cause: {cause})"
             )
         return True
 
@@ -241,6 +253,11 @@ class Episode:
         rec.wall_time_s = wall_time_s
         return rec
 
+
+REJECTION_CAUSES = ("malformed", "frame", "stamp", "stale", "non_finite", "bound")
+"""Why a command is refused: bytes that are no WrenchStamped, a frame other than
+``load_aligned``, a stamp that is no step's time, (lockstep) an earlier step's time it had not
+answered, a non-finite value, a force or moment beyond the agent's actuator bound."""
 
 BOUND_RTOL = 1e-6
 """Rounding allowed above an actuator bound before a command counts as beyond it."""

@@ -155,9 +155,13 @@ def write_params(
         },
     )
     files[SIM_NODE] = sim
+    lease = float(scenario.sim.liveliness_lease_s)
     for name, cfg in scenario.agent_configs().items():
         path = out / "params" / f"{name}.yaml"
-        params = {"use_sim_time": True, "mode": mode, **to_parameters(cfg)}
+        params = {"use_sim_time": True, "mode": mode, "liveliness_lease_s": lease}
+        if cfg.takes_cmd_vel:
+            params["cmd_vel_stamped"] = scenario.sim.cmd_vel_stamped
+        params |= to_parameters(cfg)
         _dump_params(path, node_name(name, namespace), params)
         files[name] = path
     return files

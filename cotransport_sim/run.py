@@ -259,12 +259,15 @@ class _InProcessBag:
 
         self.episode = episode
         self.messages = StepMessages(episode, duration_s)
-        self.bag = open_bag(path, "--record")
-        self.names = episode.scenario.agent_names()
+        sc = episode.scenario
+        self.bag = open_bag(path, "--record", sc.sim.mode, sc.sim.liveliness_lease_s)
+        self.names = sc.agent_names()
+        self.bag.write_tf(self.messages.static_transform_poses(), 0, static=True)
         if not episode.world.kinematic:
             self.bag.write_all([self.messages.obstacles()], 0)
 
     def step_start(self) -> None:
+        self.bag.write_tf(self.messages.transform_poses(), self.episode.t_ns)
         self.bag.write_all(self.messages.step(self.names), self.episode.t_ns)
 
     def command(self, agent: str, cmd, stamp_ns: int) -> None:
@@ -280,6 +283,7 @@ class _InProcessBag:
 
     def close(self) -> None:
         ep = self.episode
+        self.bag.write_tf(self.messages.transform_poses(), ep.t_ns)
         self.bag.write_all([self.messages.truth(), self.messages.clock()], ep.t_ns)
         self.bag.close()
 

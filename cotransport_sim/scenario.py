@@ -93,6 +93,11 @@ class OdomNoise(Strict):
     """Std of the sensed load velocity [m/s]."""
     omega_std: NonNegFloat = 0.0
     """Std of the sensed load angular velocity [rad/s]."""
+    covariance_floor: PositiveFloat = 1.0e-6
+    """Least variance on every diagonal entry of the published odometry's pose and twist
+    covariances (each std squared, at least this; the planar z, roll and pitch this): an
+    estimator (robot_localization) cannot fuse a zero covariance [m^2, rad^2, (m/s)^2,
+    (rad/s)^2]."""
 
 
 class Noise(Strict):
@@ -203,9 +208,7 @@ class PathMotion(Strict):
     path."""
 
 
-Motion = Annotated[
-    ConstantVelocity | PathMotion | CrossingMotion, Field(discriminator="type")
-]
+Motion = Annotated[ConstantVelocity | PathMotion | CrossingMotion, Field(discriminator="type")]
 
 
 class MovingObstacle(Strict):
@@ -410,6 +413,15 @@ class SimOptions(Strict):
     goes on with its wrench at zero; either way ``lost_agents`` in metrics.json says when."""
     lost_after_missed_steps: Annotated[int, Field(ge=1)] = 10
     """Lockstep: consecutive timed-out steps after which an agent is declared lost."""
+    liveliness_lease_s: NonNegFloat = 1.5
+    """ROS runs: the QoS liveliness lease (AUTOMATIC) of every agent's wrench publisher, which
+    the simulator watches: an agent whose process is killed or stopped (SIGKILL, SIGSTOP, a
+    crash) is lost within it (plus a 0.25 s poll) [s]; 0: no lease and no watch (a killed
+    agent is then noticed when DDS drops its participant, about 20 s, or after
+    ``lost_after_missed_steps``)."""
+    cmd_vel_stamped: bool = True
+    """ROS runs: a ``cmd_vel`` leader takes ``geometry_msgs/TwistStamped`` (Nav2's default in
+    Jazzy); ``false``: ``geometry_msgs/Twist`` (teleop_twist_keyboard without ``stamped``)."""
     fast_free_flight: bool = True
     """Integrate a control period in closed form at once while no contact can begin in it
     (far from obstacles); ``false`` always takes the ``physics_hz`` substeps."""

@@ -46,6 +46,7 @@ from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
@@ -62,19 +63,24 @@ from cotransport_agent.stop import StopSignals
 from cotransport_msgs_py.convert import (
     parameter_descriptor,
     range_text,
+    statuses_msg,
     tf_message_type,
 )
 from cotransport_msgs_py.diagnostics_cdr import TYPE_NAME as DIAGNOSTICS_TYPE
 from cotransport_msgs_py.diagnostics_cdr import steps_from_cdr
+from cotransport_msgs_py.diagnostics_wire import INACTIVE
 from cotransport_msgs_py.lean import LeanExecutor, LeanNode
 from cotransport_msgs_py.qos import (
+    BUS_QOS,
     CLOCK_KEEPALIVE_S,
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
     LATCHED_QOS,
     MODES,
     SENSOR_PUBLISHER_QOS,
+    TF_QOS,
     command_qos,
+    liveliness_watch_qos,
 )
 from cotransport_msgs_py.step_cdr import (
     WRENCH_STAMPED,
@@ -84,6 +90,7 @@ from cotransport_msgs_py.step_cdr import (
 )
 from cotransport_msgs_py.topics import (
     CLOCK_TOPIC,
+    DIAGNOSTICS_BUS,
     LOAD_ALIGNED_FRAME,
     LOAD_ODOM_TOPIC,
     OBSTACLES_TOPIC,
@@ -100,6 +107,7 @@ from cotransport_msgs_py.topics import (
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.bag import BagRecorder, StepMessages, open_bag
 from cotransport_sim.episode import Episode
+from cotransport_sim.health import SimHealth
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import ConfigError, load_scenario
 from cotransport_sim.sim_control import TRIGGER_SERVICES, offer_simulation_interfaces
@@ -115,6 +123,14 @@ REALTIME_DRAIN_S = 0.3
 """Realtime: the same wait (an agent sends a partial batch of diagnostics within 0.1 s)."""
 MAX_LAG_S = 0.1
 """Realtime: how far the simulation may fall behind the wall clock before it is re-anchored."""
+HEALTH_S = 1.0
+"""Period (wall clock) of the simulator's statuses on ``/diagnostics`` (:mod:`~cotransport_sim.
+health`); an agent lost is reported at once."""
+_DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def _ignore(_data: bytes) -> None:
+    """The liveliness watch's messages are never taken (``LeanExecutor.ignore``)."""
 
 
 def _payload(msg: Any) -> Any:
@@ -125,9 +141,13 @@ def _payload(msg: Any) -> Any:
 class SimNode(LeanNode):
     """The simulator. Raises :class:`ConfigError` for a bad scenario or parameter."""
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, argv: list[str] | None = None, **kwargs: Any) -> None:
+        """``argv``: the command line given to ``rclpy.init`` (default ``sys.argv``), read for
+        the parameters it names (unknown ones are an error); ``kwargs`` go to
+        :class:`rclpy.node.Node`."""
         super().__init__(SIM_NODE, **kwargs)
-        p = self._params()
+        overrides = [p.name for p in kwargs.get("parameter_overrides") or ()]
+        p = self._params(sys.argv if argv is None else argv, overrides)
         scenario = load_scenario(p["scenario_file"])
         self.mode = p["mode"] or scenario.sim.mode
         if self.mode not in MODES:
@@ -147,9 +167,10 @@ class SimNode(LeanNode):
         self.progress_file = p["progress_file"]
         self.period_s = 1.0 / sc.timing.control_hz
         self.messages = StepMessages(self.episode, duration)
+        self.lease_s = sc.sim.liveliness_lease_s
         self.bag: BagRecorder | None = None
         if p["bag_dir"]:
-            self.bag = open_bag(p["bag_dir"])
+            self.bag = open_bag(p["bag_dir"], mode=self.mode, lease_s=self.lease_s)
         self.view = None
         if p["view_port"]:
             from cotransport_sim.view import LiveView
@@ -176,7 +197,7 @@ class SimNode(LeanNode):
         self.tf_type = tf_message_type()
         self.tf_pub = self.tf_static_pub = None
         if self.tf_type is not None:
-            self.tf_pub = self.create_publisher(self.tf_type, TF_TOPIC, 100)
+            self.tf_pub = self.create_publisher(self.tf_type, TF_TOPIC, TF_QOS)
             self.tf_static_pub = self.create_publisher(self.tf_type, TF_STATIC_TOPIC, LATCHED_QOS)
         else:
             self.get_logger().info(
@@ -211,7 +232,35 @@ class SimNode(LeanNode):
             )
             for a in self.names
         ]
+        self.watch_subs = []
+        if self.lease_s > 0:  # see qos.liveliness_watch_qos; main() has the executor ignore them
+            self.watch_subs = [
+                self.create_subscription(
+                    WrenchStamped,
+                    self._ns(wrench_topic(a)),
+                    _ignore,
+                    liveliness_watch_qos(self.lease_s),
+                    raw=True,
+                    event_callbacks=SubscriptionEventCallbacks(
+                        liveliness=lambda event, a=a: self._on_liveliness(a, event),
+                        use_default_callbacks=False,
+                    ),
+                )
+                for a in self.names
+            ]
         self._answer_subs = [*self.wrench_subs.values(), *diagnostics_subs]
+        self.bus_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_BUS, BUS_QOS)
+        self.bus_sub = None
+        if self.bag is not None:  # the bus as every node publishes it (this one's too)
+            self.bus_sub = self.create_subscription(
+                DiagnosticArray, DIAGNOSTICS_BUS, self._on_bus, BUS_QOS, raw=True
+            )
+        self.health = SimHealth(self.episode, self.mode)
+        self.inactive_steps = dict.fromkeys(self.names, 0)
+        self.agent_active = dict.fromkeys(self.names, True)
+        self.answered: dict[str, int] = {}
+        """Each agent's newest answered sensor time (lockstep): an older one is a duplicate."""
+        self._health_at = 0.0
         # a step service waits (async) for its step: in a group of its own, reentrant, so that
         # the wrenches and timers that take the step can run meanwhile
         waiting = ReentrantCallbackGroup()
@@ -260,7 +309,7 @@ class SimNode(LeanNode):
             "waiting for the agents"
         )
 
-    def _params(self) -> dict[str, Any]:
+    def _params(self, argv: list[str], overrides: list[str]) -> dict[str, Any]:
         specs = {  # name: (default, description, lower bound)
             "scenario_file": ("", "The scenario YAML (the simulator knows the whole world).", None),
             "seed": (-1, "Random seed; -1 takes the scenario's.", -1),
@@ -299,7 +348,7 @@ class SimNode(LeanNode):
                 raise ConfigError(name, f"must be of type {type(default).__name__}") from None
             except InvalidParameterValueException:
                 raise ConfigError(name, f"must be {range_text(low, None)}") from None
-        unknown = unknown_overrides(self)
+        unknown = unknown_overrides(self, argv, overrides)
         if unknown:
             raise ParameterError(unknown[0], "unknown parameter (a typo?)")
         if not out["scenario_file"]:
@@ -330,6 +379,8 @@ class SimNode(LeanNode):
         for topic, msg in tools:
             self.publishers_by_topic[topic].publish(_payload(msg))
         self._clock_sent_at = self.sent_at = time.monotonic()
+        if self.bag is not None:
+            self.bag.write_tf(self.messages.transform_poses(), self.episode.t_ns)
         self._record(sent + tools, self.episode.t_ns)
 
     def _publish_clock(self, t_ns: int) -> None:
@@ -408,6 +459,8 @@ class SimNode(LeanNode):
         """Publish step 0 of a run (at the start and after ``~/reset``)."""
         if self.tf_static_pub is not None:
             self.tf_static_pub.publish(self.tf_type(transforms=self.messages.static_transforms()))
+        if self.bag is not None:
+            self.bag.write_tf(self.messages.static_transform_poses(), self.episode.t_ns, True)
         self.t_start = time.monotonic()
         self._anchor()
         if not self.episode.world.kinematic:
@@ -422,6 +475,8 @@ class SimNode(LeanNode):
         now = time.monotonic()
         if self.finished:
             return
+        if now - self._health_at >= HEALTH_S:
+            self.publish_health()
         if self.started and now - self._clock_sent_at > CLOCK_KEEPALIVE_S:
             self._publish_clock(self.episode.t_ns)  # the same time again: "still here"
         if self.drain_until is not None:
@@ -487,34 +542,84 @@ class SimNode(LeanNode):
         try:
             fields = read_wrench_stamped(data)
         except ValueError as e:
-            ep.note_rejected(agent, str(e))
+            ep.note_rejected(agent, str(e), "malformed", "a geometry_msgs/WrenchStamped (XCDR1)")
             return
         if fields.frame_id != LOAD_ALIGNED_FRAME:
-            ep.note_rejected(agent, f"frame_id {fields.frame_id!r}, not {LOAD_ALIGNED_FRAME!r}")
+            ep.note_rejected(
+                agent,
+                f"frame_id {fields.frame_id!r}",
+                "frame",
+                f"{LOAD_ALIGNED_FRAME!r} (world axes, torque about the load's centre of mass)",
+            )
             return
         w = fields.wrench()
         msg = Serialized(WRENCH_STAMPED, data)
         period = ep.world.control_period_ns
         if w.stamp_ns < 0 or w.stamp_ns % period or w.stamp_ns > ep.t_ns:
-            ep.note_rejected(agent, f"stamped {w.stamp_ns * 1e-9:.9g} s, no step's time")
+            ep.note_rejected(
+                agent, f"stamped {w.stamp_ns * 1e-9:.9g} s", "stamp", self._expected_stamp()
+            )
             return
         w = ep.screen(agent, w)
         if self.mode == "realtime":
             self.latest[agent] = w
             self._record([(wrench_topic(agent), msg)], w.stamp_ns)
             return
-        if not self.running or w.stamp_ns != ep.t_ns or agent in self.pending:
-            return  # a late duplicate of an earlier step's answer, or a second answer
+        if not self.running or agent in self.pending:
+            return  # a second answer to this step
+        if w.stamp_ns != ep.t_ns:
+            if w.stamp_ns > self.answered.get(agent, -1) and self.running:
+                # an earlier step's time it had not answered: its step was taken without it
+                ep.note_rejected(
+                    agent, f"stamped {w.stamp_ns * 1e-9:.9g} s", "stale", self._expected_stamp()
+                )
+            return  # else a late duplicate of an earlier step's answer (a re-send's)
         self.pending[agent] = w
+        self.answered[agent] = w.stamp_ns
         self.consecutive_missed[agent] = 0
         self._record([(wrench_topic(agent), msg)], w.stamp_ns)
         self._advance_if_answered()
 
+    def _expected_stamp(self) -> str:
+        t = self.episode.t_ns * 1e-9
+        if self.mode == "lockstep":
+            return f"the sensor time of the step it answers, now {t:.9g} s"
+        return f"the sensor time of a step at or before {t:.9g} s (a multiple of the period)"
+
+    def _on_liveliness(self, agent: str, event: Any) -> None:
+        """The liveliness watch on ``agent``'s wrench: a publisher with a lease went silent
+        (killed, stopped, crashed) and none is left alive: lost, at once (not after DDS drops
+        its participant, 20 s)."""
+        if event.not_alive_count_change > 0 and event.alive_count == 0 and self.started:
+            self._lose(
+                agent,
+                f"its wrench publisher's liveliness lapsed (lease {self.lease_s:g} s): its "
+                "process is gone or stopped",
+            )
+
+    def _on_bus(self, data: bytes) -> None:
+        """A ``/diagnostics`` message (an agent's summary, this node's own statuses): recorded."""
+        self._record([(DIAGNOSTICS_BUS, Serialized(_DIAGNOSTIC_ARRAY, data))], self.episode.t_ns)
+
+    def publish_health(self) -> None:
+        """This node's statuses on ``/diagnostics`` (:mod:`cotransport_sim.health`)."""
+        if not self.started:
+            state = "waiting"
+        else:
+            state = self.control_state()
+        statuses = self.health.statuses(
+            time.monotonic(), state, self.inactive_steps, self.agent_active
+        )
+        self.bus_pub.publish(statuses_msg(self.episode.t_ns, statuses))
+        self._health_at = time.monotonic()
+
     def lazily_taken(self) -> list[Subscription]:
         """What :func:`main` has its executor take lazily (``LeanExecutor.take_lazily``): in
-        lockstep the agents' wrenches and diagnostics (see :meth:`wake_on`); in realtime
-        nothing."""
-        return list(self._answer_subs) if self.mode == "lockstep" else []
+        lockstep the agents' wrenches and diagnostics (see :meth:`wake_on`) and, recording,
+        the ``/diagnostics`` bus; in realtime nothing."""
+        if self.mode != "lockstep":
+            return []
+        return [*self._answer_subs, *([self.bus_sub] if self.bus_sub is not None else [])]
 
     def wake_on(self) -> list[Subscription]:
         """Of :meth:`lazily_taken`, what may end the next wait. While a step waits for its
@@ -547,6 +652,7 @@ class SimNode(LeanNode):
             + ("aborting the run" if policy == "abort" else "going on with its wrench at zero")
         )
         self.latest.pop(agent, None)
+        self.publish_health()  # at once: tools see it within the liveliness lease
         if policy == "abort":
             self.exit_code = 1
             self._end()
@@ -629,6 +735,8 @@ class SimNode(LeanNode):
         last = [self.messages.truth(), self.messages.clock()]
         self.truth_pub.publish(_payload(last[0][1]))
         self._publish_clock(ep.t_ns)
+        if self.bag is not None:
+            self.bag.write_tf(self.messages.transform_poses(), ep.t_ns)
         self._record(last, ep.t_ns)
         self.drain_until = self.t_end + (DRAIN_S if self.mode == "lockstep" else REALTIME_DRAIN_S)
         self._answer_steps()
@@ -648,6 +756,9 @@ class SimNode(LeanNode):
         for agent, stamp, diag in steps:
             if stamp <= self.episode.t_ns:  # later: from a run before a reset
                 self.episode.note_diagnostics(agent, stamp, diag)
+                inactive = diag.get("status") == INACTIVE
+                self.inactive_steps[agent] += inactive
+                self.agent_active[agent] = not inactive
         self._record(
             [(diagnostics_topic(topic_agent), Serialized(DIAGNOSTICS_TYPE, data))], steps[-1][1]
         )
@@ -698,6 +809,8 @@ class SimNode(LeanNode):
             return False, "the run is over"
         self.episode.reset()
         self.latest = {}
+        self.answered = {}
+        self.inactive_steps = dict.fromkeys(self.names, 0)
         self.step_budget = 0
         self._answer_steps("reset")
         if self.started:
@@ -757,6 +870,7 @@ class SimNode(LeanNode):
 
     def _finish(self) -> None:
         self._write_progress()
+        self.publish_health()
         self.finished = True
         self._answer_steps("the run ended")
         self.save()
@@ -794,7 +908,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopSignals().install()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        node = SimNode()
+        node = SimNode(argv=args)
     except ParameterError as e:
         print(f"parameter error: {e}", file=sys.stderr)
         rclpy.try_shutdown()
@@ -806,6 +920,8 @@ def main(argv: list[str] | None = None) -> int:
     executor = LeanExecutor(node)  # rclpy's costs 4x the CPU per message (lean.py)
     for sub in node.lazily_taken():  # lockstep: one wake-up per step, the last wrench's
         executor.take_lazily(sub)
+    for sub in node.watch_subs:  # for their liveliness events only
+        executor.ignore(sub)
     freeze_start_up()
     try:
         while not node.finished and not stop.requested:

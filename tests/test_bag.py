@@ -112,7 +112,10 @@ def test_transforms_of_a_step_place_the_load_and_the_lasers():
     assert (aligned.header.frame_id, aligned.child_frame_id) == ("world", "load_aligned")
     np.testing.assert_allclose(planar(aligned), (s.x, s.y, 0.0), atol=1e-12)
     static = {t.child_frame_id: t for t in msgs.static_transforms()}
-    assert set(static) == {f"{a}/laser_0" for a in FOLLOWERS}
+    assert set(static) == {f"{a}/laser_0" for a in FOLLOWERS} | {f"{a}/odom" for a in AGENTS}
+    for a in AGENTS:  # each agent's odometry frame (REP-105 odom) coincides with the world
+        assert static[f"{a}/odom"].header.frame_id == "world"
+        assert planar(static[f"{a}/odom"]) == (0.0, 0.0, 0.0)
     for a, spec in zip(AGENTS, sc.agents, strict=True):
         for k, las in enumerate(spec.lasers):
             t = static[f"{a}/laser_{k}"]

@@ -3,10 +3,13 @@ to poll), that still carry messages, and that take event callbacks when given.""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 pytest.importorskip("rclpy")
 
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -260,22 +263,92 @@ def test_a_lazily_taken_subscription_gives_all_it_holds_at_one_wake_up(rclpy_con
 
 
 def test_the_lean_executor_refuses_clients_and_waitables(rclpy_context):
-    """Clients and waitables (QoS-event handlers) need rclpy's executor."""
+    """Clients and waitables other than QoS-event handlers (an action server's, a custom one)
+    need rclpy's executor."""
     from rcl_interfaces.srv import GetParameters
+    from rclpy.waitable import NumberOfEntities, Waitable
 
     from cotransport_msgs_py.lean import LeanExecutor
 
+    class Custom(Waitable):
+        def __init__(self):
+            super().__init__(ReentrantCallbackGroup())
+
+        def is_ready(self, wait_set):
+            return False
+
+        def take_data(self):
+            return None
+
+        async def execute(self, taken_data):
+            return None
+
+        def get_num_entities(self):
+            return NumberOfEntities()
+
+        def add_to_wait_set(self, wait_set):
+            pass
+
     with_client = LeanNode("lean_client", context=rclpy_context)
     with_client.create_client(GetParameters, "/nobody/get_parameters")
-    with_events = Node("lean_events", context=rclpy_context)
-    with_events.create_subscription(String, "/lean_refuse", lambda m: None, LOCKSTEP_QOS)
+    with_waitable = LeanNode("lean_waitable", context=rclpy_context)
+    with_waitable.add_waitable(Custom())
     try:
-        for node in (with_client, with_events):
+        for node in (with_client, with_waitable):
             with pytest.raises(TypeError, match="clients or waitables"):
                 LeanExecutor(node).spin_once(timeout_sec=0.01)
     finally:
         with_client.destroy_node()
-        with_events.destroy_node()
+        with_waitable.destroy_node()
+
+
+def test_qos_events_are_polled_and_an_ignored_subscription_never_wakes_nor_is_taken(
+    rclpy_context,
+):
+    """A subscription's QoS-event handler (here liveliness: a publisher with a lease matches)
+    is served by polling every EVENT_POLL_S, not by waking the executor; a subscription the
+    executor ignores (the simulator's liveliness watch) is neither waited on nor taken."""
+    from rclpy.duration import Duration
+    from rclpy.event_handler import SubscriptionEventCallbacks
+    from rclpy.qos import LivelinessPolicy, QoSProfile
+
+    from cotransport_msgs_py import lean
+    from cotransport_msgs_py.lean import LeanExecutor
+
+    lease = QoSProfile(
+        depth=1,
+        liveliness=LivelinessPolicy.AUTOMATIC,
+        liveliness_lease_duration=Duration(seconds=2),
+    )
+    node = LeanNode("lean_events", context=rclpy_context)
+    other = LeanNode("lean_events_pub", context=rclpy_context)
+    events, taken = [], []
+    watch = node.create_subscription(
+        String,
+        "/lean_events",
+        taken.append,
+        lease,
+        event_callbacks=SubscriptionEventCallbacks(
+            liveliness=events.append, use_default_callbacks=False
+        ),
+    )
+    assert len(list(node.waitables)) == 1  # the liveliness handler, and only that one
+    executor = LeanExecutor(node)
+    executor.ignore(watch)
+    pub = other.create_publisher(String, "/lean_events", lease)
+    try:
+        assert spin_until(executor, lambda: watch.get_publisher_count() == 1, 5.0)
+        pub.publish(String(data="x"))  # asserts its liveliness: the alive event
+        t0 = time.monotonic()
+        executor.spin_once(timeout_sec=0.3)  # nothing wakes it: the ignored message does not
+        assert time.monotonic() - t0 >= 0.25 and taken == []
+        assert spin_until(executor, lambda: bool(events), 5.0)
+        assert events[0].alive_count == 1 and events[0].alive_count_change == 1
+        assert taken == [] and lean.EVENT_POLL_S <= 0.25
+    finally:
+        executor.shutdown()
+        other.destroy_node()
+        node.destroy_node()
 
 
 def test_an_async_service_answers_once_what_it_awaits_is_done(rclpy_context):

@@ -696,8 +696,8 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
 def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, probe, tmp_path):
     """``--on-agent-exit continue``: kill -9 of follower_2 mid-run; the run completes with its
     wrench at zero, the outputs are written, ``lost_agents`` names it, nothing is left. (The
-    simulator learns of the death from the ROS graph, once DDS liveliness expires, or after
-    ``sim.lost_after_missed_steps`` timed-out steps, as here: 3 of 1 s.)"""
+    simulator learns of the death from its wrench publisher's liveliness lease, 1.5 s, or
+    after ``sim.lost_after_missed_steps`` timed-out steps: 3 of 1 s.)"""
     sets = ["--set", "sim.lockstep_timeout_s=1", "--set", "sim.lost_after_missed_steps=3"]
     launcher = processes.start(
         launch_args(tmp_path, "--duration", "4", "--on-agent-exit", "continue", *sets)
@@ -724,6 +724,7 @@ def test_a_wedged_agent_is_declared_lost_after_missed_steps(processes, probe, tm
     ``sim.lost_after_missed_steps`` timed-out steps; with ``continue`` the run then completes
     at full speed instead of paying the timeout on every step."""
     sets = ["--set", "sim.lockstep_timeout_s=0.5", "--set", "sim.lost_after_missed_steps=3"]
+    sets += ["--set", "sim.liveliness_lease_s=0"]  # the missed steps, not the lease, decide
     launcher = processes.start(
         launch_args(tmp_path, "--duration", "3", "--on-agent-exit", "continue", *sets)
     )
@@ -752,8 +753,9 @@ def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
     longer than the silence that means a dead simulator, within the lockstep timeout (10 s
     here, DDS may take a heartbeat to resend what the stopped process missed) does not take the
     simulator's silence meanwhile for its death: resumed, it answers the step it owes, and the
-    run completes with no step missed."""
-    timeout = ["--set", "sim.lockstep_timeout_s=10"]
+    run completes with no step missed. (A stopped process's liveliness lapses as a killed
+    one's, so the lease is off here: tests/test_ros_user.py has it.)"""
+    timeout = ["--set", "sim.lockstep_timeout_s=10", "--set", "sim.liveliness_lease_s=0"]
     launcher = processes.start(
         launch_args(tmp_path, "--duration", "4", "--mode", "lockstep", *timeout)
     )
@@ -1226,8 +1228,9 @@ def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, p
     )
     assert (tau.floating_point_range[0].from_value, tau.floating_point_range[0].to_value) == (0, 1)
     assert (beams.integer_range[0].from_value, beams.integer_range[0].to_value) == (1, 4096)
-    assert c1.read_only and not c1.integer_range
-    # use_sim_time is fixed too: its /clock subscription tells the agent the simulator lives
+    assert not c1.read_only and not c1.integer_range  # a gain: settable while it runs
+    assert c1.description.endswith("applied at its next control step.")
+    # use_sim_time is fixed: its /clock subscription tells the agent the simulator lives
     setter = node.create_client(SetParameters, f"/follower_1/{AGENT_NODE}/set_parameters")
     assert setter.wait_for_service(timeout_sec=10)
     off = ParameterMsg(name="use_sim_time")
@@ -1235,7 +1238,7 @@ def test_a_remapped_agent_topic_is_a_warning_and_the_graph_shows_it(processes, p
     future = setter.call_async(SetParameters.Request(parameters=[off]))
     assert probe.until(future.done, 10)
     (result,) = future.result().results
-    assert not result.successful and "use_sim_time is fixed" in result.reason
+    assert not result.successful and "read-only parameter: use_sim_time" in result.reason
     clock_readers = node.get_subscriptions_info_by_topic(CLOCK_TOPIC)
     assert [(r.node_name, r.node_namespace) for r in clock_readers].count(
         (AGENT_NODE, "/follower_1")
