@@ -62,7 +62,7 @@ from cotransport_sim.scenario import (
 )
 from cotransport_sim.share import SOURCE_ROOT
 from cotransport_sim.sim_control import SERVICES as SIMULATION_SERVICES
-from cotransport_sim.sim_control import TRIGGER_SERVICES
+from cotransport_sim.sim_control import STEPS_ACTION, TRIGGER_SERVICES
 
 REPO = SOURCE_ROOT
 """The checkout: the compose files build the image from it."""
@@ -102,7 +102,13 @@ PARAMETER_SERVICES = (
 """The services every Jazzy node serves under its own name (``~/...``)."""
 SIM_SERVICES = tuple(sorted(TRIGGER_SERVICES)) + tuple(sorted(SIMULATION_SERVICES))
 """The simulator's own services: the ``std_srvs/Trigger`` ones and, where the image has
-simulation_interfaces (ours does), its four (``/cotransport_sim/<name>``)."""
+simulation_interfaces (ours does), its five (``/cotransport_sim/<name>``)."""
+ACTION_SERVICES = ("_action/cancel_goal", "_action/get_result", "_action/send_goal")
+ACTION_TOPICS = ("_action/feedback", "_action/status")
+"""What an action server serves and publishes under the action's name (the simulator's
+``SimulateSteps``, ``/cotransport_sim/simulate_steps``)."""
+AGENT_SERVICES = ("activate", "deactivate")
+"""An agent's own ``std_srvs/Trigger`` services (``~/activate``, ``~/deactivate``)."""
 ROS_DISCOVERY_TOPIC = "ros_discovery_info"
 """The graph topic of rmw_fastrtps (a DDS topic name, no ``rt/`` prefix)."""
 VALIDITY = ("2025-01-01T00:00:00", "2035-01-01T00:00:00")
@@ -314,16 +320,23 @@ def grants(scenario: Scenario) -> dict[str, Grant]:
     leader if there is one, then the tools' observer."""
     names = scenario.agent_names()
     configs = scenario.agent_configs()
+    action = f"{SIM_NODE}/{STEPS_ACTION}"
     out = {
         SIM_NODE: Grant(
             SIM_NODE,
             "/",
             SIM_NODE,
-            publish=sensor_topics(scenario) | set(NODE_PUBLICATIONS),
+            publish=sensor_topics(scenario)
+            | set(NODE_PUBLICATIONS)
+            | {DIAGNOSTICS_BUS}
+            | _own_services("/", action, ACTION_TOPICS),
             subscribe=frozenset(
-                {wrench_topic(a) for a in names} | {diagnostics_topic(a) for a in names}
+                {wrench_topic(a) for a in names}
+                | {diagnostics_topic(a) for a in names}
+                | {DIAGNOSTICS_BUS}  # recording a bag
             ),
-            reply=_own_services("/", SIM_NODE, PARAMETER_SERVICES + SIM_SERVICES),
+            reply=_own_services("/", SIM_NODE, PARAMETER_SERVICES + SIM_SERVICES)
+            | _own_services("/", action, ACTION_SERVICES),
         )
     }
     for a in names:
@@ -334,7 +347,7 @@ def grants(scenario: Scenario) -> dict[str, Grant]:
             node,
             publish=agent_publications(a),
             subscribe=agent_subscriptions(a, cmd_vel=configs[a].takes_cmd_vel),
-            reply=_own_services(ns, node, PARAMETER_SERVICES),
+            reply=_own_services(ns, node, PARAMETER_SERVICES + AGENT_SERVICES),
         )
     leaders = [a for a in names if configs[a].takes_cmd_vel]
     if leaders:

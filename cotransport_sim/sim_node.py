@@ -110,7 +110,11 @@ from cotransport_sim.episode import Episode
 from cotransport_sim.health import SimHealth
 from cotransport_sim.recording import RunRecord, write_outputs
 from cotransport_sim.scenario import ConfigError, load_scenario
-from cotransport_sim.sim_control import TRIGGER_SERVICES, offer_simulation_interfaces
+from cotransport_sim.sim_control import (
+    TRIGGER_SERVICES,
+    offer_simulate_steps,
+    offer_simulation_interfaces,
+)
 
 WATCHDOG_S = 0.02
 GRAPH_CHECK_S = 0.25
@@ -274,6 +278,7 @@ class SimNode(LeanNode):
             group = waiting if name == "step" else None
             self.create_service(Trigger, f"~/{name}", serve[name], callback_group=group)
         self.sim_control = offer_simulation_interfaces(self, waiting)
+        self.steps_action = offer_simulate_steps(self, self.sim_control)
         if self.sim_control is None:
             self.get_logger().info(
                 "simulation_interfaces is not installed: only the std_srvs/Trigger services "
@@ -790,18 +795,43 @@ class SimNode(LeanNode):
         self._advance_if_answered()
         return True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
 
-    async def step(self, count: int = 1) -> tuple[bool, str]:
-        """``count`` control steps while paused; answers once they are taken (the world is at
-        the new time and its sensors are out), or when the run ends or is reset first."""
+    def request_steps(self, count: int) -> tuple[bool, str, Future | None]:
+        """Take on ``count`` control steps while paused: ``(True, "", future)``, the future's
+        result ``(ok, message)`` once they are taken (the world is at the new time and its
+        sensors are out) or when the run ends or is reset first; ``(False, why, None)`` if
+        they cannot be taken."""
         if self.over:
-            return False, "the run is over"
+            return False, "the run is over", None
         if not self.paused:
-            return False, "not paused: pause first"
+            return False, "not paused: pause first", None
         taken = Future()
         self.step_waiters.append((self.steps + self.step_budget + count, taken))
         self.step_budget += count
         self.sent_at = time.monotonic()
         self._advance_if_answered()
+        return True, "", taken
+
+    def cancel_steps(self, taken: Future) -> None:
+        """Give up the steps of a :meth:`request_steps` not taken yet (a cancelled
+        ``SimulateSteps`` goal); its future says how far it got."""
+        for i, (target, fut) in enumerate(self.step_waiters):
+            if fut is taken and not fut.done():
+                left = max(0, min(self.step_budget, target - self.steps))
+                self.step_budget -= left
+                self.step_waiters = [
+                    (t - left if j > i else t, f) for j, (t, f) in enumerate(self.step_waiters)
+                ]
+                del self.step_waiters[i]
+                t = f"t={self.episode.t_ns * 1e-9:.3f} s"
+                fut.set_result((False, f"canceled at {t} with {left} steps not taken"))
+                return
+
+    async def step(self, count: int = 1) -> tuple[bool, str]:
+        """``count`` control steps while paused; answers once they are taken (the world is at
+        the new time and its sensors are out), or when the run ends or is reset first."""
+        ok, message, taken = self.request_steps(count)
+        if taken is None:
+            return ok, message
         return await taken
 
     def reset(self) -> tuple[bool, str]:
@@ -935,6 +965,8 @@ def main(argv: list[str] | None = None) -> int:
         node.save()
         raise
     finally:
+        if node.steps_action is not None:
+            node.steps_action.close()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -75,6 +75,66 @@ def test_an_in_process_bag_has_one_message_per_step_and_the_trajectory(tmp_path)
     np.testing.assert_array_equal(truth[1:], read_trajectory(tmp_path / "out" / "trajectory.csv"))
 
 
+def offered_qos(bag: Path) -> dict[str, list]:
+    """Each topic's offered QoS profiles as the bag's metadata holds them (rosbags)."""
+    with rosbag2.Reader(bag) as reader:
+        return {c.topic: list(c.ext.offered_qos_profiles) for c in reader.connections}
+
+
+def check_offered_qos(bag: Path) -> None:
+    """rosbag2's ``offered_qos_profiles`` for what a replay into RViz needs: ``/obstacles``
+    and ``/tf_static`` transient local (a late display still gets them), ``/clock`` and the
+    sensors reliable and volatile, the wrenches with their liveliness lease."""
+    from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReliability
+
+    qos = offered_qos(bag)
+    assert all(len(q) == 1 for q in qos.values()), qos
+    for topic in ("/obstacles", "/tf_static"):
+        (q,) = qos[topic]
+        assert (q.reliability, q.durability) == (
+            QosReliability.RELIABLE,
+            QosDurability.TRANSIENT_LOCAL,
+        ), topic
+        assert (q.history, q.depth) == (QosHistory.KEEP_LAST, 1), topic
+    for topic in ("/clock", "/load/odom", "/follower_1/odom", "/follower_1/scan", "/tf"):
+        (q,) = qos[topic]
+        assert (q.reliability, q.durability) == (QosReliability.RELIABLE, QosDurability.VOLATILE)
+        assert q.history == QosHistory.KEEP_LAST and q.depth >= 10, topic
+    (w,) = qos["/follower_1/wrench"]
+    assert w.liveliness == QosLiveliness.AUTOMATIC
+    assert (w.liveliness_lease_duration.sec, w.liveliness_lease_duration.nsec) == (1, 500_000_000)
+    assert (w.deadline.sec, w.deadline.nsec) == (9223372036, 854775807)  # infinite, as rosbag2
+
+
+def test_an_in_process_bag_holds_tf_and_each_topics_offered_qos(tmp_path):
+    bag = tmp_path / "bag"
+    run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=0.5, bag=bag)
+    check_offered_qos(bag)
+    store = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
+    tf, static = [], []
+    with rosbag2.Reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            if conn.topic in ("/tf", "/tf_static"):
+                msg = store.deserialize_cdr(raw, conn.msgtype)
+                (static if conn.topic == "/tf_static" else tf).append(msg)
+    assert len(tf) == 51 and len(static) == 1
+    assert {(t.header.frame_id, t.child_frame_id) for t in tf[0].transforms} == {
+        ("world", "load"),
+        ("world", "load_aligned"),
+    }
+    children = {t.child_frame_id: t.header.frame_id for t in static[0].transforms}
+    assert {children[f"{a}/odom"] for a in AGENTS} == {"world"}
+    assert {children[f"{a}/laser_0"] for a in FOLLOWERS} == {"load"}
+    # the odometry of each agent in frames of its own, covariances never zero
+    with rosbag2.Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == "/follower_2/odom"]
+        conn, _, raw = next(iter(reader.messages(connections=conns)))
+    odom = store.deserialize_cdr(raw, conn.msgtype)
+    assert (odom.header.frame_id, odom.child_frame_id) == ("follower_2/odom", "follower_2/load")
+    diag = odom.pose.covariance.reshape(6, 6).diagonal()
+    assert np.all(diag >= 1e-6) and np.all(odom.twist.covariance.reshape(6, 6).diagonal() > 0)
+
+
 def test_recording_into_an_existing_folder_is_a_one_line_error(tmp_path, capsys):
     with pytest.raises(ConfigError, match="exists already"):
         run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=0.1, bag=tmp_path)

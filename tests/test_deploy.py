@@ -209,8 +209,9 @@ def test_sros2_permissions_grant_exactly_the_no_communication_rule(tmp_path, con
         assert pub_topics == {wrench_topic(agent), diagnostics_topic(agent), DIAGNOSTICS_BUS,
                               "/rosout", "/parameter_events"}  # fmt: skip
         own = f"/{agent}/controller/"
-        assert pub_other == {f"rr{own}{s}Reply" for s in PARAM_SERVICES} | {"ros_discovery_info"}
-        assert sub_other == {f"rq{own}{s}Request" for s in PARAM_SERVICES} | {"ros_discovery_info"}
+        served = PARAM_SERVICES | {"activate", "deactivate"}
+        assert pub_other == {f"rr{own}{s}Reply" for s in served} | {"ros_discovery_info"}
+        assert sub_other == {f"rq{own}{s}Request" for s in served} | {"ros_discovery_info"}
         published[agent] = pub_topics
     for agent in agents:  # no agent reads what another agent writes
         _, _, sub = _grant_topics(enclaves / f"cotransport/{agent}/controller/permissions.xml")
@@ -223,7 +224,7 @@ def test_sros2_permissions_grant_exactly_the_no_communication_rule(tmp_path, con
     assert sensors <= _split(sim_pub)[0]
     assert _split(sim_sub)[0] == {wrench_topic(a) for a in agents} | {
         diagnostics_topic(a) for a in agents
-    }
+    } | {DIAGNOSTICS_BUS}  # the bus, to record it in a bag
     for perm in enclaves.rglob("permissions.xml"):  # only the simulator publishes sensors
         if perm.parent.name != SIM_NODE:
             _, pub, _ = _grant_topics(perm)
@@ -291,7 +292,10 @@ def test_the_simulator_may_serve_its_trigger_and_simulation_interfaces_services(
     sim = grants(load_scenario(DEFAULT_CONFIG))["cotransport_sim"]
     own = {s.rsplit("/", 1)[1] for s in sim.reply if s.startswith("/cotransport_sim/")}
     assert set(TRIGGER_SERVICES) | set(SERVICES) <= own
-    assert "step_simulation" in own and "step" in own
+    assert "step_simulation" in own and "step" in own and "get_simulator_features" in own
+    action = "/cotransport_sim/simulate_steps/_action/"  # SimulateSteps: its services, topics
+    assert {f"{action}{s}" for s in ("send_goal", "cancel_goal", "get_result")} <= sim.reply
+    assert {f"{action}feedback", f"{action}status"} <= sim.publish
 
 
 def test_a_cmd_vel_leader_gets_an_operator_enclave_that_may_publish_only_its_cmd_vel():

@@ -246,8 +246,10 @@ def probe(rclpy_context):
 def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
     processes, probe, tmp_path
 ):
+    """A Nav2-style operator: geometry_msgs/TwistStamped (Jazzy's default), stamped with its
+    ROS time, in the leader's body frame (``load``)."""
     pytest.importorskip("rclpy")
-    from geometry_msgs.msg import Twist
+    from geometry_msgs.msg import TwistStamped
 
     from cotransport_msgs_py.qos import COMMAND_QOS
     from cotransport_msgs_py.topics import AGENT_NODE
@@ -258,7 +260,7 @@ def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
          "--no-report", "--quiet", "--mode", "realtime", "--duration", "8"]
     )  # fmt: skip
     node = probe.node
-    pub = node.create_publisher(Twist, "/leader/cmd_vel", COMMAND_QOS)
+    pub = node.create_publisher(TwistStamped, "/leader/cmd_vel", COMMAND_QOS)
     expected = {(AGENT_NODE, f"/{a}") for a in agents}
     assert probe.until(lambda: expected <= probe.nodes(), 40), probe.nodes()
     assert probe.until(lambda: probe.clock_ns > 0, 40), "the run did not start"
@@ -278,13 +280,15 @@ def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
         assert subs <= agent_subscriptions(a, cmd_vel=cfg.takes_cmd_vel), (a, subs)
         assert (cmd_vel_topic(a) in subs) == (a == "leader"), (a, subs)
 
-    msg = Twist()
-    msg.linear.x = 0.3  # forward, in the load frame
+    msg = TwistStamped()
+    msg.header.frame_id = "load"
+    msg.twist.linear.x = 0.3  # forward, in the load frame
     sent_from = None
     end = time.monotonic() + 60
     while launcher.poll() is None and time.monotonic() < end:
         if probe.clock_ns >= S:  # the operator takes over at t = 1 s
             sent_from = probe.clock_ns if sent_from is None else sent_from
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(probe.clock_ns, S)
             pub.publish(msg)
         probe.until(lambda: False, 0.05)
     assert launcher.wait(timeout=30) == 0, launcher.stderr.read()

@@ -318,6 +318,14 @@ def test_a_recorded_lockstep_launch_has_one_message_per_step(processes, tmp_path
     counts, truth = read_bag(bag)
     check_counts(counts, 500)
     np.testing.assert_array_equal(truth[1:], read_xy(tmp_path / "out" / "trajectory.csv"))
+    # the offered QoS of every topic, /tf and /tf_static, and /diagnostics as published
+    from tests.test_bag import check_offered_qos
+
+    check_offered_qos(bag)
+    assert counts["/tf"] == 501 and counts["/tf_static"] == 1
+    bus = diagnostics_names(bag, "/diagnostics")
+    assert "cotransport_sim: simulation" in bus and "cotransport_sim: safety" in bus
+    assert {f"{a}/controller: safety" for a in AGENTS} <= bus
     # the diagnostics travel in batches (diagnostics_batch: 10), every step once, in order
     for a in AGENTS:
         batches = diagnostics_batches(bag, f"/{a}/diagnostics")
@@ -325,6 +333,21 @@ def test_a_recorded_lockstep_launch_has_one_message_per_step(processes, tmp_path
         # full batches of 10 when steps are quick; a partial one after 0.05-0.1 s (a loaded
         # machine): never more than 10, and batched at all
         assert all(1 <= len(b) <= 10 for b in batches) and len(batches) < 500, a
+
+
+def diagnostics_names(bag, topic: str) -> set[str]:
+    """The status names in a bag's ``topic`` (a DiagnosticArray topic)."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return {
+            st.name
+            for conn, _, raw in reader.messages(connections=conns)
+            for st in store.deserialize_cdr(raw, conn.msgtype).status
+        }
 
 
 def diagnostics_batches(bag, topic: str) -> list[list[int]]:
@@ -483,6 +506,10 @@ def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, t
     )
     m = completed_lockstep_metrics(processes, probe, tmp_path, 5.0)
     assert m["agents"]["follower_2"]["rejected_commands"] > 0
+    # refused loudly: logged once for this cause, with the frame it expected
+    log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
+    assert log.count("follower_2: command rejected") == 1, log
+    assert "frame_id 'world'; expected 'load_aligned'" in log and "cause: frame" in log
     rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
     np.testing.assert_array_equal(
         read_trajectory(tmp_path / "trajectory.csv"), np.column_stack([rec.t, rec.states])
@@ -507,7 +534,9 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_at_1_hz(
     proc = processes.start(launch_args(tmp_path, "--duration", "6", "--mode", "realtime"))
     assert probe.until(lambda: proc.poll() is not None, 90)
     assert proc.returncode == 0, proc.stderr.read()
-    assert set(seen) == {f"{a}/controller: safety" for a in AGENTS}, set(seen)
+    agents = {n: v for n, v in seen.items() if not n.startswith(f"{SIM_NODE}: ")}  # its own
+    assert set(agents) == {f"{a}/controller: safety" for a in AGENTS}, set(seen)
+    seen = agents
     for name, items in seen.items():
         stamps = [t for t, _ in items]
         assert len(items) >= 4, (name, len(items))

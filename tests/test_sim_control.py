@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import sys
+import threading
+import time
 import types
 from types import SimpleNamespace
 
@@ -47,6 +49,47 @@ class FakeSimulator:
     def quit(self):
         self.calls.append("quit")
         return True, "quitting"
+
+    # the simulator thread's side of SimulateSteps (SimNode.request_steps, cancel_steps)
+    steps = 0
+    waiting = None
+
+    def request_steps(self, count):
+        self.calls.append(f"request {count}")
+        if self.state != "paused":
+            return False, "not paused: pause first", None
+        self.waiting = [self.steps + count, FakeFuture()]
+        return True, "", self.waiting[1]
+
+    def cancel_steps(self, taken):
+        self.calls.append("cancel")
+        if self.waiting and self.waiting[1] is taken:
+            taken.set_result((False, f"canceled with {self.waiting[0] - self.steps} not taken"))
+            self.waiting = None
+
+    def take_a_step(self):
+        """What the simulator's loop does once a step is allowed."""
+        if self.waiting:
+            self.steps += 1
+            if self.steps >= self.waiting[0]:
+                self.waiting[1].set_result((True, f"stepped to {self.steps}"))
+                self.waiting = None
+
+
+class FakeFuture:
+    def __init__(self):
+        self.callbacks, self.value = [], None
+
+    def add_done_callback(self, cb):
+        self.callbacks.append(cb)
+
+    def set_result(self, value):
+        self.value = value
+        for cb in self.callbacks:
+            cb(self)
+
+    def result(self):
+        return self.value
 
 
 def response(**fields):
@@ -108,6 +151,8 @@ def test_the_services_are_offered_only_where_the_package_imports(monkeypatch):
     monkeypatch.setitem(sys.modules, "simulation_interfaces", None)  # not installed
     monkeypatch.delitem(sys.modules, "simulation_interfaces.srv", raising=False)
     assert sc.offer_simulation_interfaces(node) is None and made == []
+    monkeypatch.delitem(sys.modules, "simulation_interfaces.action", raising=False)
+    assert sc.offer_simulate_steps(node, None) is None
     pkg, srv = types.ModuleType("simulation_interfaces"), types.ModuleType("srv")
     for kind in sc.SERVICES.values():
         setattr(srv, kind, type(kind, (), {}))
@@ -118,13 +163,102 @@ def test_the_services_are_offered_only_where_the_package_imports(monkeypatch):
     control = sc.offer_simulation_interfaces(node, waiting)
     assert control is not None
     # only the service that waits for its steps goes into the reentrant group
-    assert [g is waiting for *_, g in made] == [False, False, True, False]
+    assert [g is waiting for *_, g in made] == [False, False, False, True, False]
     assert [(k.__name__, n) for k, n, *_ in made] == [
+        ("GetSimulatorFeatures", "~/get_simulator_features"),
         ("GetSimulationState", "~/get_simulation_state"),
         ("SetSimulationState", "~/set_simulation_state"),
         ("StepSimulation", "~/step_simulation"),
         ("ResetSimulation", "~/reset_simulation"),
     ]
+
+
+def test_the_features_say_what_is_served():
+    ctl = sc.SimulationControl(FakeSimulator())
+    features = SimpleNamespace(features=None, spawn_formats=None, custom_info=None)
+    res = ctl.get_features(None, SimpleNamespace(features=features))
+    assert res.features.features == list(sc.FEATURES)  # no action offered
+    assert sc.STEP_SIMULATION_SINGLE in res.features.features
+    assert sc.SIMULATION_STATE_PAUSE in res.features.features
+    assert res.features.spawn_formats == [] and "cotransport" in res.features.custom_info
+    ctl.action = True
+    res = ctl.get_features(None, SimpleNamespace(features=features))
+    assert res.features.features[-1] == sc.STEP_SIMULATION_ACTION
+
+
+class FakeGoal:
+    """A ServerGoalHandle as SimulateSteps' execute callback sees it."""
+
+    def __init__(self, steps):
+        self.request = SimpleNamespace(steps=steps)
+        self.is_cancel_requested = False
+        self.feedback, self.end = [], None
+
+    def publish_feedback(self, fb):
+        self.feedback.append((fb.completed_steps, fb.remaining_steps))
+
+    def succeed(self):
+        self.end = "succeeded"
+
+    def abort(self):
+        self.end = "aborted"
+
+    def canceled(self):
+        self.end = "canceled"
+
+
+def run_goal(sim, goal, step_when=lambda: True, until=lambda: False):
+    """The action's thread runs the goal; this thread is the simulator's: it serves the
+    requests (its guard condition) and takes a step whenever one is allowed."""
+    woken = threading.Event()
+    requests = sc.StepRequests(sim, woken.set)
+    out = {}
+
+    def action_thread():
+        out["result"] = sc.execute_steps(
+            goal, requests, lambda: SimpleNamespace(result=SimpleNamespace()),
+            lambda **kw: SimpleNamespace(**kw),
+        )  # fmt: skip
+
+    t = threading.Thread(target=action_thread)
+    t.start()
+    end = time.monotonic() + 10
+    while t.is_alive() and time.monotonic() < end:
+        if woken.wait(0.005):
+            woken.clear()
+            requests.serve()
+        if step_when():
+            sim.take_a_step()
+        if until():
+            goal.is_cancel_requested = True
+    t.join(timeout=5)
+    return out["result"]
+
+
+def test_simulate_steps_takes_the_steps_on_the_simulators_thread_with_feedback():
+    sim = FakeSimulator("paused")
+    goal = FakeGoal(5)
+    res = run_goal(sim, goal)
+    assert res.result.result == sc.RESULT_OK and goal.end == "succeeded"
+    assert sim.steps == 5 and sim.calls == ["request 5"]
+    assert goal.feedback[-1] == (5, 0)
+    done = [c for c, _ in goal.feedback]
+    assert done == sorted(done) and all(c + r == 5 for c, r in goal.feedback)
+
+
+def test_simulate_steps_fails_unpaused_or_for_no_steps_and_a_cancel_gives_up_the_rest():
+    sim = FakeSimulator("playing")
+    goal = FakeGoal(3)
+    res = run_goal(sim, goal)
+    assert res.result.result == sc.RESULT_OPERATION_FAILED and goal.end == "aborted"
+    assert "not paused" in res.result.error_message and sim.steps == 0
+    goal = FakeGoal(0)
+    assert run_goal(sim, goal).result.result == sc.RESULT_OPERATION_FAILED
+    sim = FakeSimulator("paused")
+    goal = FakeGoal(100)
+    res = run_goal(sim, goal, step_when=lambda: sim.steps < 2, until=lambda: sim.steps >= 2)
+    assert goal.end == "canceled" and sim.calls == ["request 100", "cancel"]
+    assert sim.steps == 2 and "98 not taken" in res.result.error_message
 
 
 @pytest.mark.system_ros
@@ -143,3 +277,15 @@ def test_the_constants_are_the_packages():
     assert (resp.ALREADY_IN_TARGET_STATE, resp.STATE_TRANSITION_ERROR) == (101, 102)
     assert resp.INCORRECT_TRANSITION == sc.INCORRECT_TRANSITION
     assert srv.ResetSimulation.Request.SCOPE_ALL == sc.SCOPE_ALL
+    f = msg.SimulatorFeatures
+    assert (f.SIMULATION_RESET, f.SIMULATION_STATE_GETTING, f.SIMULATION_STATE_SETTING) == (
+        20,
+        24,
+        25,
+    )
+    assert (f.SIMULATION_STATE_PAUSE, f.STEP_SIMULATION_SINGLE) == (26, 31)
+    assert (f.STEP_SIMULATION_MULTIPLE, f.STEP_SIMULATION_ACTION) == (32, 33)
+    action = pytest.importorskip("simulation_interfaces.action")
+    assert {"completed_steps", "remaining_steps"} <= set(
+        action.SimulateSteps.Feedback.get_fields_and_field_types()
+    )

@@ -2,6 +2,7 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    liveliness_lease_s: 1.5
     role: follower
     team_size: 4
     control_hz: 100.0
@@ -17,6 +18,7 @@
     load.protected_points: [-0.5, -0.4, -0.25, -0.4, 0.0, -0.4, 0.25, -0.4, 0.5, -0.4, 0.5, -0.2, 0.5,
       0.0, 0.5, 0.20000000000000007, 0.5, 0.4, 0.25, 0.4, 0.0, 0.4, -0.25, 0.4, -0.5, 0.4, -0.5, 0.2,
       -0.5, 0.0, -0.5, -0.20000000000000007]
+    load.outline: [-0.5, -0.4, 0.5, -0.4, 0.5, 0.4, -0.5, 0.4]
     follower.safety_filter: true
     follower.k_a: 10.0
     follower.v_smoothing: 0.05
@@ -43,6 +45,7 @@
     follower.estimator.stabilize_team: true
     follower.estimator.loop_decay_per_s: 1.0
     follower.robust.kappa: 1.0
+    follower.robust.obstacle_margin_m: 0.02
     follower.trust.enabled: true
     follower.trust.tau_max: 0.2
     follower.trust.error_scale.d: 0.01
@@ -70,7 +73,17 @@
     follower.perception.cluster_tolerance_m: 0.3
     follower.perception.track_gate_m: 0.5
     follower.perception.max_obstacles: 12
-    follower.perception.nearest: surface
-    follower.perception.point_smoothing: 0.15
-    follower.perception.point_velocity_gain: 0.01
+    follower.perception.nearest: faces
+    follower.perception.geometry: outline
+    follower.perception.fusion_s: 0.1
+    follower.perception.point_filter_s: 0.1
+    follower.perception.obstacle_motion: tracked
+    follower.perception.motion_keyframe_s: 0.5
+    follower.perception.motion_speed_std: 0.5
+    follower.perception.motion_accel_std: 0.15
+    follower.perception.motion_speed_time_s: 2.0
+    follower.perception.motion_end_gap_m: 0.08
+    follower.perception.range_std: 0.02
+    follower.perception.speed_deadband_mps: 0.05
+    follower.perception.motion_confirm_s: 0.2
     follower.perception.dropout_hold_steps: 10

@@ -2,6 +2,7 @@
   ros__parameters:
     use_sim_time: true
     mode: lockstep
+    liveliness_lease_s: 1.5
     role: leader
     team_size: 4
     control_hz: 100.0
@@ -12,6 +13,7 @@
     load.protected_points: [-0.5, -0.4, -0.25, -0.4, 0.0, -0.4, 0.25, -0.4, 0.5, -0.4, 0.5, -0.2, 0.5,
       0.0, 0.5, 0.20000000000000007, 0.5, 0.4, 0.25, 0.4, 0.0, 0.4, -0.25, 0.4, -0.5, 0.4, -0.5, 0.2,
       -0.5, 0.0, -0.5, -0.20000000000000007]
+    load.outline: [-0.5, -0.4, 0.5, -0.4, 0.5, 0.4, -0.5, 0.4]
     leader.kp: [15.0, 15.0]
     leader.kd: [20.0, 20.0]
     leader.k_theta: 20.0

@@ -132,6 +132,7 @@ noise:
     yaw_std: 0.0
     velocity_std: 0.0
     omega_std: 0.0
+    covariance_floor: 1.0e-06
   laser_range_std: 0.005
 faults:
   scan_dropout_probability: 0.0
@@ -200,6 +201,7 @@ controller:
       loop_decay_per_s: 1.0
     robust:
       kappa: 1.0
+      obstacle_margin_m: 0.02
     trust:
       enabled: true
       tau_max: 0.2
@@ -232,9 +234,19 @@ controller:
       cluster_tolerance_m: 0.3
       track_gate_m: 0.5
       max_obstacles: 12
-      nearest: surface
-      point_smoothing: 0.15
-      point_velocity_gain: 0.01
+      nearest: faces
+      geometry: outline
+      fusion_s: 0.1
+      point_filter_s: 0.1
+      obstacle_motion: tracked
+      motion_keyframe_s: 0.5
+      motion_speed_std: 0.5
+      motion_accel_std: 0.15
+      motion_speed_time_s: 2.0
+      motion_end_gap_m: 0.08
+      range_std: 0.02
+      speed_deadband_mps: 0.05
+      motion_confirm_s: 0.2
       dropout_hold_steps: 10
 sim:
   load_occludes_lasers: false
@@ -242,6 +254,8 @@ sim:
   lockstep_timeout_s: 5.0
   on_agent_lost: abort
   lost_after_missed_steps: 10
+  liveliness_lease_s: 1.5
+  cmd_vel_stamped: true
   fast_free_flight: true
 run:
   divergence_force_n: 100000.0
