@@ -68,10 +68,11 @@ class LeanExecutor:
     (``TypeError``), which need rclpy's executor. A subscription may be ignored
     (:meth:`ignore`): one that exists for its QoS events only. It runs one callback at a time,
     per wake-up in rclpy's order: timers, subscriptions, guard conditions, services (callback
-    groups change nothing in one thread), after the subscriptions it takes lazily (:meth:`take_lazily`). A coroutine callback (the
-    simulator's ``~/step`` service, which answers once its steps are taken) runs as a
-    ``Task``: it is resumed at the end of every :meth:`spin_once` until it is done, and a
-    service's response goes out then. An entity created or destroyed meanwhile counts from the
+    groups change nothing in one thread), after the subscriptions it takes lazily
+    (:meth:`take_lazily`). A coroutine callback (the simulator's ``~/step`` service, which
+    answers once its steps are taken) runs as a ``Task``: it is resumed at the end of every
+    :meth:`spin_once` until it is done, and a service's response goes out then. An entity
+    created or destroyed meanwhile counts from the
     next :meth:`spin_once`.
     """
 

@@ -59,6 +59,9 @@ def test_agent_files_parse_with_ros_rules_into_the_same_config(scenario, files):
         values = ros_values(files[name], f"/{name}/{AGENT_NODE}")
         assert values.pop("use_sim_time") is True
         assert values.pop("mode") == "lockstep"
+        assert values.pop("liveliness_lease_s") == scenario.sim.liveliness_lease_s
+        if cfg.takes_cmd_vel:
+            assert values.pop("cmd_vel_stamped") is scenario.sim.cmd_vel_stamped
         values = {k: list(v) if isinstance(v, list | tuple) else v for k, v in values.items()}
         assert from_parameters(name, values) == cfg
 
@@ -79,7 +82,8 @@ def test_an_agent_file_holds_only_what_that_agent_may_know(scenario, files):
         if role == "follower":
             assert "trajectory" not in text
         # nothing of the world (obstacles, noise, seed): only these groups of keys
-        own = ("use_sim_time", "mode", "role", "team_size", "control_hz", "attachments")
+        own = ("use_sim_time", "mode", "liveliness_lease_s", "cmd_vel_stamped", "role",
+               "team_size", "control_hz", "attachments")  # fmt: skip
         groups = ("lasers.", "load.", f"{role}.")
         assert all(k in own or k.startswith(groups) for k in params), sorted(params)
         n_lasers = len(scenario.agents[names.index(name)].lasers)
