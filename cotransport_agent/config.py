@@ -117,15 +117,26 @@ class LeaderGains(Strict):
     """``rates``: F = m (a_d + 2 zeta omega_n e_dot + omega_n^2 e + ki int e), M = I
     (heading_omega_n^2 beta + 2 heading_zeta heading_omega_n (omega_d - omega)); ``paper``:
     the PD forces (20)-(21)."""
-    omega_n: PositiveFloat = 1.5
+    omega_n: PositiveFloat = 0.9
     """Natural frequency of the position loop of ``law: rates`` [rad/s]."""
-    zeta: PositiveFloat = 0.9
+    zeta: PositiveFloat = 0.7
     """Damping ratio of the position loop of ``law: rates``."""
-    ki: NonNegFloat = 1.0
+    ki: NonNegFloat = 0.2
     """Integral gain of ``law: rates`` [1/s^3]: removes the steady error the followers' push
     along the motion (25) would leave. Stable below 2 zeta omega_n^3."""
     integral_limit_mps2: NonNegFloat = 1.0
     """Bound on the integral term's acceleration, ki |int e| (anti-windup) [m/s^2]."""
+    integral_band_m: PositiveFloat = 0.25
+    """The error is integrated only while it is below this (conditional integration): the
+    integral cancels the followers' steady push, and does not wind up while they hold the
+    load off the path at an obstacle, which would only make the leader push harder [m]."""
+    feedforward: bool = True
+    """``law: rates`` feeds the desired acceleration a_d forward."""
+    expected_assist_mps2: NonNegFloat = 0.5
+    """The followers' push along the motion (25) the leader expects, as an acceleration of the
+    load (the team's protocol, known to every member as n is; the followers' default
+    ``assist_accel_mps2``): ``law: rates`` takes it off its own force, so that the team's
+    push neither leaves a steady error nor needs the integral to wind up [m/s^2]."""
     heading_omega_n: PositiveFloat = 2.0
     """Natural frequency of the heading loop of ``law: rates`` [rad/s]."""
     heading_zeta: PositiveFloat = 0.9
@@ -468,6 +479,13 @@ class FollowerGains(Strict):
     """Class-K gain of the spin barrier: h_omega_dot >= -alpha_omega h_omega [1/s]."""
     max_point_force_n: PositiveFloat | None = None
     """Actuator bound (beyond the paper) on each attachment point's force (N)."""
+    circulation_mps2: NonNegFloat = 1.5
+    """A push round the nearest obstacle that keeps it on the load's right, as an acceleration
+    of the load, shared by the team as the assist is (beyond the paper: it breaks the
+    deadlock of a leader pulling straight at an obstacle on its path; 0: none) [m/s^2]."""
+    circulation_h: PositiveFloat = 1.0
+    """The circulation starts where the nearest h_d falls below this and is full at h_d = 0
+    [m^2]."""
     backup_brake_s: PositiveFloat = 0.5
     """Where the QP cannot keep h_d (bounded inputs, a teammate that failed), the input is the
     one nearest a brake that would stop the load's motion in this time, kept clear of contact

@@ -18,7 +18,7 @@ import numpy as np
 
 from cotransport_agent.allocation import allocate, within_limits, wrench_limits, wrench_of
 from cotransport_agent.barrier import BarrierSet, approaching_velocities, step_barriers
-from cotransport_agent.config import AgentConfig
+from cotransport_agent.config import AgentConfig, FollowerGains
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import (
@@ -57,6 +57,10 @@ class Controller(Protocol):
 
 def _idle(obs: Observation, reason: str) -> Command:
     return Command(np.zeros(4), Wrench(0.0, 0.0, 0.0, obs.stamp_ns), {"status": reason})
+
+
+ASSIST_SMOOTHING = FollowerGains.model_fields["v_smoothing"].default
+"""The regularisation of (25) the leader assumes the followers use (their default)."""
 
 
 class LeaderController:
@@ -128,7 +132,7 @@ class LeaderController:
             moment = leader_moment(beta, s.omega, g)
         else:
             load = self.config.load
-            a_d = self.trajectory.acceleration(tau)
+            a_d = self.trajectory.acceleration(tau) if g.feedforward else np.zeros(2)
             # the governor's rate scales the reference's velocity; its acceleration is taken
             # at full rate (the governor changes slowly)
             rate = 1.0
@@ -137,11 +141,14 @@ class LeaderController:
             v_d = v_d * rate
             a_d = a_d * rate * rate
             force = tracking_force(pos, vel, p_d, v_d, a_d, self._integral, load.mass, g)
+            # the team's push along the motion (25) that the protocol promises, taken off
+            force -= follower_force(vel, load.mass * g.expected_assist_mps2, ASSIST_SMOOTHING)
             moment = tracking_moment(beta, s.omega, desired_yaw_rate(v_d, a_d), load.inertia, g)
         u, saturated = scale_into_octagon(allocate(force, moment, r1, r2), g.max_point_force_n)
         if g.law == "rates" and g.ki > 0.0:
-            # integrate the error, bounded (anti-windup); not while the actuators saturate
-            if not saturated:
+            # integrate the error, bounded (anti-windup); not while the actuators saturate, nor
+            # while the error is beyond the band (the followers are holding the load off)
+            if not saturated and float(np.hypot(*(p_d - pos))) <= g.integral_band_m:
                 self._integral = _clamp_norm(
                     self._integral + (p_d - pos) * self.dt, g.integral_limit_mps2 / g.ki
                 )
@@ -347,6 +354,33 @@ class FollowerController:
             bs, geometry = bs.subset(np.concatenate([[0, 1], 2 + keep])), geometry[keep]
         return bs, geometry
 
+    def _circulation(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState) -> np.ndarray:
+        """A push round the nearest obstacle, part of the nominal input (beyond the paper): a
+        leader pulling the load straight at an obstacle that stands on its path, and followers
+        holding it off along the obstacle's normal, meet in a deadlock the minimally invasive
+        QP (43) never leaves. Every follower pushes along the tangent that keeps the obstacle
+        on the load's right (a rule all of them follow without talking: they see the same
+        obstacle point), with m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond
+        it), the nearest h_d's h. The QP still keeps every barrier."""
+        a_c = self.g.circulation_mps2
+        if a_c <= 0.0 or len(barriers) <= 2:
+            return np.zeros(2)
+        i = int(np.argmin(barriers.h[2:]))
+        h = float(barriers.h[2 + i])
+        weight = 1.0 - h / self.g.circulation_h
+        if weight <= 0.0:
+            return np.zeros(2)
+        c, sn = math.cos(s.theta), math.sin(s.theta)
+        body = geometry[i, 0]
+        p = np.array([s.x + c * body[0] - sn * body[1], s.y + sn * body[0] + c * body[1]])
+        n = p - geometry[i, 1]
+        norm = float(np.hypot(*n))
+        if norm < 1e-9:
+            return np.zeros(2)
+        n /= norm
+        tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
+        return self.config.load.mass * a_c * min(weight, 1.0) * tangent
+
     def _rows(self, barriers: BarrierSet, geometry: np.ndarray, pd, u_nom: np.ndarray):
         """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
         by its margin from the estimator's covariance (``robust``, cotransport_agent.robust)."""
@@ -380,13 +414,9 @@ class FollowerController:
         pd = self.predictor.update(obs.stamp_ns, s, self._as_applied(obs.previous))
         s = self.predictor.estimate.state
         vel = np.array([s.vx, s.vy])
-        u_nom = allocate(
-            follower_force(vel, self.g.assist_force(self.config.load.mass), self.g.v_smoothing),
-            0.0,
-            pd.r1,
-            pd.r2,
-        )
         barriers, geometry = self._barriers(s, obs.scans, pd)
+        push = follower_force(vel, self.g.assist_force(self.config.load.mass), self.g.v_smoothing)
+        u_nom = allocate(push + self._circulation(barriers, geometry, s), 0.0, pd.r1, pd.r2)
         a, b, k = self._rows(barriers, geometry, pd, u_nom)
         engaged = a @ u_nom < b
         psi, per_barrier = self.trust.aggregate_rows(barriers, engaged)
