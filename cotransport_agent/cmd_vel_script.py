@@ -10,8 +10,10 @@ publisher (node ``/<ns>/operator``, ``use_sim_time``) sends ``geometry_msgs/Twis
 ``--unstamped``, ``geometry_msgs/Twist``, for a leader run with ``cmd_vel_stamped: false``) at
 ``--rate`` Hz of simulation time, reliable keep-last 10 (the teleop_twist_keyboard
 convention), until ``--until`` seconds of simulation time (default: until stopped, or until
-the simulator's ``/clock`` has been silent for 3 s after it started). A bad argument or script
-prints one line and exits 2.
+the simulator's ``/clock`` has been silent for 3 s after it started). It logs once when its
+publisher has matched a subscriber (the leader: start a run held at t = 0 with
+``--start-paused`` and resume it after that line). A bad argument or script prints one line
+and exits 2.
 """
 
 from __future__ import annotations
@@ -123,9 +125,13 @@ def _publish(
     node.get_logger().info(
         f"publishing {len(operator.script)} timed Twists on {pub.topic_name} at {rate:g} Hz"
     )
+    matched = False
     try:
         while not stop.requested and not done[0]:
             rclpy.spin_once(node, timeout_sec=0.1)
+            if not matched and pub.get_subscription_count() > 0:
+                matched = True
+                node.get_logger().info(f"matched a subscriber of {pub.topic_name}")
             if heard and time.monotonic() - last_clock[0] > SILENT_CLOCK_S:
                 node.get_logger().info("no /clock: the simulator is gone; exiting")
                 break

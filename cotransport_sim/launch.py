@@ -2,6 +2,7 @@
 
     python -m cotransport_sim.launch [--config PATH] [--out DIR] [--duration S]
                                      [--mode lockstep|realtime] [--seed N] [--domain-id N]
+                                     [--start-paused]
 
 Writes one ROS params file per node into ``<out>/params/`` (an agent's file holds only what that
 agent may know: its role, attachment points, lasers, the load model, the team size, its own
@@ -12,7 +13,9 @@ supervises them: the run ends when the simulator finishes; a child that dies fir
 a message and exit code 1. Ctrl-C or SIGTERM is forwarded to every child, each of which is
 stopped within 5 s (SIGINT, then SIGTERM, then SIGKILL). Then ``metrics.json``,
 ``trajectory.csv`` and ``report.png`` are written from the ground truth the simulator recorded,
-exactly as ``python -m cotransport_sim.run`` writes them.
+exactly as ``python -m cotransport_sim.run`` writes them. With ``--start-paused`` the simulator
+holds at t = 0, once every agent is connected, until ``/cotransport_sim/resume`` (or ``~/step``):
+attach RViz, Foxglove or a bag first, and they see the run from its first message.
 
 DDS discovery is limited to this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless
 the variable is already set; ``--domain-id`` sets ``ROS_DOMAIN_ID`` to isolate parallel runs.
@@ -128,9 +131,11 @@ def write_params(
     *,
     namespace: str = "/",
     outputs: SimOutputs = SimOutputs(),
+    start_paused: bool = False,
 ) -> dict[str, Path]:
     """The resolved scenario and one params file per node, keyed by the node's full name under
-    the team ``namespace``; returns ``{node label: file}``."""
+    the team ``namespace``; returns ``{node label: file}``. ``start_paused``: the simulator holds
+    at t = 0 until ``~/resume`` or ``~/step``."""
     bag, view, progress_file = outputs.bag, outputs.view, outputs.progress_file
     out.mkdir(parents=True, exist_ok=True)
     scenario_file = out / "scenario.yaml"
@@ -152,6 +157,7 @@ def write_params(
             "bag_dir": str(bag.resolve()) if bag is not None else "",
             **({"progress_file": str(progress_file.resolve())} if progress_file else {}),
             **({"view_port": view[0], "view_rate_hz": float(view[1])} if view else {}),
+            **({"start_paused": True} if start_paused else {}),
         },
     )
     files[SIM_NODE] = sim
@@ -266,11 +272,13 @@ def launch(
     on_record: Callable[[RunRecord], None] | None = None,
     view: tuple[int, float] | None = None,
     progress: str | bool | None = None,
+    start_paused: bool = False,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
     or failed before its first step) the outputs say so: ``status: aborted`` with no step.
     Raises :class:`ConfigError` for a controller kind that runs in-process only. ``progress``
-    (auto: on a terminal) shows a bar of the simulator's steps."""
+    (auto: on a terminal) shows a bar of the simulator's steps. ``start_paused``: the simulator
+    holds at t = 0 until ``~/resume`` or ``~/step``."""
     if scenario.controller.kind in IN_PROCESS_ONLY:
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals().install(follow_parent=False)
@@ -280,7 +288,7 @@ def launch(
             code, failure = _run(
                 scenario, out, mode, duration_s,
                 domain_id=domain_id, echo=echo, stop=stop, namespace=namespace,
-                outputs=SimOutputs(bag=bag, view=view), progress=bar,
+                outputs=SimOutputs(bag=bag, view=view), progress=bar, start_paused=start_paused,
             )  # fmt: skip
         finally:
             bar.close()
@@ -380,11 +388,15 @@ def _run(
     namespace: str,
     outputs: SimOutputs,
     progress: StepFileProgress,
+    start_paused: bool = False,
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
     if progress.shown:
         outputs = dataclasses.replace(outputs, progress_file=progress.path)
-    files = write_params(scenario, out, mode, duration_s, namespace=namespace, outputs=outputs)
+    files = write_params(
+        scenario, out, mode, duration_s,
+        namespace=namespace, outputs=outputs, start_paused=start_paused,
+    )  # fmt: skip
     (out / RECORD_FILE).unlink(missing_ok=True)
     env = ros_env(domain_id)
     children = [
@@ -399,6 +411,13 @@ def _run(
         for c in [*agents, sim]:
             if stop.signum is None:
                 c.start(env, echo)
+        if start_paused and stop.signum is None:
+            resume = f"{node_name(SIM_NODE, namespace)}/resume"
+            print(
+                f"launch: the simulator holds at t = 0 once the agents are connected: call "
+                f"{resume} (std_srvs/Trigger) or ~/step to go on",
+                file=sys.stderr,
+            )
         while True:
             if stop.signum is not None:
                 print(
@@ -453,6 +472,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for this run")
     p.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
     p.add_argument(
+        "--start-paused",
+        action="store_true",
+        help="hold the simulator at t = 0 until /cotransport_sim/resume (or ~/step): attach "
+        "RViz, Foxglove or a bag first",
+    )
+    p.add_argument(
         "--namespace",
         default="/",
         help="run the whole team under this ROS namespace (/team_a: /team_a/cotransport_sim, "
@@ -501,6 +526,7 @@ def main(argv: list[str] | None = None) -> int:
         on_record=lambda rec: write_video(rec, args),
         view=(args.view_port, args.view_rate) if args.view else None,
         progress=args.progress,
+        start_paused=args.start_paused,
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

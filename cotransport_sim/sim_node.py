@@ -7,9 +7,14 @@ senses it, frame ``world``, child ``load``) and ``/<agent>/scan`` (frame ``<agen
 the ground truth ``/load/odom`` and the obstacles ``/obstacles`` (RViz markers). Subscribes to
 ``/<agent>/wrench`` and, to record them, ``/<agent>/diagnostics``. Services (``std_srvs/Trigger``):
 ``~/pause``, ``~/resume``, ``~/step`` (one control step while paused; it answers once the step
-is taken) and ``~/reset``. Run in a namespace (``-r __ns:=/team_a``), the node puts every topic
-under it (``/team_a/follower_1/odom``, ``/team_a/load/odom``) except the global ``/clock``,
-``/tf``, ``/tf_static`` and ``/diagnostics`` (:data:`~cotransport_msgs_py.topics.GLOBAL_TOPICS`).
+is taken) and ``~/reset``. With ``start_paused`` the simulator holds at t = 0 once the agents
+are connected, before it publishes anything of the run (meanwhile only ``/clock``, at 0, every
+0.5 s, and its statuses on ``/diagnostics``): a tool attached meanwhile (RViz, Foxglove, a bag,
+a test's probe) gets every message from the first; ``~/resume`` or ``~/step`` goes on, and
+lockstep gives the run it gives unpaused, bit for bit. Run in a namespace
+(``-r __ns:=/team_a``), the node puts every topic under it (``/team_a/follower_1/odom``,
+``/team_a/load/odom``) except the global ``/clock``, ``/tf``, ``/tf_static`` and ``/diagnostics``
+(:data:`~cotransport_msgs_py.topics.GLOBAL_TOPICS`).
 
 Timing (``mode``): ``lockstep`` publishes the sensors of step k, waits until every agent's wrench
 stamped t_k has arrived, then steps (deterministic; after ``lockstep_timeout_s`` a missing agent
@@ -34,6 +39,8 @@ bad configuration.
 from __future__ import annotations
 
 import contextlib
+import math
+import os
 import pickle
 import sys
 import time
@@ -130,7 +137,26 @@ MAX_LAG_S = 0.1
 HEALTH_S = 1.0
 """Period (wall clock) of the simulator's statuses on ``/diagnostics`` (:mod:`~cotransport_sim.
 health`); an agent lost is reported at once."""
+SLOWDOWN_VAR = "COTRANSPORT_TEST_LOCKSTEP_SLOWDOWN"
+"""For tests only: a factor F > 1 in this environment variable makes each lockstep step take F
+times as long (before it steps, the simulator waits F - 1 times what the step took so far, from
+the previous step, a resume or a step request), so that a test suite can be run against a
+lockstep loop slower than this machine's."""
 _DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+
+
+def _slowdown() -> float:
+    """The factor of :data:`SLOWDOWN_VAR` (1: none; a bad value is an error)."""
+    text = os.environ.get(SLOWDOWN_VAR, "").strip()
+    if not text:
+        return 1.0
+    try:
+        factor = float(text)
+    except ValueError:
+        factor = math.nan
+    if not factor >= 1.0 or math.isinf(factor):
+        raise ConfigError(SLOWDOWN_VAR, f"must be a number >= 1, not {text!r}")
+    return factor
 
 
 def _ignore(_data: bytes) -> None:
@@ -170,6 +196,7 @@ class SimNode(LeanNode):
         self.report = p["report"]
         self.progress_file = p["progress_file"]
         self.period_s = 1.0 / sc.timing.control_hz
+        self.slowdown = _slowdown() if self.mode == "lockstep" else 1.0
         self.messages = StepMessages(self.episode, duration)
         self.lease_s = sc.sim.liveliness_lease_s
         self.bag: BagRecorder | None = None
@@ -287,6 +314,9 @@ class SimNode(LeanNode):
 
         self.steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.paused = p["start_paused"]
+        self.held = False
+        """Held at t = 0 before step 0 is published (``start_paused``), until resumed or
+        stepped."""
         self.step_budget = 0
         self.step_waiters: list[tuple[int, Future]] = []
         self.started = False
@@ -322,7 +352,12 @@ class SimNode(LeanNode):
             "mode": ("", "lockstep or realtime; empty takes the scenario's sim.mode.", None),
             "lockstep_timeout_s": (0.0, "Wait for a missing wrench; 0: sim.lockstep_timeout_s.", 0),
             "startup_timeout_s": (60.0, "Wait this long for every agent to connect (> 0).", 0),
-            "start_paused": (False, "Start paused (then use ~/step or ~/resume).", None),
+            "start_paused": (
+                False,
+                "Hold at t = 0, before anything of step 0 is published, until ~/resume or "
+                "~/step (attach RViz, Foxglove or a bag first).",
+                None,
+            ),
             "record_file": ("", "Where to pickle the RunRecord at the end; empty: nowhere.", None),
             "out_dir": ("", "Write metrics.json, trajectory.csv (and report.png) here.", None),
             "report": (True, "With out_dir: also render report.png.", None),
@@ -442,7 +477,7 @@ class SimNode(LeanNode):
     def _reset_wait(self) -> None:
         self.pending: dict[str, Wrench] = {}
         self.resent = False
-        self.sent_at = time.monotonic()
+        self.sent_at = self._step_began = time.monotonic()
 
     def _matched(self) -> list[str]:
         """Agents not yet connected (their sensor topics unsubscribed or wrench unpublished)."""
@@ -457,8 +492,22 @@ class SimNode(LeanNode):
 
     def _start(self) -> None:
         self.started = True
+        if self.paused and self.step_budget <= 0:
+            self.held = True
+            self.get_logger().info(
+                f"all agents connected: holding at t = 0 until {self.get_fully_qualified_name()}"
+                "/resume (or ~/step)"
+            )
+            return
         self.get_logger().info("all agents connected: starting")
         self._begin()
+
+    def _release(self) -> None:
+        """Leave the hold of ``start_paused``: publish step 0 (``~/resume``, ``~/step``)."""
+        if self.held:
+            self.held = False
+            self.get_logger().info("released: starting")
+            self._begin()
 
     def _begin(self) -> None:
         """Publish step 0 of a run (at the start and after ``~/reset``)."""
@@ -712,6 +761,8 @@ class SimNode(LeanNode):
         made (its agent starts on them while the simulator makes the rest and records the
         step), unless this step ends the run."""
         ep = self.episode
+        if self.slowdown > 1.0:  # tests only (SLOWDOWN_VAR): as if this machine were slower
+            time.sleep((self.slowdown - 1.0) * max(0.0, time.monotonic() - self._step_began))
         held = self.pending if self.mode == "lockstep" else self.latest
         last = self.steps + 1 >= self.total_steps
         sent: list[tuple[str, Any]] = []
@@ -789,9 +840,10 @@ class SimNode(LeanNode):
         if self.over:
             return False, "the run is over"
         self.paused = False
-        self.sent_at = time.monotonic()
+        self.sent_at = self._step_began = time.monotonic()
         self._anchor()
         self.step_budget = 0
+        self._release()
         self._advance_if_answered()
         return True, f"resumed at t={self.episode.t_ns * 1e-9:.3f} s"
 
@@ -807,7 +859,8 @@ class SimNode(LeanNode):
         taken = Future()
         self.step_waiters.append((self.steps + self.step_budget + count, taken))
         self.step_budget += count
-        self.sent_at = time.monotonic()
+        self.sent_at = self._step_began = time.monotonic()
+        self._release()
         self._advance_if_answered()
         return True, "", taken
 
@@ -843,7 +896,7 @@ class SimNode(LeanNode):
         self.inactive_steps = dict.fromkeys(self.names, 0)
         self.step_budget = 0
         self._answer_steps("reset")
-        if self.started:
+        if self.started and not self.held:
             self._begin()
         return True, "reset to t=0"
 

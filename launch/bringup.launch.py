@@ -6,10 +6,10 @@ executables as ``python -m cotransport_sim.launch`` (both write the files with
 
 Arguments (``ros2 launch cotransport bringup.launch.py --show-args``) are the launcher's
 options: ``config``, ``out``, ``duration``, ``mode``, ``seed``, ``set``, ``namespace``,
-``record``; and ``use_sim_time``, ``params_file``, ``remappings``, ``rviz``. Being Node
-actions, the nodes also take what a parent launch file sets: ``PushRosNamespace`` (the team's
-namespace goes under it), ``SetRemap`` and ``SetParameter``; a ``SetParameter(use_sim_time)``
-reaches the agents unless ``use_sim_time:=`` is given.
+``record``, ``start_paused``; and ``use_sim_time``, ``params_file``, ``remappings``, ``rviz``.
+Being Node actions, the nodes also take what a parent launch file sets: ``PushRosNamespace``
+(the team's namespace goes under it), ``SetRemap`` and ``SetParameter``; a
+``SetParameter(use_sim_time)`` reaches the agents unless ``use_sim_time:=`` is given.
 
 The params files are written when the launch runs, into ``<out>/params/``, never while the
 description is only evaluated (``--print``, ``--show-args``). The simulator writes the outputs
@@ -40,6 +40,7 @@ ARGUMENTS = {
     "set": ("", "config overrides, KEY=VALUE separated by spaces (the launcher's --set)"),
     "namespace": ("", "the team's namespace, under any pushed one (/clock, /tf stay global)"),
     "record": ("", "record every topic into this new rosbag2 (MCAP) folder (empty: no bag)"),
+    "start_paused": ("false", "hold the simulator at t = 0 until ~/resume (attach tools first)"),
     "use_sim_time": ("", "the agents' use_sim_time (empty: a parent's SetParameter, else true)"),
     "params_file": ("", "a ROS params file given to every node after its own (overrides)"),
     "remappings": ("", "remapping rules FROM:=TO separated by spaces, for every node"),
@@ -113,7 +114,14 @@ def nodes(context, *args, **kwargs) -> list:
         context.launch_configurations.get("ros_namespace"), value["namespace"]
     )
     bag = SimOutputs(bag=Path(opts.record)) if opts.record else SimOutputs()
-    files = write_params(scenario, out, scenario.sim.mode, duration, namespace=team, outputs=bag)
+    try:
+        start_paused = _truth(value["start_paused"])
+    except ValueError as e:
+        raise RuntimeError(f"bringup.launch.py: start_paused: {e}") from None
+    files = write_params(
+        scenario, out, scenario.sim.mode, duration,
+        namespace=team, outputs=bag, start_paused=start_paused,
+    )  # fmt: skip
     sim_time = _use_sim_time(
         value["use_sim_time"], context.launch_configurations.get("global_params")
     )
