@@ -1,36 +1,63 @@
-"""Session-wide isolation for tests that start DDS participants (see tests/ros_harness.py)."""
+"""Session-wide settings of the test suite.
+
+* Every test that starts DDS participants (marked ``ros``: one that uses the ``rclpy_context``
+  fixture without the mark is a usage error; a file whose tests start the ROS processes is
+  marked as a whole) runs in this session's own ROS domain (held by a lock) with
+  localhost-only discovery (tests/ros_harness.py).
+* Skips cannot hide (tests/extras.py): the extras ``.ci/run`` declares in
+  ``COTRANSPORT_EXTRAS`` must import, and under it any skip but a ``system_ros`` one fails.
+* numba compiles into a cache of this session's own (``NUMBA_CACHE_DIR``, inherited by every
+  process a test starts): never the checkout's ``__pycache__``, which a benchmark run beside
+  the tests would share. ``COTRANSPORT_TEST_NUMBA_CACHE`` names a lasting one instead.
+* ``ffmpeg``: where none is on the PATH, the static binary of the imageio-ffmpeg wheel (the
+  ``dev`` extra) is put there, so that the .mp4 path of the video runs.
+"""
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
+import tempfile
+from pathlib import Path
 
 import pytest
 
+from tests.extras import (  # noqa: F401 (hooks, registered by being here)
+    check_imports,
+    pytest_collectreport,
+    pytest_runtest_makereport,
+    pytest_sessionstart,
+    pytest_terminal_summary,
+)
 from tests.ros_harness import Processes, claim_domain_id
 
+pytest_plugins = ["pytester"]  # tests/test_extras.py runs pytest sessions of its own
+
 _LOCK = None
+_TEMP: list[str] = []
 
 
-def _ros_extra_installed() -> bool:
-    """Whether the ``ros`` extra (rclpy from the Jazzy wheels) is installed."""
-    from importlib.metadata import PackageNotFoundError, distribution
-
+def _ffmpeg_on_path() -> None:
+    if shutil.which("ffmpeg") is not None:
+        return
     try:
-        distribution("ros-jazzy-rclpy")
-    except PackageNotFoundError:
-        return False
-    return True
-
-
-_REQUIRE_ROS = _ros_extra_installed() or os.environ.get("COTRANSPORT_REQUIRE_ROS") == "1"
+        import imageio_ffmpeg
+    except ImportError:
+        return  # the mp4 test skips, naming the dev extra
+    exe = Path(imageio_ffmpeg.get_ffmpeg_exe())
+    bin_dir = Path(tempfile.mkdtemp(prefix="cotransport-ffmpeg-"))
+    _TEMP.append(str(bin_dir))
+    (bin_dir / "ffmpeg").symlink_to(exe)
+    os.environ["PATH"] = f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Give this session its own ROS domain (held by a lock) and localhost-only discovery,
-    before any test initialises rclpy or starts a process. SIGINT gets Python's default
-    handler: a shell starts background jobs with SIGINT ignored, and the processes the tests
-    start (which must stop on Ctrl-C) would inherit that."""
+    """Before any test initialises rclpy, imports numba or starts a process: this session's
+    ROS domain and localhost discovery, its numba cache, ffmpeg, and the import check of the
+    declared extras. SIGINT gets Python's default handler: a shell starts background jobs with
+    SIGINT ignored, and the processes the tests start (which must stop on Ctrl-C) would
+    inherit that."""
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     global _LOCK
@@ -38,17 +65,34 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["ROS_DOMAIN_ID"] = str(domain)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)
-    if _REQUIRE_ROS:
-        import importlib
+    cache = os.environ.get("COTRANSPORT_TEST_NUMBA_CACHE")
+    if not cache:
+        cache = tempfile.mkdtemp(prefix="cotransport-numba-")
+        _TEMP.append(cache)
+    os.environ["NUMBA_CACHE_DIR"] = cache
+    _ffmpeg_on_path()
+    check_imports()
 
-        for module in ("rclpy", "geometry_msgs.msg", "nav_msgs.msg", "sensor_msgs.msg"):
-            try:
-                importlib.import_module(module)
-            except ImportError as e:
-                raise pytest.UsageError(
-                    f"the ros extra is installed but {module} does not import ({e}): the ROS "
-                    "tests would all be skipped"
-                ) from None
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for path in _TEMP:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """A test that starts DDS participants through the ``rclpy_context`` fixture must be
+    marked ``ros`` (the mark the skip rules and ``-m`` read)."""
+    unmarked = [
+        item.nodeid
+        for item in items
+        if "rclpy_context" in getattr(item, "fixturenames", ())
+        and item.get_closest_marker("ros") is None
+    ]
+    if unmarked:
+        raise pytest.UsageError(
+            "these tests start DDS participants (rclpy_context) but are not marked ros: "
+            + ", ".join(unmarked)
+        )
 
 
 @pytest.fixture
@@ -64,25 +108,10 @@ def processes():
 @pytest.fixture
 def rclpy_context():
     """An initialised rclpy context of its own, shut down after the test."""
-    rclpy = pytest.importorskip("rclpy")
+    from tests.extras import need
+
+    rclpy = need("ros", "rclpy")
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     yield ctx
     rclpy.shutdown(context=ctx)
-
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
-    """With the ``ros`` extra installed (CI) a skipped ROS test is a failure: the ROS layer
-    must not silently drop out of the suite. A ``system_ros`` test needs packages that only a
-    system install has (tf2_msgs, tf2_ros) and may skip, saying why."""
-    outcome = yield
-    report = outcome.get_result()
-    if (
-        _REQUIRE_ROS
-        and report.skipped
-        and item.get_closest_marker("ros") is not None
-        and item.get_closest_marker("system_ros") is None
-    ):
-        report.outcome = "failed"
-        report.longrepr = f"ROS test skipped although the ros extra is installed: {report.longrepr}"
