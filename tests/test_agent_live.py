@@ -61,7 +61,7 @@ def test_given_parameters_reads_ros_args_and_params_files_as_rcl_does(tmp_path):
 
 @pytest.fixture
 def agent_factory(rclpy_context):
-    pytest.importorskip("rclpy")
+    """Agent nodes in this test's rclpy context (the tests that use it are marked ros)."""
     from rclpy.parameter import Parameter
 
     from cotransport_agent.node import AgentNode
@@ -85,6 +85,7 @@ def agent_factory(rclpy_context):
         node.destroy_node()
 
 
+@pytest.mark.ros
 def test_a_shared_params_file_and_qos_overrides_are_accepted_a_typo_is_not(agent_factory, tmp_path):
     shared = tmp_path / "shared.yaml"
     shared.write_text(
@@ -125,6 +126,7 @@ def test_what_the_agent_is_is_read_only_its_gains_are_not():
     assert human.takes_cmd_vel
 
 
+@pytest.mark.ros
 def test_descriptors_say_read_only_and_why_and_a_set_is_validated_whole(agent_factory):
     from rclpy.parameter import Parameter
 
@@ -202,10 +204,11 @@ def _answer(agent, step_messages):
     return read_wrench_stamped(agent._last_msg).wrench()
 
 
-def test_a_set_gain_reaches_the_next_command_as_a_new_controller_would_give_it(agent_factory):
-    """The node's rule: at the next control step, ``reconfigure`` if the controller has it,
-    else a new controller from the factory (state afresh). Checked against a controller
-    built from the new configuration and stepped on the same observation."""
+@pytest.mark.ros
+def test_a_set_gain_reaches_the_next_command_as_the_nodes_rule_gives_it(agent_factory):
+    """The node's rule: at the next control step, ``reconfigure`` if the controller has it
+    (its state kept), else a new controller from the factory (state afresh). Checked against a
+    reference controller that follows the same rule on the same observations."""
     from rclpy.parameter import Parameter
 
     from cotransport_agent.controller import make_controller
@@ -213,31 +216,41 @@ def test_a_set_gain_reaches_the_next_command_as_a_new_controller_would_give_it(a
     from cotransport_msgs_py.step_cdr import read_laser_scan, read_odometry
 
     agent = agent_factory()
+    old = agent.config
     feed = _sensor_feed()
-    for k in range(20):
-        before = _answer(agent, feed[k])
+    answers = [_answer(agent, feed[k]) for k in range(20)]
     (result,) = agent.set_parameters([Parameter("follower.k_a", value=2.5)])
     assert result.successful and agent.reconfigured == 0  # not yet: at the next step
     after = _answer(agent, feed[20])
     assert agent.reconfigured == 1 and agent.config.follower.k_a == 2.5
-    reference = make_controller(agent.config)
-    if callable(getattr(make_controller(agent.config), "reconfigure", None)):
-        pytest.skip("the controller reconfigures itself: its own tests say how")
-    scans, odom = feed[20][:-1], read_odometry(feed[20][-1][1].data)
-    mounts = {f"{AGENT}/laser_{i}": tuple(las.mount) for i, las in enumerate(agent.config.lasers)}
-    obs = Observation(
-        AGENT,
-        odom.stamp_ns,
-        odom.load_state(),
-        tuple(
-            read_laser_scan(m.data).scan(mounts[read_laser_scan(m.data).frame_id]) for _, m in scans
-        ),
-        previous=before,
-    )
-    expected = reference.step(obs).wrench
+    mounts = {f"{AGENT}/laser_{i}": tuple(las.mount) for i, las in enumerate(old.lasers)}
+
+    def observation(k: int) -> Observation:
+        scans, odom = feed[k][:-1], read_odometry(feed[k][-1][1].data)
+        return Observation(
+            AGENT,
+            odom.stamp_ns,
+            odom.load_state(),
+            tuple(
+                read_laser_scan(m.data).scan(mounts[read_laser_scan(m.data).frame_id])
+                for _, m in scans
+            ),
+            previous=answers[k - 1] if k else None,
+        )
+
+    reference = make_controller(old)
+    reconfigure = getattr(reference, "reconfigure", None)
+    if callable(reconfigure):  # the same history, then the new gains on its own state
+        for k in range(20):
+            reference.step(observation(k))
+        reconfigure(agent.config)
+    else:  # a new controller, from this step on
+        reference = make_controller(agent.config)
+    expected = reference.step(observation(20)).wrench
     assert (after.fx, after.fy, after.mz) == (expected.fx, expected.fy, expected.mz)
 
 
+@pytest.mark.ros
 def test_a_deactivated_agent_answers_zero_and_says_so_and_resumes(agent_factory):
     from std_srvs.srv import Trigger
 
@@ -263,6 +276,7 @@ def test_a_deactivated_agent_answers_zero_and_says_so_and_resumes(agent_factory)
     assert any(w.fx != 0.0 or w.fy != 0.0 for w in back)
 
 
+@pytest.mark.ros
 def test_cmd_vel_is_twist_stamped_by_default_a_wrong_frame_refused_once(agent_factory, capfd):
     from geometry_msgs.msg import Twist, TwistStamped
 

@@ -1,7 +1,8 @@
 """An agent in lockstep wakes once per step, on its odometry: its scans, which the simulator
 sends just before the odometry of their step, and ``/clock`` are taken lazily at that wake-up
 (``AgentNode.lazily_taken``). A scan that comes after its odometry still ends the wait
-(``AgentNode.wake_on``), and the agent answers every step in either order."""
+(``AgentNode.wake_on``), and the agent answers every step in either order. Each wait that is
+timed starts once what was sent is queued at the agent (``tests.ros_harness.delivered``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import time
 
 import pytest
 
-pytest.importorskip("rclpy")
+from tests.extras import why
+
+pytest.importorskip("rclpy", reason=why("ros"), exc_type=ImportError)
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
@@ -25,7 +28,9 @@ from cotransport_msgs_py.step_cdr import read_wrench_stamped
 from cotransport_sim.bag import StepMessages
 from cotransport_sim.episode import Episode
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-from tests.ros_harness import spin_until
+from tests.ros_harness import delivered, spin_until
+
+pytestmark = pytest.mark.ros
 
 AGENT = "follower_1"
 QUIET_S = 30.0
@@ -63,12 +68,15 @@ def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_w
     episode = Episode(scenario, 0)
     messages = StepMessages(episode)
 
+    subs = {"odom": agent.odom_sub, "scan": agent.scan_sub}
+
     def send(kinds: set[str]) -> int:
         for topic, msg in messages.sensors(AGENT):
             kind = topic.rsplit("/", 1)[-1]
             if kind in kinds:
                 pubs[kind].publish(msg.data)
-        time.sleep(0.1)
+        for kind in kinds:
+            assert delivered(subs[kind], rclpy_context, 30.0), kind
         return episode.t_ns
 
     def agent_wait(timeout: float) -> float:
@@ -86,22 +94,22 @@ def test_a_lockstep_agent_wakes_on_its_odometry_and_a_late_scan_still_ends_its_w
             5.0,
         )
         for _ in range(20):  # whatever start-up left queued
-            if agent_wait(0.2) > 0.15:
+            if agent_wait(0.2) >= 0.19:
                 break
         stamp = send({"scan"})
-        assert agent_wait(0.5) > 0.4  # a scan alone wakes nothing: the timeout takes it
-        assert not spin_until(sim_exec, lambda: bool(answers), 0.3)
+        assert agent_wait(0.5) >= 0.49  # a scan alone wakes nothing: the timeout takes it
+        assert agent._last_stamp is None  # (taken at that timeout, it completes no step)
         send({"odom"})
-        assert agent_wait(QUIET_S) < 5.0  # the odometry wakes it, and its step is complete
-        assert spin_until(sim_exec, lambda: answers == [stamp], 5.0)
+        assert agent_wait(QUIET_S) < QUIET_S / 2  # the odometry wakes it: its step is complete
+        assert spin_until(sim_exec, lambda: answers == [stamp], 30.0)
 
         episode.step({})
         stamp = send({"odom"})  # the next step's odometry first, its scan late
-        assert agent_wait(QUIET_S) < 5.0
-        assert not spin_until(sim_exec, lambda: len(answers) > 1, 0.3)  # waits for it
+        assert agent_wait(QUIET_S) < QUIET_S / 2
+        assert agent._last_stamp != stamp  # it waits for the scan: no answer yet
         send({"scan"})
-        assert agent_wait(QUIET_S) < 5.0  # the late scan ends the wait: no lost step
-        assert spin_until(sim_exec, lambda: answers[-1:] == [stamp], 5.0)
+        assert agent_wait(QUIET_S) < QUIET_S / 2  # the late scan ends the wait: no lost step
+        assert spin_until(sim_exec, lambda: answers[-1:] == [stamp], 30.0)
     finally:
         agent_exec.shutdown()
         sim_exec.shutdown()

@@ -14,10 +14,11 @@ from cotransport_sim.recording import write_outputs
 from cotransport_sim.run import main as run_main
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, ConfigError, load_scenario
+from tests.extras import need
 
-pytest.importorskip("rclpy")
-rosbag2 = pytest.importorskip("rosbags.rosbag2")
-typesys = pytest.importorskip("rosbags.typesys")
+need("ros", "rclpy")
+rosbag2 = need("record", "rosbags.rosbag2")
+typesys = need("record", "rosbags.typesys")
 
 AGENTS = load_scenario(DEFAULT_CONFIG).agent_names()
 FOLLOWERS = [a for a in AGENTS if a != "leader"]

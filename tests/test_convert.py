@@ -8,8 +8,11 @@ from typing import TypeVar
 import numpy as np
 import pytest
 
-# Skip (not error) when ROS is absent or unusable: a wheel without its native libraries raises a
-# plain ImportError, which importorskip only catches when asked to.
+from tests.extras import why
+
+# Skip (not error) when ROS is absent or unusable, naming the extra: a wheel without its native
+# libraries raises a plain ImportError, which importorskip only catches when asked to. With the
+# extra declared (.ci/run), such a skip fails the run (tests/extras.py).
 for _pkg in (
     "rclpy",
     "rclpy.serialization",
@@ -20,7 +23,7 @@ for _pkg in (
     "rosgraph_msgs.msg",
     "builtin_interfaces.msg",
 ):
-    pytest.importorskip(_pkg, exc_type=ImportError)
+    pytest.importorskip(_pkg, reason=why("ros"), exc_type=ImportError)
 
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402

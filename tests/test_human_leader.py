@@ -9,7 +9,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -234,8 +233,8 @@ def _trajectory(path: Path) -> np.ndarray:
 
 @pytest.fixture
 def probe(rclpy_context):
-    """tests/test_ros_system.py's probe node (its /clock time, the graph)."""
-    from tests.test_ros_system import Probe
+    """The tests' probe node (its /clock time, the graph, the simulator's services)."""
+    from tests.ros_harness import Probe
 
     p = Probe(rclpy_context)
     yield p
@@ -246,24 +245,23 @@ def probe(rclpy_context):
 def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
     processes, probe, tmp_path
 ):
-    """A Nav2-style operator: geometry_msgs/TwistStamped (Jazzy's default), stamped with its
-    ROS time, in the leader's body frame (``load``)."""
-    pytest.importorskip("rclpy")
+    """A Nav2-style operator: geometry_msgs/TwistStamped (Jazzy's default) at 20 Hz from
+    t = 1 s, stamped with its ROS time, in the leader's body frame (``load``). The run is held
+    at t = 0 until the operator's publisher has matched the leader."""
     from geometry_msgs.msg import TwistStamped
 
     from cotransport_msgs_py.qos import COMMAND_QOS
     from cotransport_msgs_py.topics import AGENT_NODE
 
     agents = load_scenario(CONFIG).agent_configs()
-    launcher = processes.start(
-        ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--out", str(tmp_path),
-         "--no-report", "--quiet", "--mode", "realtime", "--duration", "8"]
-    )  # fmt: skip
     node = probe.node
     pub = node.create_publisher(TwistStamped, "/leader/cmd_vel", COMMAND_QOS)
+    launcher = processes.start(
+        ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--out", str(tmp_path),
+         "--no-report", "--quiet", "--mode", "realtime", "--duration", "8", "--start-paused"]
+    )  # fmt: skip
     expected = {(AGENT_NODE, f"/{a}") for a in agents}
-    assert probe.until(lambda: expected <= probe.nodes(), 40), probe.nodes()
-    assert probe.until(lambda: probe.clock_ns > 0, 40), "the run did not start"
+    assert probe.until(lambda: expected <= probe.nodes(), 90), probe.nodes()
 
     def subscribed(a: str) -> set[str]:
         return {t for t, _ in node.get_subscriber_names_and_types_by_node(AGENT_NODE, f"/{a}")}
@@ -283,16 +281,20 @@ def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
     msg = TwistStamped()
     msg.header.frame_id = "load"
     msg.twist.linear.x = 0.3  # forward, in the load frame
-    sent_from = None
-    end = time.monotonic() + 60
-    while launcher.poll() is None and time.monotonic() < end:
+    sent: list[int] = []
+
+    def operator() -> None:  # a 20 Hz wall-clock timer, as teleop_twist_keyboard's
         if probe.clock_ns >= S:  # the operator takes over at t = 1 s
-            sent_from = probe.clock_ns if sent_from is None else sent_from
+            sent.append(probe.clock_ns)
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(probe.clock_ns, S)
             pub.publish(msg)
-        probe.until(lambda: False, 0.05)
-    assert launcher.wait(timeout=30) == 0, launcher.stderr.read()
-    assert sent_from is not None
+
+    node.create_timer(0.05, operator)
+    probe.resume_when_matched(publishers=[pub])
+    assert probe.until(lambda: launcher.poll() is not None, 120), "the run did not end"
+    assert launcher.returncode == 0, launcher.stderr.read()
+    assert sent
+    sent_from = sent[0]
 
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "completed" and m["collisions"] == 0 and m["min_clearance_m"] > 0
@@ -305,30 +307,35 @@ def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
 
 
 @pytest.mark.ros
-def test_the_script_publisher_drives_a_lockstep_run(processes, tmp_path):
+def test_the_script_publisher_drives_a_lockstep_run(processes, probe, tmp_path):
     """``python -m cotransport_agent.cmd_vel_script`` publishes the scenario's script by
-    simulation time; the leader follows it, and the publisher exits once the simulator is gone."""
-    pytest.importorskip("rclpy")
+    simulation time; the leader follows it, and the publisher exits once the simulator is gone.
+    The run is held at t = 0 until the publisher has matched the leader (its log says so)."""
+    from tests.test_ros_system import wait_exit
+
     tool = processes.start(
         ["-m", "cotransport_agent.cmd_vel_script", "--script", str(CONFIG), "--ns", "/leader"]
     )
     # a loaded machine can starve the publisher for a moment: a longer timeout than the
     # scenario's keeps such a gap from reading as "stop" (the timeout has tests of its own)
+    duration = 8.0
     launcher = processes.start(
         ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--out", str(tmp_path),
-         "--no-report", "--quiet", "--duration", "8.0",
+         "--no-report", "--quiet", "--duration", str(duration), "--start-paused",
          "--set", "controller.leader.cmd_vel_timeout_s=2.0"]
     )  # fmt: skip
-    assert launcher.wait(timeout=90) == 0, launcher.stderr.read()
-    assert tool.wait(timeout=15) == 0, tool.stderr.read()
+    assert tool.stderr.wait_for("matched a subscriber of /leader/cmd_vel", 90), tool.stderr.read()
+    probe.resume_when_matched()
+    assert wait_exit(launcher) == 0, launcher.stderr.read()
+    assert wait_exit(tool) == 0, tool.stderr.read()
     traj = _trajectory(tmp_path / "trajectory.csv")
     t, vx = traj[:, 0], traj[:, 4]
-    # from the first command's arrival (the load starts moving), which comes later in
-    # simulation time the faster the lockstep loop runs against the publisher's start-up (its
-    # DDS discovery of the leader: about 0.7 s of wall time, 2.9 s simulated at 4x real time);
-    # its transient is over 2.5 s after, and the followers brake for the post from 4 s after
+    # the load starts moving once the first command has come (the publisher sends by
+    # simulation time, on its /clock, as the lockstep loop goes: a few steps in); its
+    # transient is over 2.5 s after, and the followers brake for the post from 4 s after, so
+    # the run must hold that much after it
     assert (vx > 0.01).any(), vx[::25]
     t0 = t[np.argmax(vx > 0.01)]
-    assert t0 < 4.5, t0
+    assert t0 + 3.5 <= duration, f"the first command came at t = {t0} s: no cruise left to see"
     mean = vx[(t > t0 + 2.5) & (t <= t0 + 3.5)].mean()
     assert mean == pytest.approx(0.3, abs=0.02), (t0, mean, vx[::25])

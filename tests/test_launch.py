@@ -1,9 +1,11 @@
-"""The launcher's pieces that need no DDS: params files, process stopping, the environment."""
+"""The launcher's pieces: params files (read by rcl's own parser: one test starts rclpy),
+process stopping, the environment, ``--start-paused``."""
 
 from __future__ import annotations
 
 import signal
 import sys
+import threading
 import time
 
 import pytest
@@ -11,10 +13,17 @@ import yaml
 
 from cotransport_agent.params import from_parameters
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE
-from cotransport_sim.launch import Child, ros_env, stop_all, write_params
+from cotransport_sim.launch import (
+    SIGNAL_STEPS,
+    STOP_GRACE_S,
+    Child,
+    ros_env,
+    stop_all,
+    write_params,
+)
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-
-rclpy_parameter = pytest.importorskip("rclpy.parameter")
+from tests.extras import need
+from tests.ros_harness import wait_until
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +38,8 @@ def files(scenario, tmp_path):
 
 def ros_values(path, node):
     """The parameters as ROS itself parses the file (rcl's YAML rules)."""
-    from rclpy.parameter import Parameter
+    rclpy_parameter = need("ros", "rclpy.parameter")
+    Parameter = rclpy_parameter.Parameter
 
     parsed = rclpy_parameter.parameter_dict_from_yaml_file(str(path), target_nodes=[node])
     return {k: Parameter.from_parameter_msg(v).value for k, v in parsed.items()}
@@ -44,9 +54,10 @@ def test_one_params_file_per_node(scenario, files):
         assert list(doc[node]) == ["ros__parameters"]
 
 
+@pytest.mark.ros
 def test_rcl_accepts_every_params_file(files):
-    """rcl's own YAML parser (not PyYAML) reads each file."""
-    import rclpy
+    """rcl's own YAML parser (not PyYAML) reads each file (rclpy.init starts DDS)."""
+    rclpy = need("ros", "rclpy")
 
     for path in files.values():
         ctx = rclpy.Context()
@@ -97,6 +108,17 @@ def test_sim_file_points_at_the_resolved_scenario(scenario, files, tmp_path):
     assert values["seed"] == scenario.seed and values["duration_s"] == 5.0
     assert values["mode"] == "lockstep"
     assert values["record_file"].startswith(str(tmp_path.resolve()))
+    assert "start_paused" not in values  # the node's default: it starts at once
+
+
+def test_start_paused_reaches_the_simulators_params_file_only(scenario, tmp_path):
+    """``--start-paused``: the simulator's file says ``start_paused: true``; the agents' files
+    are those of a run that starts at once (an agent knows nothing of it)."""
+    plain = write_params(scenario, tmp_path / "plain", "lockstep", 5.0)
+    held = write_params(scenario, tmp_path / "held", "lockstep", 5.0, start_paused=True)
+    assert ros_values(held[SIM_NODE], f"/{SIM_NODE}")["start_paused"] is True
+    for name in scenario.agent_names():
+        assert held[name].read_text() == plain[name].read_text()
 
 
 def test_discovery_defaults_to_localhost_and_domain_is_set(monkeypatch):
@@ -117,7 +139,14 @@ time.sleep(60)
 """
 
 
-def test_stop_all_escalates_and_every_child_is_gone_within_5_s(tmp_path):
+def test_stop_all_escalates_sigint_sigterm_sigkill_on_its_schedule_until_every_child_is_gone(
+    tmp_path,
+):
+    """SIGINT at once, SIGTERM at 2.5 s, SIGKILL at 4.5 s, within the 5 s of STOP_GRACE_S, to
+    each child still running: each dies of the first signal it does not ignore, never before
+    that signal's time, and stop_all returns once every one is gone."""
+    assert [sig for _, sig in SIGNAL_STEPS] == [signal.SIGINT, signal.SIGTERM, signal.SIGKILL]
+    assert SIGNAL_STEPS[-1][0] < STOP_GRACE_S
     children = [
         Child(label, [sys.executable, "-c", STUBBORN, *ignored], tmp_path / f"{label}.log")
         for label, ignored in (
@@ -132,18 +161,27 @@ def test_stop_all_escalates_and_every_child_is_gone_within_5_s(tmp_path):
     def ready(c: Child) -> bool:
         return c.log.exists() and "ready" in c.log.read_text()
 
-    deadline = time.monotonic() + 10
-    while not all(ready(c) for c in children):
-        assert time.monotonic() < deadline
-        time.sleep(0.02)
+    assert wait_until(lambda: all(ready(c) for c in children), 60)
+    died: dict[str, float] = {}
+
+    def watch(c: Child) -> None:
+        c.proc.wait()
+        died[c.label] = time.monotonic()
+
+    watchers = [threading.Thread(target=watch, args=(c,), daemon=True) for c in children]
+    for w in watchers:
+        w.start()
     t0 = time.monotonic()
     stop_all(children)
-    elapsed = time.monotonic() - t0
-    assert elapsed < 5.0
+    for w in watchers:
+        w.join(timeout=30)
     codes = {c.label: c.poll() for c in children}
     assert codes == {
         "polite": -signal.SIGINT,
         "ignores_int": -signal.SIGTERM,
         "ignores_both": -signal.SIGKILL,
     }
-    assert elapsed > 4.0  # the last one really needed SIGKILL
+    at = dict((sig, t) for t, sig in SIGNAL_STEPS)
+    assert died["ignores_int"] - t0 >= at[signal.SIGTERM]  # not before its signal was due
+    assert died["ignores_both"] - t0 >= at[signal.SIGKILL]
+    assert died["polite"] <= died["ignores_int"] <= died["ignores_both"]

@@ -1,5 +1,8 @@
 """LeanNode: endpoints without rclpy's default QoS-event handlers (no waitables for the executor
-to poll), that still carry messages, and that take event callbacks when given."""
+to poll), that still carry messages, and that take event callbacks when given; LeanExecutor's
+waits. A test that times a wait first waits until what it sends has been delivered (queued in
+the subscription, ``tests.ros_harness.delivered``), and asserts only that a wait lasted its
+timeout (nothing woke it) or ended well before a long one (something did)."""
 
 from __future__ import annotations
 
@@ -7,7 +10,9 @@ import time
 
 import pytest
 
-pytest.importorskip("rclpy")
+from tests.extras import why
+
+pytest.importorskip("rclpy", reason=why("ros"), exc_type=ImportError)
 
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -17,7 +22,38 @@ from std_msgs.msg import String
 
 from cotransport_msgs_py.lean import LeanNode
 from cotransport_msgs_py.qos import LOCKSTEP_QOS
-from tests.ros_harness import spin_until
+from tests.ros_harness import delivered, spin_until, wait_until
+
+pytestmark = pytest.mark.ros
+
+LONG_S = 30.0
+"""A wait's timeout where something must end it first (at most half of it is allowed)."""
+
+
+def waited(executor, timeout_s: float, **kw) -> float:
+    """Seconds one ``spin_once(timeout_s)`` took."""
+    t0 = time.monotonic()
+    executor.spin_once(timeout_sec=timeout_s, **kw)
+    return time.monotonic() - t0
+
+
+def witnessed(ctx, topic: str, last: str, depth: int = 10):
+    """A reader of ``topic`` in a node of its own, and a wait until it has seen ``last``: the
+    writer has sent everything before it (reliable, in order)."""
+    node = LeanNode(f"witness{abs(hash(topic))}", context=ctx)
+    got: list[str] = []
+    node.create_subscription(String, topic, lambda m: got.append(m.data), depth)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+
+    def wait() -> bool:
+        try:
+            return spin_until(ex, lambda: last in got, 10.0)
+        finally:
+            ex.shutdown()
+            node.destroy_node()
+
+    return wait
 
 
 def endpoints(cls, ctx, name: str):
@@ -123,24 +159,23 @@ def test_the_lean_executor_runs_timers_before_subscriptions_and_sees_new_entitie
     """Within one wake-up, rclpy's order: a due timer before a message that came with it
     (an agent's realtime step relies on it). An entity created after a spin counts from the
     next one; a spin with nothing ready returns at its timeout."""
-    import time
-
     from cotransport_msgs_py.lean import LeanExecutor
 
     node = LeanNode("lean_order", context=rclpy_context)
     calls: list[str] = []
-    node.create_subscription(String, "/lean_order", lambda m: calls.append("sub"), LOCKSTEP_QOS)
+    sub = node.create_subscription(
+        String, "/lean_order", lambda m: calls.append("sub"), LOCKSTEP_QOS
+    )
     pub = node.create_publisher(String, "/lean_order", LOCKSTEP_QOS)
     lean = LeanExecutor(node)
     try:
         lean.spin_once(timeout_sec=0.01)
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=0.2)
-        assert calls == [] and 0.15 < time.monotonic() - t0 < 2.0
-        node.create_timer(0.05, lambda: calls.append("timer"))
+        assert waited(lean, 0.2) >= 0.19 and calls == []
+        timer = node.create_timer(0.05, lambda: calls.append("timer"))
         pub.publish(String(data="x"))
-        time.sleep(0.1)  # both the timer and the message are ready now
-        lean.spin_once(timeout_sec=1.0)
+        # both the timer and the message are ready now
+        assert delivered(sub, rclpy_context) and wait_until(timer.handle.is_timer_ready, 10)
+        lean.spin_once(timeout_sec=LONG_S)
         assert calls == ["timer", "sub"]
     finally:
         lean.shutdown()
@@ -151,8 +186,6 @@ def test_a_lazily_taken_subscription_never_wakes_the_spin_and_is_taken_first(rcl
     """``take_lazily`` (an agent's ``/clock`` in lockstep): its message alone does not end a
     wait, which returns at its timeout and takes it then; with a message of another
     subscription it is taken first, in the same spin."""
-    import time
-
     from cotransport_msgs_py.lean import LeanExecutor
 
     node = LeanNode("lean_lazy", context=rclpy_context)
@@ -160,7 +193,7 @@ def test_a_lazily_taken_subscription_never_wakes_the_spin_and_is_taken_first(rcl
     lazy = node.create_subscription(
         String, "/lean_lazy", lambda m: calls.append("lazy " + m.data), LOCKSTEP_QOS
     )
-    node.create_subscription(
+    eager = node.create_subscription(
         String, "/lean_eager", lambda m: calls.append("eager " + m.data), LOCKSTEP_QOS
     )
     lazy_pub = node.create_publisher(String, "/lean_lazy", LOCKSTEP_QOS)
@@ -170,16 +203,15 @@ def test_a_lazily_taken_subscription_never_wakes_the_spin_and_is_taken_first(rcl
     try:
         lean.spin_once(timeout_sec=0.01)
         lazy_pub.publish(String(data="a"))
-        time.sleep(0.1)  # delivered: a waited-on subscription would end the next wait at once
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=0.3)
-        assert time.monotonic() - t0 > 0.25 and calls == ["lazy a"]
+        assert delivered(
+            lazy, rclpy_context
+        )  # a waited-on subscription would end the next wait at once
+        assert waited(lean, 0.3) >= 0.29 and calls == ["lazy a"]
         lazy_pub.publish(String(data="b"))
         eager_pub.publish(String(data="c"))
-        time.sleep(0.1)
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=2.0)
-        assert time.monotonic() - t0 < 1.0 and calls == ["lazy a", "lazy b", "eager c"]
+        assert delivered(lazy, rclpy_context) and delivered(eager, rclpy_context)
+        assert waited(lean, LONG_S) < LONG_S / 2
+        assert calls == ["lazy a", "lazy b", "eager c"]
     finally:
         lean.shutdown()
         node.destroy_node()
@@ -189,8 +221,6 @@ def test_a_lazily_taken_subscription_in_wake_on_ends_that_wait_only(rclpy_contex
     """``spin_once(wake_on=...)`` (the simulator's wait for the wrench it expects last): a
     lazily taken subscription named there ends that wait when its message comes, and the other
     lazily taken ones are taken in the same spin; in a spin without it, it wakes nothing."""
-    import time
-
     from cotransport_msgs_py.lean import LeanExecutor
 
     node = LeanNode("lean_wake_on", context=rclpy_context)
@@ -208,21 +238,17 @@ def test_a_lazily_taken_subscription_in_wake_on_ends_that_wait_only(rclpy_contex
     try:
         lean.spin_once(timeout_sec=0.01)
         pubs["first"].publish(String(data="a"))
-        time.sleep(0.1)
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=0.3, wake_on=[subs["last"]])
-        assert time.monotonic() - t0 > 0.25 and calls == ["first a"]  # the timeout took it
+        assert delivered(subs["first"], rclpy_context)
+        assert waited(lean, 0.3, wake_on=[subs["last"]]) >= 0.29
+        assert calls == ["first a"]  # the timeout took it
         pubs["first"].publish(String(data="b"))
         pubs["last"].publish(String(data="c"))
-        time.sleep(0.1)
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=2.0, wake_on=[subs["last"]])
-        assert time.monotonic() - t0 < 1.0 and calls == ["first a", "first b", "last c"]
+        assert delivered(subs["first"], rclpy_context) and delivered(subs["last"], rclpy_context)
+        assert waited(lean, LONG_S, wake_on=[subs["last"]]) < LONG_S / 2
+        assert calls == ["first a", "first b", "last c"]
         pubs["last"].publish(String(data="d"))
-        time.sleep(0.1)
-        t0 = time.monotonic()
-        lean.spin_once(timeout_sec=0.3)
-        assert time.monotonic() - t0 > 0.25 and calls[-1] == "last d"
+        assert delivered(subs["last"], rclpy_context)
+        assert waited(lean, 0.3) >= 0.29 and calls[-1] == "last d"
     finally:
         lean.shutdown()
         node.destroy_node()
@@ -232,8 +258,6 @@ def test_a_lazily_taken_subscription_gives_all_it_holds_at_one_wake_up(rclpy_con
     """Two scans of two lasers on one topic, or a burst of wrenches: every queued message of a
     lazily taken subscription is taken in the one spin (up to its QoS depth), in order; a spin
     cannot wait on a subscription that is not taken lazily."""
-    import time
-
     from cotransport_msgs_py.lean import LeanExecutor
 
     node = LeanNode("lean_burst", context=rclpy_context)
@@ -245,15 +269,17 @@ def test_a_lazily_taken_subscription_gives_all_it_holds_at_one_wake_up(rclpy_con
     lean.take_lazily(lazy)
     try:
         lean.spin_once(timeout_sec=0.01)
+        sent = witnessed(rclpy_context, "/lean_burst", "b")
         for data in "ab":
             pub.publish(String(data=data))
-        time.sleep(0.1)
-        lean.spin_once(timeout_sec=2.0, wake_on=[lazy])
+        assert sent() and delivered(lazy, rclpy_context)
+        lean.spin_once(timeout_sec=LONG_S, wake_on=[lazy])
         assert calls == ["a", "b"]
+        sent = witnessed(rclpy_context, "/lean_burst", "g")
         for data in "cdefg":
             pub.publish(String(data=data))
-        time.sleep(0.1)
-        lean.spin_once(timeout_sec=2.0, wake_on=[lazy])
+        assert sent() and delivered(lazy, rclpy_context)
+        lean.spin_once(timeout_sec=LONG_S, wake_on=[lazy])
         assert calls == ["a", "b", "e", "f", "g"]  # depth 3: the newest three were kept
         with pytest.raises(ValueError, match="lean_burst_eager is not taken lazily"):
             lean.spin_once(timeout_sec=0.01, wake_on=[eager])
@@ -339,9 +365,8 @@ def test_qos_events_are_polled_and_an_ignored_subscription_never_wakes_nor_is_ta
     try:
         assert spin_until(executor, lambda: watch.get_publisher_count() == 1, 5.0)
         pub.publish(String(data="x"))  # asserts its liveliness: the alive event
-        t0 = time.monotonic()
-        executor.spin_once(timeout_sec=0.3)  # nothing wakes it: the ignored message does not
-        assert time.monotonic() - t0 >= 0.25 and taken == []
+        assert delivered(watch, rclpy_context)
+        assert waited(executor, 0.3) >= 0.29 and taken == []  # the ignored message woke nothing
         assert spin_until(executor, lambda: bool(events), 5.0)
         assert events[0].alive_count == 1 and events[0].alive_count_change == 1
         assert taken == [] and lean.EVENT_POLL_S <= 0.25

@@ -1,7 +1,11 @@
 """The ROS 2 system with real processes: the launcher, the simulator node, the agent nodes.
 
 Every test here runs in this session's own ROS domain with localhost discovery (conftest.py)
-and stops every process it started (the ``processes`` fixture).
+and stops every process it started (the ``processes`` fixture). A test that must see a run
+from an outside node launches it held at t = 0 (``--start-paused``) and lets it go once its
+probe has matched what it reads (``Probe.resume_when_matched``): DDS discovery runs in wall
+time, the lockstep loop in simulated time, and a test judges by the messages' stamps, so it
+holds however fast or slow the loop runs.
 """
 
 from __future__ import annotations
@@ -33,9 +37,10 @@ from cotransport_msgs_py.topics import (
 )
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-from tests.ros_harness import claim_domain_id, cmdline, spin_until
+from tests.extras import need
+from tests.ros_harness import Probe, claim_domain_id, cmdline, wait_until
 
-rclpy = pytest.importorskip("rclpy")
+rclpy = need("ros", "rclpy")
 pytestmark = pytest.mark.ros
 
 from geometry_msgs.msg import WrenchStamped  # noqa: E402
@@ -43,10 +48,7 @@ from nav_msgs.msg import Odometry  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
 from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rcl_interfaces.srv import DescribeParameters, SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
-from std_srvs.srv import Trigger  # noqa: E402
 
 from cotransport_msgs_py.convert import (  # noqa: E402
     odometry_to_load_state,
@@ -54,6 +56,7 @@ from cotransport_msgs_py.convert import (  # noqa: E402
     wrench_to_msg,
 )
 from cotransport_msgs_py.qos import CLOCK_QOS, LOCKSTEP_QOS, command_qos  # noqa: E402
+from cotransport_msgs_py.step_cdr import read_odometry  # noqa: E402
 from cotransport_msgs_py.types import Wrench  # noqa: E402
 
 AGENTS = load_scenario(DEFAULT_CONFIG).agent_names()
@@ -63,30 +66,6 @@ def launch_args(out: Path, *extra: str) -> list[str]:
     return ["-m", "cotransport_sim.launch", "--out", str(out), "--no-report", "--quiet", *extra]
 
 
-class Probe:
-    """A test node with an executor; remembers the newest /clock time."""
-
-    def __init__(self, ctx, name: str = "test_probe") -> None:
-        self.node = Node(name, context=ctx)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.clock_ns = -1
-        self.node.create_subscription(Clock, CLOCK_TOPIC, self._on_clock, CLOCK_QOS)
-
-    def _on_clock(self, msg: Clock) -> None:
-        self.clock_ns = time_ns(msg.clock)
-
-    def until(self, cond, timeout_s: float) -> bool:
-        return spin_until(self.executor, cond, timeout_s)
-
-    def nodes(self) -> set[tuple[str, str]]:
-        return set(self.node.get_node_names_and_namespaces())
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
-
-
 @pytest.fixture
 def probe(rclpy_context):
     p = Probe(rclpy_context)
@@ -94,12 +73,39 @@ def probe(rclpy_context):
     p.close()
 
 
-def wait_exit(proc, timeout_s: float) -> int:
+def wait_exit(proc, timeout_s: float = 120.0) -> int:
+    """The exit code; the test fails if the process runs on for ``timeout_s`` (a guard
+    against a hang, not a claim about how long it takes)."""
     try:
         proc.wait(timeout=timeout_s)
     except Exception:
         pytest.fail(f"process did not exit within {timeout_s} s")
     return proc.returncode
+
+
+def agent_graph(probe: Probe, agent: str, ns: str = "") -> tuple[set[str], set[str]]:
+    """(topics ``agent``'s node subscribes to, topics it publishes), as the probe's graph
+    shows them now (empty while its node is not discovered)."""
+    node, where = probe.node, f"{ns}/{agent}"
+    if (AGENT_NODE, where) not in probe.nodes():
+        return set(), set()
+    subs = {t for t, _ in node.get_subscriber_names_and_types_by_node(AGENT_NODE, where)}
+    pubs = {t for t, _ in node.get_publisher_names_and_types_by_node(AGENT_NODE, where)}
+    return subs, pubs
+
+
+def team_discovered(probe: Probe, ns: str = "") -> bool:
+    """Every agent's node in the graph with its odom and /clock subscriptions and its wrench
+    publisher, and the simulator's node."""
+    if (SIM_NODE, ns or "/") not in probe.nodes():
+        return False
+    for a in AGENTS:
+        subs, pubs = agent_graph(probe, a, ns)
+        if not ({in_namespace(ns or "/", odom_topic(a)), CLOCK_TOPIC} <= subs):
+            return False
+        if in_namespace(ns or "/", wrench_topic(a)) not in pubs:
+            return False
+    return True
 
 
 def read_trajectory(path: Path) -> np.ndarray:
@@ -112,10 +118,10 @@ def read_trajectory(path: Path) -> np.ndarray:
 def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
     processes, probe, tmp_path
 ):
-    launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
-    expected = {(SIM_NODE, "/")} | {(AGENT_NODE, f"/{a}") for a in AGENTS}
-    assert probe.until(lambda: expected <= probe.nodes(), 30), probe.nodes()
-    assert probe.until(lambda: probe.clock_ns > 200_000_000, 30), "the run did not start"
+    launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--start-paused"))
+    assert probe.until(lambda: team_discovered(probe), 90), probe.nodes()
+    probe.resume_when_matched()
+    assert probe.until(lambda: probe.clock_ns > 200_000_000, 90), "the run did not go on"
     node = probe.node
 
     subscribed, published = {}, {}
@@ -162,12 +168,10 @@ def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
     assert all(len(v) == 1 for v in pids.values()), pids
     assert len({p for v in pids.values() for p in v}) == len(AGENTS)
 
-    t0 = time.monotonic()
     launcher.send_signal(signal.SIGINT)
-    code = wait_exit(launcher, 8.0)
+    code = wait_exit(launcher)
     assert code == 128 + signal.SIGINT, launcher.stderr.read()
-    assert time.monotonic() - t0 < 6.0
-    assert processes.running() == []
+    assert processes.running() == []  # the launcher stopped every node before it exited
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "aborted" and m["status_reason"] == "interrupted"
     assert 0.2 < m["sim_time_s"] < 120
@@ -193,6 +197,7 @@ def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
             assert m["agents"][name]["min_trust"] == pytest.approx(min(tr.trust))
 
 
+@pytest.mark.timeout(900)
 def test_a_first_run_with_no_compiled_kernels_misses_no_lockstep_step(processes, tmp_path):
     """A machine's first run (here an empty ``NUMBA_CACHE_DIR``) compiles every numba kernel,
     for seconds: the launcher compiles them once before it starts the nodes, so that no agent
@@ -200,7 +205,7 @@ def test_a_first_run_with_no_compiled_kernels_misses_no_lockstep_step(processes,
     out = tmp_path / "run"
     cache = {"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
     proc = processes.start(launch_args(out, "--duration", "1", "--mode", "lockstep"), env=cache)
-    assert wait_exit(proc, 300) == 0, proc.stderr.read()
+    assert wait_exit(proc, 800) == 0, proc.stderr.read()
     assert any((tmp_path / "numba-cache").rglob("*.nbi")), "nothing was compiled into the cache"
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "completed"
@@ -212,23 +217,23 @@ def test_a_first_run_with_no_compiled_kernels_misses_no_lockstep_step(processes,
     )
 
 
-def test_a_signal_while_the_launcher_compiles_stops_it_at_once(processes, tmp_path):
-    """SIGINT while the launcher compiles the kernels (a first run, 20 s on 2 cores): it stops
-    within a few seconds, starts no node, and leaves ``status: aborted`` outputs."""
-    out = tmp_path / "run"
-    cache = {"NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+def test_a_signal_while_the_launcher_compiles_stops_it_without_waiting_for_the_compile(
+    processes, tmp_path
+):
+    """SIGINT while the launcher compiles the kernels (a first run, 20 s or more on 2 cores):
+    it exits with 130 before the compile is done (the note that the compile writes when it
+    ends is not there, and the launcher never says it compiled), starts no node, and leaves
+    ``status: aborted`` outputs."""
+    out, cache = tmp_path / "run", tmp_path / "numba-cache"
     args = ["-m", "cotransport_sim.launch", "--out", str(out), "--no-report", "--duration", "1"]
-    proc = processes.start(args, env=cache)
-    line = proc.stderr.readline()
-    while line and "compiling the kernels" not in line:
-        line = proc.stderr.readline()
-    assert "compiling the kernels" in line, proc.stderr.read()
-    sent = time.monotonic()
+    proc = processes.start(args, env={"NUMBA_CACHE_DIR": str(cache)})
+    assert proc.stderr.wait_for("compiling the kernels", 120), proc.stderr.read()
     proc.send_signal(signal.SIGINT)
-    assert wait_exit(proc, 30.0) == 128 + signal.SIGINT
-    assert time.monotonic() - sent < 5.0
+    assert wait_exit(proc) == 128 + signal.SIGINT
     err = proc.stderr.read()
     assert "Traceback" not in err, err
+    assert "compiled the kernels in" not in err
+    assert not (cache / "cotransport-kernels.json").exists()  # written when the compile ends
     assert not (out / "logs" / "cotransport_sim.log").exists()  # no node was started
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "aborted" and m["steps"] == 0
@@ -239,11 +244,11 @@ def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, 
     /diagnostics stay global, the graph still shows no agent talking to another, and the
     lockstep run equals the in-process one."""
     ns = "/team_a"
-    # 8 s of simulation: the graph is read while the nodes run (about 4 s at 2x real time)
-    launcher = processes.start(launch_args(tmp_path, "--duration", "8", "--namespace", ns))
-    expected = {(SIM_NODE, ns)} | {(AGENT_NODE, f"{ns}/{a}") for a in AGENTS}
-    assert probe.until(lambda: expected <= probe.nodes(), 30), (probe.nodes(), launcher.poll())
-    assert probe.until(lambda: probe.clock_ns > 100_000_000, 30), "the run did not start"
+    # held at t = 0 (--start-paused) while the graph is read, then let go: the same run
+    args = launch_args(tmp_path, "--duration", "3", "--namespace", ns, "--start-paused")
+    launcher = processes.start(args)
+    assert probe.until(lambda: team_discovered(probe, ns), 90), (probe.nodes(), launcher.poll())
+    assert probe.until(lambda: 0 in probe.clocks, 60), "the simulator did not hold at t = 0"
     node = probe.node
     for a in AGENTS:
         subscribed = {
@@ -264,10 +269,11 @@ def test_the_team_runs_under_a_namespace_with_the_same_result(processes, probe, 
     topics = {t for t, _ in node.get_topic_names_and_types()}
     assert {f"{ns}/load/odom", f"{ns}/obstacles"} <= topics
     assert not {"/load/odom", "/obstacles", "/follower_1/odom"} & topics
-    assert wait_exit(launcher, 60) == 0, launcher.stderr.read()
+    assert probe.trigger("resume", ns).success
+    assert wait_exit(launcher) == 0, launcher.stderr.read()
     assert "%|" not in launcher.stderr.read()  # no progress bar: stderr is not a terminal
     ros = read_trajectory(tmp_path / "trajectory.csv")
-    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=8.0)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=3.0)
     np.testing.assert_array_equal(ros, np.column_stack([rec.t, rec.states]))
 
 
@@ -390,15 +396,14 @@ def test_a_bag_interrupted_by_sigint_is_complete_up_to_the_last_step(processes, 
     assert counts["/load/odom"] == steps + 1 and len(truth) == steps + 1
 
 
-def inject_each_step(probe, publish, limit: int | None = None) -> set[int]:
+def inject_each_step(probe, publish, limit: int | None = None) -> tuple[set[int], object]:
     """Call ``publish(t_ns, clock)`` from the probe once for each new simulation time after 0
     (for the first ``limit`` of them): an outside node injecting messages stamped from /clock.
-    Returns the set of times sent to, filled as the run goes. Every step is injected, so
-    discovery matching the probe late under load costs only the first few (up to a second or so
-    of wall time: 4 s of lockstep at 4x real time; the runs that use it are longer than that).
-    An injection that answers its step with zero when it comes before the agent's own (a NaN
-    wrench, a malformed scan) takes that agent's help away: ``limit`` keeps that to a few
-    steps, so that the run stays safe however the race goes."""
+    Returns the set of times sent to, filled as the run goes, and the probe's /clock
+    subscription that drives it (for :meth:`Probe.resume_when_matched`). An injection that
+    answers its step with zero when it comes before the agent's own (a NaN wrench, a malformed
+    scan) takes that agent's help away: ``limit`` keeps that to a few steps, so that the run
+    stays safe however the race goes."""
     sent: set[int] = set()
 
     def on_clock(msg: Clock) -> None:
@@ -407,15 +412,19 @@ def inject_each_step(probe, publish, limit: int | None = None) -> set[int]:
             sent.add(t)
             publish(t, msg.clock)
 
-    probe.node.create_subscription(Clock, CLOCK_TOPIC, on_clock, CLOCK_QOS)
-    return sent
+    return sent, probe.node.create_subscription(Clock, CLOCK_TOPIC, on_clock, CLOCK_QOS)
 
 
-def completed_lockstep_metrics(processes, probe, out: Path, duration_s: float) -> dict:
-    """Launch a lockstep run of ``duration_s`` into ``out``, check that it completed, and
+def completed_lockstep_metrics(
+    processes, probe, out: Path, duration_s: float, subscriptions=(), publishers=()
+) -> dict:
+    """Launch a lockstep run of ``duration_s`` into ``out`` held at t = 0, let it go once the
+    probe's ``subscriptions`` and ``publishers`` are matched, check that it completed, and
     return its metrics."""
-    proc = processes.start(launch_args(out, "--duration", f"{duration_s:g}", "--mode", "lockstep"))
-    assert probe.until(lambda: proc.poll() is not None, 90), "the launch did not finish"
+    args = launch_args(out, "--duration", f"{duration_s:g}", "--mode", "lockstep")
+    proc = processes.start([*args, "--start-paused"])
+    probe.resume_when_matched(subscriptions, publishers)
+    assert probe.until(lambda: proc.poll() is not None, 120), "the launch did not finish"
     assert proc.returncode == 0, proc.stderr.read()
     m = json.loads((out / "metrics.json").read_text())
     assert m["status"] == "completed"
@@ -425,14 +434,15 @@ def completed_lockstep_metrics(processes, probe, out: Path, duration_s: float) -
 def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, probe, tmp_path):
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
-    counts the rejected commands (one that comes before the agent's own answers its step with
-    zero: ``inject_each_step``'s limit)."""
+    counts every one of the rejected commands (one that comes before the agent's own answers
+    its step with zero: ``inject_each_step``'s limit)."""
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), LOCKSTEP_QOS)
-    sent = inject_each_step(
+    sent, clock = inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t))), 40
     )
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
-    assert 0 < m["agents"]["follower_1"]["rejected_commands"] <= len(sent)
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 2.0, [clock], [pub])
+    assert len(sent) == 40  # the probe saw every step from the first
+    assert m["agents"]["follower_1"]["rejected_commands"] == len(sent)
     assert m["rejected_commands"] == m["agents"]["follower_1"]["rejected_commands"]
     assert np.all(np.isfinite(read_trajectory(tmp_path / "trajectory.csv")))
 
@@ -459,8 +469,9 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
         pubs[0].publish(scan)
         pubs[1].publish(serialize_message(scan)[:20])
 
-    sent = inject_each_step(probe, malformed, 40)
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 6.0)
+    sent, clock = inject_each_step(probe, malformed, 40)
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 2.0, [clock], pubs)
+    assert len(sent) == 40
     for a, what in (("follower_1", "a scan of 7 beams"), ("follower_2", "a malformed LaserScan")):
         assert 0 < m["agents"][a]["rejected_inputs"] <= len(sent)
         assert f"rejected {what}" in (tmp_path / "logs" / f"{a}.log").read_text()
@@ -472,9 +483,10 @@ def test_malformed_scans_are_rejected_by_the_agent_which_holds_zero(processes, p
 def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, tmp_path, mode):
     """REP-2003: the simulator publishes sensor data reliable, so a reliable subscriber (RViz's
     default, most tools) receives odom, scan and /load/odom in realtime mode as in lockstep
-    (a reliable reader never matches a best-effort writer). It receives from when discovery
-    has matched it, which under load may be well into the run (a second or so of wall time:
-    4 s of lockstep at 4x real time), to the end."""
+    (a reliable reader never matches a best-effort writer). Matched before the run goes, it
+    gets the stream from t = 0 to the last step, in order; keep-last 10 without back-pressure,
+    a reader slower than the loop may lose some in between (the lockstep loop waits for its
+    agents, not for a tool)."""
     from sensor_msgs.msg import LaserScan
 
     got: dict[str, list[int]] = {"odom": [], "scan": [], "truth": []}
@@ -483,17 +495,25 @@ def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, 
         return lambda msg: got[key].append(time_ns(msg.header.stamp))
 
     node = probe.node
-    node.create_subscription(Odometry, odom_topic("follower_1"), count("odom"), LOCKSTEP_QOS)
-    node.create_subscription(LaserScan, "/follower_1/scan", count("scan"), LOCKSTEP_QOS)
-    node.create_subscription(Odometry, LOAD_ODOM_TOPIC, count("truth"), LOCKSTEP_QOS)
-    duration_s = 6 if mode == "lockstep" else 2
-    proc = processes.start(launch_args(tmp_path, "--duration", str(duration_s), "--mode", mode))
-    assert probe.until(lambda: proc.poll() is not None, 90)
-    assert proc.returncode == 0, proc.stderr.read()
-    probe.until(lambda: False, 0.3)
-    counts = {k: len(v) for k, v in got.items()}
-    assert all(n >= 20 for n in counts.values()), counts
-    assert all(v[-1] >= (duration_s - 0.1) * 1e9 for v in got.values()), counts
+    subs = [
+        node.create_subscription(Odometry, odom_topic("follower_1"), count("odom"), LOCKSTEP_QOS),
+        node.create_subscription(LaserScan, "/follower_1/scan", count("scan"), LOCKSTEP_QOS),
+        node.create_subscription(Odometry, LOAD_ODOM_TOPIC, count("truth"), LOCKSTEP_QOS),
+    ]
+    duration_s = 2
+    args = launch_args(tmp_path, "--duration", str(duration_s), "--mode", mode, "--start-paused")
+    proc = processes.start(args)
+    probe.resume_when_matched(subs)
+    end, period = duration_s * 1_000_000_000, 10_000_000
+    # the truth of the last step (t = duration) is the last message of the run
+    assert probe.until(lambda: end in got["truth"], 120), {k: v[-3:] for k, v in got.items()}
+    assert wait_exit(proc) == 0, proc.stderr.read()
+    last = {"odom": end - period, "scan": end - period, "truth": end}  # the end has no sensors
+    for key, stamps in got.items():
+        assert stamps[0] == 0 and stamps[-1] == last[key], (key, stamps[:3], stamps[-3:])
+        assert all(t % period == 0 for t in stamps), key
+        assert stamps == sorted(stamps) and len(stamps) >= 20, (key, len(stamps))
+    assert len(set(got["odom"])) == len(got["odom"])  # no step twice
 
 
 def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, tmp_path):
@@ -501,76 +521,109 @@ def test_a_wrench_in_the_wrong_frame_is_rejected_and_counted(processes, probe, t
     ``world`` (torque about the world origin, by the convention) is refused and counted, and
     the agent's own answer is taken: the trajectory is the undisturbed one."""
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_2"), LOCKSTEP_QOS)
-    inject_each_step(
+    sent, clock = inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(50, 0, 0, t), frame_id="world"))
     )
-    m = completed_lockstep_metrics(processes, probe, tmp_path, 5.0)
-    assert m["agents"]["follower_2"]["rejected_commands"] > 0
+    m = completed_lockstep_metrics(processes, probe, tmp_path, 2.0, [clock], [pub])
+    assert 0 < m["agents"]["follower_2"]["rejected_commands"] <= len(sent)
     # refused loudly: logged once for this cause, with the frame it expected
     log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
     assert log.count("follower_2: command rejected") == 1, log
     assert "frame_id 'world'; expected 'load_aligned'" in log and "cause: frame" in log
-    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=2.0)
     np.testing.assert_array_equal(
         read_trajectory(tmp_path / "trajectory.csv"), np.column_stack([rec.t, rec.states])
     )
 
 
-def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_at_1_hz(
+def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_every_step(
     processes, probe, tmp_path
 ):
-    """``/diagnostics`` (the bus rqt_robot_monitor and Foxglove read) carries, about once a
-    second, one status per agent named ``<agent>/controller: safety`` with plain values."""
+    """``/diagnostics`` (the bus rqt_robot_monitor and Foxglove read) carries, from each agent's
+    wall-clock timer (about once a second), one status named ``<agent>/controller: safety``
+    with plain values: a window of the agent's steps, stamped with the newest. Judged by the
+    stamps, the windows cover every step once: the windows up to one stamped t hold
+    t / period + 1 steps. The run is held after 20 steps until every agent has sent a window
+    with steps, so that there is one however fast the loop runs."""
     from diagnostic_msgs.msg import DiagnosticArray
 
-    seen: dict[str, list[tuple[float, dict[str, str]]]] = {}
+    seen: dict[str, list[tuple[int, dict[str, str]]]] = {}
 
     def on_bus(msg: DiagnosticArray) -> None:
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            seen.setdefault(st.name, []).append((time.monotonic(), values))
+            seen.setdefault(st.name, []).append((time_ns(msg.header.stamp), values))
 
-    probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_bus, 10)
-    proc = processes.start(launch_args(tmp_path, "--duration", "6", "--mode", "realtime"))
-    assert probe.until(lambda: proc.poll() is not None, 90)
+    bus = probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_bus, 100)
+    args = launch_args(tmp_path, "--duration", "2", "--mode", "lockstep", "--start-paused")
+    proc = processes.start(args)
+    probe.wait_matched([bus])
+    probe.step(20)
+    names = {f"{a}/controller: safety" for a in AGENTS}
+
+    def a_window_with_steps_from_each() -> bool:
+        return all(any(int(v["steps"]) > 0 for _, v in seen.get(n, ())) for n in names)
+
+    assert probe.until(a_window_with_steps_from_each, 30), {n: seen.get(n, [])[-1:] for n in names}
+    assert probe.trigger("resume").success
+    assert probe.until(lambda: proc.poll() is not None, 120), "the run did not finish"
     assert proc.returncode == 0, proc.stderr.read()
     agents = {n: v for n, v in seen.items() if not n.startswith(f"{SIM_NODE}: ")}  # its own
-    assert set(agents) == {f"{a}/controller: safety" for a in AGENTS}, set(seen)
-    seen = agents
-    for name, items in seen.items():
-        stamps = [t for t, _ in items]
-        assert len(items) >= 4, (name, len(items))
-        gaps = np.diff(stamps)  # as received: a late one under load shortens the next gap
-        assert np.all(gaps < 2.5) and 0.85 < np.median(gaps) < 1.15, (name, gaps)
+    assert set(agents) == names, set(seen)
+    period = 10_000_000
+    for name, items in agents.items():
+        steps = 0
+        for stamp, values in items:
+            if int(values["steps"]) > 0:
+                steps += int(values["steps"])
+                assert stamp == (steps - 1) * period, (name, stamp, steps)
+        assert steps >= 21, (name, steps)
         busy = [v for _, v in items if int(v["steps"]) > 0]
-        assert busy and all(float(v["psi"]) > 0 for v in busy if v["psi"]), name
+        assert all(float(v["psi"]) > 0 for v in busy if v["psi"]), name
     followers = [f"{a}/controller: safety" for a in AGENTS if a != "leader"]
-    assert any(v["min_h_d"] for name in followers for _, v in seen[name])
+    assert any(v["min_h_d"] for name in followers for _, v in agents[name])
 
 
-def test_tf_is_published_where_tf2_msgs_exists_and_its_absence_said_once(
-    processes, probe, tmp_path
-):
+def test_without_tf2_msgs_the_simulator_says_once_that_it_publishes_no_tf(processes, tmp_path):
+    """The pip wheels have no tf2_msgs: the simulator says so once at start-up and runs as
+    usual (where tf2_msgs exists, the next test checks /tf itself)."""
+    from cotransport_msgs_py.convert import tf_message_type
+
+    if tf_message_type() is not None:
+        pytest.skip("tf2_msgs is installed: test_tf_is_published_where_tf2_msgs_exists runs")
+    proc = processes.start(launch_args(tmp_path, "--duration", "0.3", "--mode", "lockstep"))
+    assert wait_exit(proc) == 0, proc.stderr.read()
+    log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
+    assert log.count("tf2_msgs is not installed") == 1
+    assert json.loads((tmp_path / "metrics.json").read_text())["status"] == "completed"
+
+
+@pytest.mark.system_ros
+def test_tf_is_published_where_tf2_msgs_exists(processes, probe, tmp_path):
     """With tf2_msgs (a system install) the simulator broadcasts /tf (world -> load, world ->
-    load_aligned) and /tf_static (load -> each laser); without it (the pip wheels) it says so
-    once at start-up and runs as usual. Whichever holds here is checked."""
+    load_aligned) every step and says nothing of its absence."""
     from cotransport_msgs_py.convert import tf_message_type
 
     tf_type = tf_message_type()
-    frames: set[str] = set()
-    if tf_type is not None:
-        probe.node.create_subscription(
-            tf_type, "/tf", lambda m: frames.update(t.child_frame_id for t in m.transforms), 100
-        )
-    proc = processes.start(launch_args(tmp_path, "--duration", "1", "--mode", "lockstep"))
-    assert wait_exit(proc, 90) == 0, proc.stderr.read()
-    log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
     if tf_type is None:
-        assert log.count("tf2_msgs is not installed") == 1
-    else:
-        probe.until(lambda: {"load", "load_aligned"} <= frames, 5.0)
-        assert {"load", "load_aligned"} <= frames
-        assert "tf2_msgs is not installed" not in log
+        pytest.skip("tf2_msgs is not installed: the pip ROS wheels have none (a system ROS 2 "
+                    "install or the Docker image runs this test)")  # fmt: skip
+    frames: dict[str, set[int]] = {}
+
+    def on_tf(msg) -> None:
+        for t in msg.transforms:
+            frames.setdefault(t.child_frame_id, set()).add(time_ns(t.header.stamp))
+
+    sub = probe.node.create_subscription(tf_type, "/tf", on_tf, 100)
+    args = launch_args(tmp_path, "--duration", "0.5", "--mode", "lockstep", "--start-paused")
+    proc = processes.start(args)
+    probe.resume_when_matched([sub])
+    assert wait_exit(proc) == 0, proc.stderr.read()
+    every = set(range(0, 500_000_000, 10_000_000))  # each step's, with its sensors
+    assert probe.until(lambda: every <= frames.get("load", set()), 30), sorted(frames)
+    assert every <= frames["load_aligned"]
+    log = (tmp_path / "logs" / f"{SIM_NODE}.log").read_text()
+    assert "tf2_msgs is not installed" not in log
 
 
 @pytest.mark.system_ros
@@ -624,16 +677,13 @@ def test_a_tf2_listener_resolves_a_laser_in_the_world_consistent_with_the_truth(
     wait_exit(proc, 15)
 
 
-def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
+def test_rviz_scene_markers_come_every_0_2_s_of_simulation_with_the_load_where_the_truth_is(
     processes, probe, tmp_path
 ):
     """/scene_markers (RViz, reliable) during a lockstep run: one MarkerArray every 0.2 s of
-    simulation time, the load outline placed at the ground-truth pose of the same stamp.
-
-    The scene is built only once a subscriber is matched, and the simulator waits for its agents,
-    not for this probe: the first scenes may go out before discovery reaches the probe (up to a
-    second or so of wall time: 4 s of lockstep at 4x real time). So the test asks for an
-    unbroken 5 Hz series from the first one received to the end of the run."""
+    simulation time from t = 0 to the last step (the scene is built only while a subscriber is
+    matched: the run is held until the probe is), the load outline placed at the ground-truth
+    pose of the same stamp (/load/odom)."""
     from visualization_msgs.msg import MarkerArray
 
     scenes, truth = {}, {}
@@ -642,22 +692,26 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
         load = next(m for m in msg.markers if m.ns == "load")
         scenes[time_ns(load.header.stamp)] = np.array([(p.x, p.y) for p in load.points])
 
-    def on_truth(msg: Odometry) -> None:
-        state, stamp = odometry_to_load_state(msg)
-        truth[stamp] = state
+    def on_truth(data: bytes) -> None:  # raw, read cheaply: the probe keeps up with the loop
+        fields = read_odometry(data)
+        truth[fields.stamp_ns] = fields.load_state()
 
-    probe.node.create_subscription(MarkerArray, "/scene_markers", on_scene, 10)
-    probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 200)
-    proc = processes.start(launch_args(tmp_path, "--duration", "6"))
-    assert probe.until(lambda: proc.poll() is not None, 90)
-    assert proc.returncode == 0, proc.stderr.read()
-    probe.until(lambda: False, 0.3)
+    subs = [
+        probe.node.create_subscription(MarkerArray, "/scene_markers", on_scene, 10),
+        probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, 400, raw=True),
+    ]
+    proc = processes.start(launch_args(tmp_path, "--duration", "3", "--start-paused"))
+    probe.resume_when_matched(subs)
+    last = 2_800_000_000
+    assert probe.until(lambda: last in scenes and 3_000_000_000 in truth, 120), sorted(scenes)
+    assert wait_exit(proc) == 0, proc.stderr.read()
     stamps = sorted(scenes)
-    assert len(stamps) >= 5 and stamps[-1] == 5_800_000_000
-    assert stamps == list(range(stamps[0], stamps[-1] + 1, 200_000_000))
+    assert stamps == list(range(0, last + 1, 200_000_000))
     outline = np.array(load_scenario(DEFAULT_CONFIG).load.vertices())
+    # the truth at every step is more than a slow reader may keep up with (keep-last 10):
+    # compared where it came, from t = 0 on
     seen = [stamp for stamp in stamps if stamp in truth]
-    assert len(seen) >= 4
+    assert seen[:1] == [0], sorted(truth)[:3]
     for stamp in seen:
         pts, s = scenes[stamp], truth[stamp]
         c, si = math.cos(s.theta), math.sin(s.theta)
@@ -666,15 +720,17 @@ def test_rviz_scene_markers_arrive_at_5_hz_with_the_load_where_the_truth_is(
 
 
 # -- realtime -----------------------------------------------------------------------------------
-def test_realtime_runs_the_default_scenario_without_collision(processes, tmp_path):
+def test_realtime_runs_the_default_scenario_paced_by_the_wall_clock_with_a_report(
+    processes, tmp_path
+):
+    """Realtime, 3 s (before the first obstacle: the next test passes it): every step taken,
+    report.png drawn, the loop closed, and no faster than the wall clock."""
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet"]
     proc = processes.start([*args, "--duration", "3", "--mode", "realtime"])
-    assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    assert wait_exit(proc) == 0, proc.stderr.read()
     assert (tmp_path / "report.png").stat().st_size > 10_000
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["mode"] == "realtime" and m["status"] == "completed"
-    assert m["collisions"] == 0 and m["steps"] == 300
-    assert m["min_clearance_m"] > 0.2
+    assert m["mode"] == "realtime" and m["status"] == "completed" and m["steps"] == 300
     # paced by the wall clock: 3 s of simulation take no less than 3 s
     assert m["wall_time_s"] > 2.95
     # the agents really closed the loop: the leader moved the load towards its trajectory
@@ -697,7 +753,7 @@ def test_realtime_default_scenario_at_l2_noise_is_safe(processes, tmp_path):
     args = ["-m", "cotransport_sim.launch", "--out", str(tmp_path), "--quiet", "--no-report"]
     sets = [item for k, v in L2_NOISE.items() for item in ("--set", f"{k}={v}")]
     proc = processes.start([*args, *sets, "--duration", "9", "--mode", "realtime"])
-    assert wait_exit(proc, 120) == 0, proc.stderr.read()
+    assert wait_exit(proc) == 0, proc.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["mode"] == "realtime" and m["status"] == "completed"
     assert m["collisions"] == 0 and m["min_clearance_m"] > 0.0
@@ -712,7 +768,7 @@ def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path)
     victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
     assert len(victim) == 1
     os.kill(victim[0], signal.SIGKILL)
-    code = wait_exit(launcher, 12.0)
+    code = wait_exit(launcher)
     err = launcher.stderr.read()
     assert code == 1
     assert "follower_2" in err and "exited with code -9" in err
@@ -726,23 +782,27 @@ def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, pro
     """``--on-agent-exit continue``: kill -9 of follower_2 mid-run; the run completes with its
     wrench at zero, the outputs are written, ``lost_agents`` names it, nothing is left. (The
     simulator learns of the death from its wrench publisher's liveliness lease, 1.5 s, or
-    after ``sim.lost_after_missed_steps`` timed-out steps: 3 of 1 s.)"""
+    after ``sim.lost_after_missed_steps`` timed-out steps: 3 of 1 s.) Killed while the run is
+    held after 10 steps, so that it is mid-run however fast the loop goes."""
     sets = ["--set", "sim.lockstep_timeout_s=1", "--set", "sim.lost_after_missed_steps=3"]
     launcher = processes.start(
-        launch_args(tmp_path, "--duration", "4", "--on-agent-exit", "continue", *sets)
-    )
-    assert probe.until(lambda: probe.clock_ns > 1_000_000_000, 60), "the run did not start"
-    victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
-    os.kill(victim[0], signal.SIGKILL)
-    code = wait_exit(launcher, 60.0)
+        launch_args(tmp_path, "--duration", "2", "--on-agent-exit", "continue", "--start-paused",
+                    *sets)
+    )  # fmt: skip
+    probe.wait_matched()
+    killed_at = probe.step(10)
+    (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    os.kill(victim, signal.SIGKILL)
+    assert probe.trigger("resume").success
+    code = wait_exit(launcher)
     err = launcher.stderr.read()
     assert code == 0, err
     assert "agent follower_2 exited with code -9; the run goes on" in err
     assert processes.running() == []
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed" and m["steps"] == 400
+    assert m["status"] == "completed" and m["steps"] == 200
     (lost,) = m["lost_agents"]
-    assert lost["agent"] == "follower_2" and 1.0 <= lost["t_s"] < 4.0
+    assert lost["agent"] == "follower_2" and killed_at * 1e-9 <= lost["t_s"] < 2.0
     forces = [r for r in csv.DictReader((tmp_path / "trajectory.csv").open())]
     after = [r for r in forces if float(r["t"]) > lost["t_s"] + 0.05]
     assert after and all(float(r["Fx_follower_2"]) == 0.0 for r in after)
@@ -750,27 +810,36 @@ def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, pro
 
 def test_a_wedged_agent_is_declared_lost_after_missed_steps(processes, probe, tmp_path):
     """An agent that is alive but never answers (SIGSTOP) is lost after
-    ``sim.lost_after_missed_steps`` timed-out steps; with ``continue`` the run then completes
-    at full speed instead of paying the timeout on every step."""
+    ``sim.lost_after_missed_steps`` timed-out steps (exactly those are missed); with
+    ``continue`` the run then completes without it. Stopped while the run is held after 10
+    steps, so that it is mid-run however fast the loop goes."""
     sets = ["--set", "sim.lockstep_timeout_s=0.5", "--set", "sim.lost_after_missed_steps=3"]
     sets += ["--set", "sim.liveliness_lease_s=0"]  # the missed steps, not the lease, decide
     launcher = processes.start(
-        launch_args(tmp_path, "--duration", "3", "--on-agent-exit", "continue", *sets)
-    )
-    assert probe.until(lambda: probe.clock_ns > 500_000_000, 60), "the run did not start"
-    victim = [p for p in processes.running() if "__ns:=/follower_3" in cmdline(p)]
-    os.kill(victim[0], signal.SIGSTOP)
+        launch_args(tmp_path, "--duration", "2", "--on-agent-exit", "continue", "--start-paused",
+                    *sets)
+    )  # fmt: skip
+    probe.wait_matched()
+    stopped_at = probe.step(10)
+    (victim,) = [p for p in processes.running() if "__ns:=/follower_3" in cmdline(p)]
+    os.kill(victim, signal.SIGSTOP)
     try:
-        code = wait_exit(launcher, 60.0)
+        assert probe.trigger("resume").success
+        code = wait_exit(launcher)
     finally:
-        for pid in victim:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGCONT)
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(victim, signal.SIGCONT)
     assert code == 0, launcher.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed" and m["steps"] == 300
+    assert m["status"] == "completed" and m["steps"] == 200
     (lost,) = m["lost_agents"]
     assert lost["agent"] == "follower_3" and "3 steps in a row" in lost["reason"]
+    # its third missed step: the step after the hold, or the one after that if it had answered
+    # the step it was stopped at
+    assert lost["t_s"] in (
+        pytest.approx(stopped_at * 1e-9 + 0.02),
+        pytest.approx(stopped_at * 1e-9 + 0.03),
+    )
     assert m["agents"]["follower_3"]["missed_commands"] == 3
     assert processes.running() == []
 
@@ -783,21 +852,24 @@ def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
     here, DDS may take a heartbeat to resend what the stopped process missed) does not take the
     simulator's silence meanwhile for its death: resumed, it answers the step it owes, and the
     run completes with no step missed. (A stopped process's liveliness lapses as a killed
-    one's, so the lease is off here: tests/test_ros_user.py has it.)"""
+    one's, so the lease is off here: tests/test_ros_user.py has it.) Stopped while the run is
+    held after 10 steps, so that it is mid-run however fast the loop goes."""
     timeout = ["--set", "sim.lockstep_timeout_s=10", "--set", "sim.liveliness_lease_s=0"]
     launcher = processes.start(
-        launch_args(tmp_path, "--duration", "4", "--mode", "lockstep", *timeout)
+        launch_args(tmp_path, "--duration", "2", "--mode", "lockstep", "--start-paused", *timeout)
     )
-    assert probe.until(lambda: probe.clock_ns > 500_000_000, 60), "the run did not start"
+    probe.wait_matched()
+    probe.step(10)
     (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
     os.kill(victim, signal.SIGSTOP)
     try:
-        probe.until(lambda: False, 4.0)
+        assert probe.trigger("resume").success
+        time.sleep(4.0)  # the stall under test (tests/test_waits.py allows it)
     finally:
         os.kill(victim, signal.SIGCONT)
-    assert wait_exit(launcher, 60.0) == 0, launcher.stderr.read()
+    assert wait_exit(launcher) == 0, launcher.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert m["status"] == "completed" and m["steps"] == 400
+    assert m["status"] == "completed" and m["steps"] == 200
     assert m["agents"]["follower_2"]["missed_commands"] == 0
     assert m["lost_agents"] == []
 
@@ -820,10 +892,9 @@ def test_agents_exit_by_themselves_when_the_simulator_dies(processes, probe, tmp
             agents.append(processes.start(cmd))
     assert probe.until(lambda: probe.clock_ns > 300_000_000, 60), "the run did not start"
     sim.kill()
-    t0 = time.monotonic()
     for a in agents:
-        assert wait_exit(a, 10.0) == 0
-    assert time.monotonic() - t0 < 8.0
+        assert wait_exit(a) == 0
+        assert "the simulator is gone; exiting" in a.stderr.read()
     assert processes.running() == []
 
 
@@ -839,14 +910,16 @@ def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, t
         args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration",
                 "0.3", "--no-report"]  # fmt: skip
         proc = processes.start(args)
-        deadline = time.monotonic() + 60.0
-        while not (out / "metrics.json").exists() and proc.poll() is None:
-            assert time.monotonic() < deadline, "the run did not finish"
-            time.sleep(0.001)
+        written = wait_until(
+            lambda out=out, proc=proc: (out / "metrics.json").exists() or proc.poll() is not None,
+            120,
+            0.001,
+        )
+        assert written, "the run did not finish"
         while proc.poll() is None:
             with contextlib.suppress(ProcessLookupError):
                 proc.send_signal(signal.SIGTERM)
-            time.sleep(0.0005)
+            time.sleep(0.0005)  # the burst's pace (tests/test_waits.py allows it)
         assert proc.returncode in (0, 128 + signal.SIGTERM), proc.stderr.read()
         assert "Traceback" not in proc.stderr.read()
 
@@ -854,8 +927,9 @@ def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, t
 def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(processes, tmp_path):
     """SIGINT or SIGTERM to the launcher at 12 random moments of a short run, one in each
     twelfth of its first 8 s (while it loads, starts the nodes, runs, writes its outputs, or
-    after): every child is down within 5 s, no traceback, and the outputs are complete (status
-    completed) or marked partial (status aborted), never half written."""
+    after): every child is stopped (the launcher's escalation to SIGKILL: tests/test_launch.py),
+    no traceback, and the outputs are complete (status completed) or marked partial (status
+    aborted), never half written."""
     rng = np.random.default_rng(2026)
     moments = (np.arange(12) + rng.uniform(0.0, 1.0, 12)) * (8.0 / 12)
     outcomes = set()
@@ -864,16 +938,17 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
         sig = signal.SIGINT if k % 2 == 0 else signal.SIGTERM
         args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration", "1.5"]
         proc = processes.start(args)  # with report.png: signals may land while it is drawn
-        due = time.monotonic() + float(at)
-        while time.monotonic() < due and proc.poll() is None:
-            time.sleep(0.002)
-        sent = time.monotonic()
+        due = time.monotonic() + float(at)  # the moment itself is what this test varies
+        wait_until(
+            lambda due=due, proc=proc: time.monotonic() >= due or proc.poll() is not None,
+            at + 1,
+            0.002,
+        )
         if proc.poll() is None:
             proc.send_signal(sig)
-        rc = wait_exit(proc, 15.0)
-        while processes.running() and time.monotonic() - sent < 6.0:
-            time.sleep(0.05)
-        assert processes.running() == [], f"children alive 6 s after {sig.name} at {at:.2f} s"
+        rc = wait_exit(proc)
+        wait_until(lambda: not processes.running(), 30)
+        assert processes.running() == [], f"children alive after {sig.name} at {at:.2f} s"
         err = proc.stderr.read()
         assert "Traceback" not in err, f"{sig.name} at {at:.2f} s:\n{err}"
         assert rc in (0, 128 + sig), f"{sig.name} at {at:.2f} s: exit code {rc}\n{err}"
@@ -898,12 +973,10 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
 
 def test_sigterm_to_the_launcher_stops_every_node(processes, probe, tmp_path):
     launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--mode", "realtime"))
-    assert probe.until(lambda: probe.clock_ns > 200_000_000, 40), "the run did not start"
-    t0 = time.monotonic()
+    assert probe.until(lambda: probe.clock_ns > 200_000_000, 60), "the run did not start"
     launcher.send_signal(signal.SIGTERM)
-    assert wait_exit(launcher, 8.0) == 128 + signal.SIGTERM
-    assert time.monotonic() - t0 < 6.0
-    assert processes.running() == []
+    assert wait_exit(launcher) == 128 + signal.SIGTERM
+    assert processes.running() == []  # the launcher stopped every node before it exited
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["status"] == "aborted" and m["mode"] == "realtime"
 
@@ -918,14 +991,21 @@ def test_domain_id_isolates_a_run(processes, probe, tmp_path):
             proc = processes.start(
                 launch_args(tmp_path, "--duration", "60", "--domain-id", str(other))
             )
-            assert there.until(lambda: there.clock_ns > 100_000_000, 40), "the run did not start"
-            assert there.until(lambda: (SIM_NODE, "/") in there.nodes(), 20)
-            # this session's domain sees nothing of it
-            probe.until(lambda: False, 1.0)
+            assert there.until(lambda: there.clock_ns > 100_000_000, 60), "the run did not start"
+            assert there.until(lambda: (SIM_NODE, "/") in there.nodes(), 30)
+            # this session's domain, spun while the other one's clock goes on for 50 more
+            # messages (a second of lockstep at least), sees nothing of it
+            seen = len(there.clocks)
+
+            def fifty_more_there() -> bool:
+                there.executor.spin_once(timeout_sec=0.0)
+                return len(there.clocks) >= seen + 50
+
+            assert probe.until(fifty_more_there, 60)
             assert {n for n, _ in probe.nodes()} <= {"test_probe"}
-            assert probe.clock_ns == -1
+            assert probe.clocks == []
             proc.send_signal(signal.SIGINT)
-            assert wait_exit(proc, 8.0) == 128 + signal.SIGINT
+            assert wait_exit(proc) == 128 + signal.SIGINT
             there.close()
         finally:
             rclpy.shutdown(context=ctx)
@@ -938,10 +1018,8 @@ def test_no_node_outlives_a_killed_launcher(processes, probe, tmp_path):
     assert probe.until(lambda: probe.clock_ns > 100_000_000, 40), "the run did not start"
     assert len(processes.running()) == 1 + 1 + len(AGENTS)
     launcher.send_signal(signal.SIGKILL)
-    launcher.wait(5)
-    end = time.monotonic() + 6.0
-    while processes.running() and time.monotonic() < end:
-        time.sleep(0.05)
+    assert wait_exit(launcher) == -signal.SIGKILL
+    wait_until(lambda: not processes.running(), 30)
     assert processes.running() == []  # each node got SIGTERM when its parent died
 
 
@@ -956,25 +1034,24 @@ def test_realtime_reset_restarts_the_agents(processes, probe, tmp_path):
 
     probe.node.create_subscription(Odometry, LOAD_ODOM_TOPIC, on_truth, SENSOR_QOS)
     launcher = processes.start(launch_args(tmp_path, "--duration", "120", "--mode", "realtime"))
-    assert probe.until(lambda: probe.clock_ns > 1_500_000_000, 40), "the run did not start"
-    assert call(probe, "reset").success
-    assert probe.until(lambda: probe.clock_ns < 500_000_000, 5)
-    truth.clear()
-    assert probe.until(lambda: 600_000_000 <= probe.clock_ns < 1_400_000_000, 5)
-    probe.until(lambda: False, 0.3)
+    assert probe.until(lambda: probe.clock_ns > 1_500_000_000, 60), "the run did not start"
+    assert probe.trigger("reset").success
+    assert probe.until(lambda: probe.clock_ns < 500_000_000, 30)
+    truth.clear()  # from here on, the run after the reset (its times start over at 0)
+    assert probe.until(lambda: any(t >= 1_000_000_000 for t in truth), 30), sorted(truth)[-3:]
     # the team pushes again right after the reset (it would idle until t passed 1.5 s otherwise)
     early = [s for t, s in truth.items() if 400_000_000 <= t <= 1_000_000_000]
     assert early, sorted(truth)[:5]
     assert max(abs(s.vx) + abs(s.vy) for s in early) > 1e-3
     # paused, ~/step waits for the tick that takes the step, which must still run meanwhile
-    assert call(probe, "pause").success
-    probe.until(lambda: False, 0.3)
-    held = probe.clock_ns
-    answer = call(probe, "step")
+    assert probe.trigger("pause").success
+    held = probe.settled()
+    answer = probe.trigger("step")
     assert answer.success and answer.message.startswith("stepped to"), answer.message
-    assert probe.until(lambda: probe.clock_ns == held + 10_000_000, 5), (held, probe.clock_ns)
+    assert probe.until(lambda: probe.clock_ns == held + 10_000_000, 30), (held, probe.clock_ns)
+    assert probe.held(held + 10_000_000)
     launcher.send_signal(signal.SIGINT)
-    assert wait_exit(launcher, 8.0) == 128 + signal.SIGINT
+    assert wait_exit(launcher) == 128 + signal.SIGINT
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["sim_time_s"] < 20.0  # the record starts over at the reset
 
@@ -1049,46 +1126,36 @@ class FakeAgent:
         self.truth[stamp] = tuple(state.as_array())
 
 
-def call(probe: Probe, name: str) -> Trigger.Response:
-    client = probe.node.create_client(Trigger, f"/{SIM_NODE}/{name}")
-    assert client.wait_for_service(timeout_sec=10.0)
-    future = client.call_async(Trigger.Request())
-    assert probe.until(future.done, 10.0)
-    probe.node.destroy_client(client)
-    return future.result()
-
-
 def test_one_agents_wrench_moves_the_load_as_the_physics_says(processes, probe, tmp_path):
     agent = FakeAgent(probe)
     sim = start_sim(processes, tmp_path, SOLO, start_paused=True)
 
-    # paused from the start: step 0's sensors are answered, but time does not advance
-    assert probe.until(lambda: 0 in agent.stamps, 30), sim.stderr.read() if sim.poll() else ""
-    probe.until(lambda: False, 0.5)
-    assert probe.clock_ns == 0 and agent.stamps == [0]
-    # ~/step advances exactly one control step, and answers once it is taken
-    answer = call(probe, "step")
+    # held from the start: /clock at t = 0 and nothing of the run (no sensors) until a step
+    assert probe.until(lambda: 0 in probe.clocks, 60), sim.stderr.read() if sim.poll() else ""
+    assert probe.held(0) and agent.stamps == []
+    # ~/step advances exactly one control step, and answers once it is taken (the sensors of
+    # the new time are out, and answered)
+    answer = probe.trigger("step")
     assert answer.success and answer.message == "stepped to t=0.010 s", answer.message
-    assert probe.until(lambda: probe.clock_ns == 10_000_000, 5)
-    answer = call(probe, "step")
+    assert probe.until(lambda: agent.stamps == [0, 10_000_000], 30), agent.stamps
+    assert probe.held(10_000_000)
+    answer = probe.trigger("step")
     assert answer.message == "stepped to t=0.020 s", answer.message
-    probe.until(lambda: False, 0.3)
-    assert probe.clock_ns == 20_000_000
+    assert probe.held(20_000_000) and agent.stamps == [0, 10_000_000, 20_000_000]
     # ~/resume runs on; ~/pause stops again
-    assert call(probe, "resume").success
-    assert probe.until(lambda: probe.clock_ns >= 300_000_000, 20)
-    assert call(probe, "pause").success
-    probe.until(lambda: False, 0.2)
-    held = probe.clock_ns
-    probe.until(lambda: False, 0.5)
-    assert probe.clock_ns == held < 3_000_000_000
+    assert probe.trigger("resume").success
+    assert probe.until(lambda: probe.clock_ns >= 300_000_000, 60)
+    answer = probe.trigger("pause")
+    assert answer.success and answer.message.startswith("paused at t="), answer.message
+    held = round(float(answer.message.split("t=")[1].split(" s")[0]) * 1e9)
+    assert probe.held(held) and held < 3_000_000_000
     # ~/reset goes back to t = 0 and the initial pose
-    assert call(probe, "reset").success
-    assert probe.until(lambda: probe.clock_ns == 0, 5)
-    assert probe.until(lambda: 0 in agent.truth and agent.truth[0][0] == 1.0, 5)
+    assert probe.trigger("reset").success
+    assert probe.until(lambda: probe.clock_ns == 0, 30)
+    assert probe.until(lambda: 0 in agent.truth and agent.truth[0][0] == 1.0, 30)
     assert agent.truth[0][:3] == (1.0, -2.0, pytest.approx(0.3))
     agent.truth.clear()
-    assert call(probe, "resume").success
+    assert probe.trigger("resume").success
     assert probe.until(lambda: sim.poll() is not None, 30)  # keep answering until the end
     assert sim.returncode == 0
 
@@ -1119,11 +1186,11 @@ def test_lockstep_timeout_reports_the_missing_agent(processes, probe, tmp_path):
         Odometry, odom_topic("pusher"), lambda m: seen.append(1), LOCKSTEP_QOS
     )
     sim = start_sim(processes, tmp_path, solo, lockstep_timeout_s=0.3, start_paused=True)
-    # while paused, a silent agent is not timed out: time stays at 0
-    assert probe.until(lambda: len(seen) >= 1, 30)
-    probe.until(lambda: False, 1.0)
-    assert probe.clock_ns == 0
-    assert call(probe, "resume").success
+    # held, a silent agent is not timed out: time stays at 0 for longer than the timeout (the
+    # /clock at 0 comes every 0.5 s), and no sensors go out before the resume
+    assert probe.until(lambda: 0 in probe.clocks, 60)
+    assert probe.held(0, clocks=3) and seen == []
+    assert probe.trigger("resume").success
     assert probe.until(lambda: sim.poll() is not None, 30)
     assert sim.returncode == 0
     err = sim.stderr.read() + sim.stdout.read()

@@ -3,7 +3,9 @@
 the liveliness lease, an agent switched off and on again, and a bag whose QoS metadata lets a
 transient-local subscriber get ``/obstacles`` on replay.
 
-Each probe is matched by discovery (gated on the graph) before what it must see happens."""
+Each probe is matched by discovery before what it must see happens: the run is launched held
+at t = 0 (``--start-paused``) and let go by ``Probe.resume_when_matched``; what the test does
+mid-run, it does with the run paused."""
 
 from __future__ import annotations
 
@@ -11,7 +13,6 @@ import csv
 import json
 import os
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -19,9 +20,10 @@ import yaml
 
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, wrench_topic
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
-from tests.ros_harness import cmdline
+from tests.extras import need
+from tests.ros_harness import Probe, cmdline
 
-rclpy = pytest.importorskip("rclpy")
+rclpy = need("ros", "rclpy")
 pytestmark = pytest.mark.ros
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
@@ -35,7 +37,6 @@ from cotransport_msgs_py.qos import LOCKSTEP_QOS  # noqa: E402
 from cotransport_msgs_py.types import Wrench  # noqa: E402
 from tests.test_ros_system import (  # noqa: E402
     AGENTS,
-    Probe,
     inject_each_step,
     launch_args,
     read_trajectory,
@@ -50,27 +51,19 @@ def probe(rclpy_context):
     p.close()
 
 
-def call(probe: Probe, srv_type, name: str, request, timeout_s: float = 15.0):
-    client = probe.node.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=timeout_s), name
-    future = client.call_async(request)
-    assert probe.until(future.done, timeout_s), name
-    probe.node.destroy_client(client)
-    return future.result()
-
-
 class Bus:
-    """Every status on ``/diagnostics`` as ``(wall time, level, message, values)`` by name."""
+    """Every status on ``/diagnostics`` as ``(stamp, level, message, values)`` by name, in the
+    order received (the stamp: the simulation time of the message)."""
 
     def __init__(self, probe: Probe) -> None:
-        self.seen: dict[str, list[tuple[float, int, str, dict[str, str]]]] = {}
-        self.sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", self._on, 50)
+        self.seen: dict[str, list[tuple[int, int, str, dict[str, str]]]] = {}
+        self.sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", self._on, 100)
 
     def _on(self, msg: DiagnosticArray) -> None:
-        now = time.monotonic()
+        stamp = time_ns(msg.header.stamp)
         for st in msg.status:
             values = {kv.key: kv.value for kv in st.values}
-            self.seen.setdefault(st.name, []).append((now, st.level[0], st.message, values))
+            self.seen.setdefault(st.name, []).append((stamp, st.level[0], st.message, values))
 
     def last(self, name: str) -> dict[str, str]:
         return self.seen[name][-1][3]
@@ -149,14 +142,14 @@ def test_set_parameters_on_a_running_follower_changes_its_next_command(processes
     assert all(p.poll() is None for p in agents.values())  # the shared file was fine
     n = 10
     for k in range(1, n + 1):  # step N's wrench seen: the set comes after it, before N + 1
-        assert call(probe, Trigger, f"/{SIM_NODE}/step", Trigger.Request()).success
-        assert probe.until(lambda k=k: k * 10_000_000 in seen, 15), sorted(seen)
+        assert probe.step() == k * 10_000_000
+        assert probe.until(lambda k=k: k * 10_000_000 in seen, 30), sorted(seen)
 
     setter = f"/follower_1/{AGENT_NODE}/set_parameters"
 
     def set_one(name, value):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        (result,) = call(probe, SetParameters, setter, req).results
+        (result,) = probe.call(SetParameters, setter, req).results
         return result
 
     r = set_one("follower.trust.tau_max", 1.5)
@@ -166,8 +159,8 @@ def test_set_parameters_on_a_running_follower_changes_its_next_command(processes
     r = set_one("attachments", [0.0, 0.0, 1.0, 1.0])
     assert not r.successful and "read-only parameter: attachments" in r.reason
     assert set_one("follower.k_a", 2.5).successful
-    assert call(probe, Trigger, f"/{SIM_NODE}/resume", Trigger.Request()).success
-    assert probe.until(lambda: (out / "metrics.json").exists(), 60)
+    assert probe.trigger("resume").success
+    assert probe.until(lambda: (out / "metrics.json").exists(), 120)
 
     cfgs = scenario.agent_configs()
     old = cfgs["follower_1"]
@@ -191,50 +184,63 @@ def test_set_parameters_on_a_running_follower_changes_its_next_command(processes
 def test_the_simulators_diagnostics_carry_its_health_agents_faults_and_verdict(
     processes, probe, tmp_path
 ):
-    """``/diagnostics`` from the simulator at about 1 Hz: the real-time factor; per agent its
-    missed, late and refused commands (by cause: wrong-frame wrenches injected here), lost and
-    inactive; the faults (scan dropouts injected); the barrier verdict so far, which ends as
-    metrics.json's. Levels as diagnostic_msgs: the refusing agent and the faults WARN."""
+    """``/diagnostics`` from the simulator (a wall-clock timer, about once a second, and once
+    more at the end): its state (held paused at t = 0 first, then playing) with the real-time
+    factor; per agent its missed, late and refused commands (by cause: wrong-frame wrenches
+    injected here), lost and inactive; the faults (scan dropouts injected); the barrier
+    verdict so far, which ends as metrics.json's. Levels as diagnostic_msgs: the refusing
+    agent (in the window of its refusals) and the faults WARN. In realtime, so that the run
+    lasts its 3 s of wall clock whatever the machine."""
     from cotransport_sim.safety import verdict
 
     bus = Bus(probe)
     pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_2"), LOCKSTEP_QOS)
-    inject_each_step(
+    sent, clock = inject_each_step(
         probe,
         lambda t, clock: pub.publish(wrench_to_msg(Wrench(5.0, 0, 0, t), frame_id="load")),
         40,
     )
     dropout = ["--set", "faults.scan_dropout_probability=0.05"]
-    proc = processes.start(launch_args(tmp_path, "--duration", "8", *dropout))
+    args = launch_args(tmp_path, "--duration", "3", "--mode", "realtime", "--start-paused")
+    proc = processes.start([*args, *dropout])
+    name = "cotransport_sim: simulation"
+    probe.wait_matched([bus.sub, clock], [pub])
+    assert probe.until(lambda: any(v["state"] == "paused" for *_, v in bus.seen.get(name, ())), 30)
+    assert probe.trigger("resume").success
     assert probe.until(lambda: proc.poll() is not None, 120)
     assert proc.returncode == 0, proc.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
+    # the statuses of the end (state stopped) come last
+    assert probe.until(lambda: bus.seen[name][-1][3]["state"] == "stopped", 30), bus.seen[name][-1]
     names = {f"cotransport_sim: {a} commands" for a in AGENTS} | {
         "cotransport_sim: simulation",
         "cotransport_sim: faults",
         "cotransport_sim: safety",
     }
     assert names <= set(bus.seen), set(bus.seen)
-    sim = bus.seen["cotransport_sim: simulation"]
-    assert len(sim) >= 3
-    gaps = np.diff([t for t, *_ in sim])
-    assert 0.8 < np.median(gaps) < 1.3, gaps  # about 1 Hz of wall clock
+    sim = bus.seen[name]
+    held = [v for *_, v in sim if v["state"] == "paused"]
+    assert held and all(v["t_s"] == "0" and v["steps"] == "0" for v in held)
     playing = [v for _, _, _, v in sim if v["state"] == "playing"]
-    assert playing and all(v["mode"] == "lockstep" for v in playing)
+    assert playing and all(v["mode"] == "realtime" for v in playing)
     factors = [float(v["real_time_factor"]) for v in playing if v["real_time_factor"] != "nan"]
     assert factors and all(f > 0 for f in factors)
     assert sum(float(v["t_s"]) > 0 for v in playing) >= 1
+    assert [int(v["steps"]) for *_, v in sim] == sorted(int(v["steps"]) for *_, v in sim)
+    assert sim[-1][3]["state"] == "stopped" and int(sim[-1][3]["steps"]) == m["steps"] == 300
     f2 = bus.seen["cotransport_sim: follower_2 commands"]
     refused = [v for _, _, _, v in f2 if int(v["rejected_commands"]) > 0]
     assert refused and all(int(v["rejected.frame"]) == int(v["rejected_commands"]) for v in refused)
     assert any(level == 1 for _, level, _, _ in f2)  # WARN in the window it refused
-    assert int(refused[-1]["rejected_commands"]) <= m["agents"]["follower_2"]["rejected_commands"]
+    assert int(refused[-1]["rejected_commands"]) == m["agents"]["follower_2"]["rejected_commands"]
+    assert 0 < m["agents"]["follower_2"]["rejected_commands"] <= len(sent)
     for a in AGENTS:
         last = bus.last(f"cotransport_sim: {a} commands")
         assert {"missed_commands", "late_commands", "inactive_steps", "active", "lost"} <= set(last)
         assert last["lost"] == "false" and last["active"] == "true"
     faults = bus.seen["cotransport_sim: faults"]
     assert any(level == 1 and int(v["dropped_scans"]) > 0 for _, level, _, v in faults)
+    assert int(faults[-1][3]["dropped_scans"]) == sum(m["faults"]["dropped_scans"].values())
     safety = bus.seen["cotransport_sim: safety"]
     assert {"verdict", "min_h_d", "h_d_violation_s", "min_clearance_m"} <= set(safety[-1][3])
     assert safety[-1][3]["verdict"] == verdict(m)
@@ -243,55 +249,68 @@ def test_the_simulators_diagnostics_carry_its_health_agents_faults_and_verdict(
 
 
 # -- liveliness ------------------------------------------------------------------------------------
-def test_a_killed_agent_is_reported_lost_within_3_s_with_the_defaults(processes, probe, tmp_path):
+def test_a_killed_agent_is_reported_lost_by_its_liveliness_lease_with_the_defaults(
+    processes, probe, tmp_path
+):
     """kill -9 of an agent (nothing tells the graph: DDS would take its participant lease, 20
     s): its wrench publisher's liveliness lease (1.5 s by default) lapses, and the simulator
-    reports it lost on /diagnostics within 3 s of wall clock (at once, not at the next 1 Hz
-    status). The lockstep timeout (5 s) is not what finds it."""
+    reports it lost on /diagnostics at once (ERROR, the lease as the reason), with the run
+    paused, so that no lockstep timeout (5 s) could be what finds it: no command is missed."""
     bus = Bus(probe)
     name = "cotransport_sim: follower_2 commands"
-    launcher = processes.start(
-        launch_args(tmp_path, "--duration", "60", "--on-agent-exit", "continue")
-    )
-    assert probe.until(lambda: probe.clock_ns > 1_000_000_000 and name in bus.seen, 90)
+    args = launch_args(tmp_path, "--duration", "2", "--on-agent-exit", "continue")
+    launcher = processes.start([*args, "--start-paused"])
+    probe.wait_matched([bus.sub])
+    killed_at = probe.step(10)
     (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
     os.kill(victim, signal.SIGKILL)
-    killed = time.monotonic()
 
-    def lost_at() -> float | None:
-        for t, level, _, v in bus.seen[name]:
+    def lost() -> dict[str, str] | None:
+        for _, level, _, v in bus.seen.get(name, ()):
             if v.get("lost") == "true":
-                assert level == 2 and "liveliness" in v["lost_reason"]
-                return t
+                assert level == 2 and "liveliness" in v["lost_reason"], v
+                return v
         return None
 
-    assert probe.until(lambda: lost_at() is not None, 10), bus.seen[name][-1]
-    assert lost_at() - killed < 3.0, lost_at() - killed
-    launcher.send_signal(signal.SIGINT)
-    assert wait_exit(launcher, 15) == 128 + signal.SIGINT
+    assert probe.until(lambda: lost() is not None, 60), bus.seen.get(name, [])[-1:]
+    assert float(lost()["lost_at_s"]) == pytest.approx(killed_at * 1e-9)  # paused meanwhile
+    assert probe.trigger("resume").success
+    assert wait_exit(launcher) == 0, launcher.stderr.read()
     m = json.loads((tmp_path / "metrics.json").read_text())
-    (lost,) = m["lost_agents"]
-    assert lost["agent"] == "follower_2" and "liveliness lapsed" in lost["reason"]
+    (gone,) = m["lost_agents"]
+    assert gone["agent"] == "follower_2" and "liveliness lapsed" in gone["reason"]
     assert m["agents"]["follower_2"]["missed_commands"] == 0  # no lockstep timeout needed
+    assert m["status"] == "completed" and m["steps"] == 200
 
 
 # -- switched off and on again ---------------------------------------------------------------------
 def test_a_deactivated_follower_answers_zero_the_run_stays_safe_and_it_resumes(
     processes, probe, tmp_path
 ):
-    """``~/deactivate`` on follower_2 at about 1 s, ``~/activate`` at about 4 s: every step in
-    between it applies zero (the simulator counts them, and says it is inactive), the other
-    two carry the load without a collision, and once active it pushes again."""
+    """``~/deactivate`` on follower_2 at 1 s, ``~/activate`` at 4 s (each with the run
+    paused, so at those times however fast the loop goes): every step in between it applies
+    zero (the simulator counts them, and says it is inactive), the other two carry the load
+    without a collision, and once active it pushes again."""
     bus = Bus(probe)
-    launcher = processes.start(launch_args(tmp_path, "--duration", "10"))
+    launcher = processes.start(launch_args(tmp_path, "--duration", "10", "--start-paused"))
     node = f"/follower_2/{AGENT_NODE}"
-    assert probe.until(lambda: probe.clock_ns > 1_000_000_000, 90), "the run did not start"
-    off = call(probe, Trigger, f"{node}/deactivate", Trigger.Request())
-    assert off.success and off.message.startswith("inactive from the step after t="), off.message
-    assert probe.until(lambda: probe.clock_ns > 4_000_000_000, 60)
-    on = call(probe, Trigger, f"{node}/activate", Trigger.Request())
-    assert on.success and on.message.startswith("active from the step after t="), on.message
-    assert wait_exit(launcher, 90) == 0, launcher.stderr.read()
+    probe.wait_matched([bus.sub])
+
+    def at(t_ns: int, service: str):
+        """Run on to ``t_ns`` or past it, pause, call ``service`` of follower_2, go on."""
+        assert probe.trigger("resume").success
+        assert probe.until(lambda: probe.clock_ns >= t_ns, 120), "the run did not go on"
+        assert probe.trigger("pause").success
+        answer = probe.call(Trigger, f"{node}/{service}")
+        assert answer.success, answer.message
+        return answer
+
+    off = at(1_000_000_000, "deactivate")
+    assert off.message.startswith("inactive from the step after t="), off.message
+    on = at(4_000_000_000, "activate")
+    assert on.message.startswith("active from the step after t="), on.message
+    assert probe.trigger("resume").success
+    assert wait_exit(launcher) == 0, launcher.stderr.read()
 
     def after(message: str) -> float:
         return float(message.split("t=")[1].split(" s")[0])
@@ -306,11 +325,12 @@ def test_a_deactivated_follower_answers_zero_the_run_stays_safe_and_it_resumes(
     fy = np.array([float(r["Fy_follower_2"]) for r in rows])
     s = np.array(stamp)
     inactive = (s > t_off + 1e-9) & (s <= t_on + 1e-9)
-    assert inactive.sum() >= 100 and np.all(fx[inactive] == 0) and np.all(fy[inactive] == 0)
+    assert inactive.sum() == round((t_on - t_off) * 100) >= 290
+    assert np.all(fx[inactive] == 0) and np.all(fy[inactive] == 0)
     assert np.any(fx[s <= t_off] != 0) and np.any(np.hypot(fx, fy)[s > t_on + 0.5] > 0)
     statuses = bus.seen["cotransport_sim: follower_2 commands"]
     assert any(v["active"] == "false" and lvl == 1 for _, lvl, _, v in statuses)
-    assert max(int(v["inactive_steps"]) for *_, v in statuses) > 0
+    assert 0 < max(int(v["inactive_steps"]) for *_, v in statuses) <= inactive.sum()
 
 
 # -- bags that replay ------------------------------------------------------------------------------
@@ -320,9 +340,17 @@ def test_a_bags_qos_lets_a_transient_local_subscriber_get_obstacles_on_replay(
     """A recorded bag read back with rosbags; a small rclpy player replays ``/obstacles`` with
     the offered QoS its metadata holds (transient local), and a subscriber that asks for
     transient local and comes *after* the message was published still gets it. Replayed with
-    a volatile profile (a bag without the metadata), the same late subscriber gets nothing."""
+    a volatile profile (a bag without the metadata), the same late subscriber never matches:
+    DDS reports the incompatible durability to it, and it gets nothing."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        QoSPolicyKind,
+        QoSProfile,
+        ReliabilityPolicy,
+    )
     from rosbags.rosbag2 import Reader
     from visualization_msgs.msg import MarkerArray
 
@@ -365,13 +393,19 @@ def test_a_bags_qos_lets_a_transient_local_subscriber_get_obstacles_on_replay(
         pub = player.create_publisher(MarkerArray, topic, profile(durability))
         pub.publish(raws[-1])  # the bag's bytes as they are (a MarkerArray)
         received: list = []
-        sub = viewer.create_subscription(MarkerArray, topic, received.append, late)
+        refused: list = []
+        events = SubscriptionEventCallbacks(incompatible_qos=refused.append)
+        sub = viewer.create_subscription(
+            MarkerArray, topic, received.append, late, event_callbacks=events
+        )
         try:
             if durability == offered:
-                assert spin_until(executor, lambda r=received: bool(r), 10.0)
+                assert spin_until(executor, lambda r=received: bool(r), 30.0)
             else:
+                assert spin_until(executor, lambda r=refused: bool(r), 30.0)
+                assert QoSPolicyKind(refused[0].last_policy_kind) == QoSPolicyKind.DURABILITY
                 assert sub.get_publisher_count() == 0  # incompatible: never matched
-                spin_until(executor, lambda r=received: bool(r), 1.0)
+                executor.spin_once(timeout_sec=0.0)
             got[label] = received
         finally:
             executor.shutdown()

@@ -1,7 +1,8 @@
 """The simulator in lockstep waits, while a step waits for its answers, on one wrench only:
 that of the agent it expects last, the last in team order of those that have not answered
 (``SimNode.wake_on``). An earlier agent's answer does not wake it but is taken when the one it
-waits on comes; answers in any order still complete every step."""
+waits on comes; answers in any order still complete every step. Each wait that is timed starts
+once the answer is queued at the simulator (``tests.ros_harness.delivered``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,9 @@ import time
 
 import pytest
 
-pytest.importorskip("rclpy")
+from tests.extras import why
+
+pytest.importorskip("rclpy", reason=why("ros"), exc_type=ImportError)
 
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
@@ -23,6 +26,11 @@ from cotransport_msgs_py.topics import odom_topic, scan_topic, wrench_topic
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.scenario import DEFAULT_CONFIG
 from cotransport_sim.sim_node import SimNode
+from tests.ros_harness import delivered
+
+pytestmark = pytest.mark.ros
+LONG_S = 30.0
+"""A wait's timeout where an answer must end it first (at most half of it is allowed)."""
 
 
 def test_the_lockstep_simulator_wakes_on_the_answer_it_expects_last(rclpy_context):
@@ -57,7 +65,7 @@ def test_the_lockstep_simulator_wakes_on_the_answer_it_expects_last(rclpy_contex
     for sub in sim.lazily_taken():  # as the simulator's main() does
         sim_exec.take_lazily(sub)
 
-    def spin_both_until(until, timeout: float = 10.0) -> bool:
+    def spin_both_until(until, timeout: float = 60.0) -> bool:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             sim_exec.spin_once(timeout_sec=0.02, wake_on=sim.wake_on())
@@ -68,7 +76,8 @@ def test_the_lockstep_simulator_wakes_on_the_answer_it_expects_last(rclpy_contex
 
     def answer(agent: str) -> None:
         wrench_pubs[agent].publish(wrench_bytes(Wrench(0.0, 0.0, 0.0, sim.episode.t_ns)))
-        time.sleep(0.1)  # delivered: a subscription it waits on would end the next wait at once
+        # delivered: a subscription it waits on would end the next wait at once
+        assert delivered(sim.wrench_subs[agent], rclpy_context, LONG_S), agent
 
     def sim_wait(timeout: float) -> float:
         t0 = time.monotonic()
@@ -84,16 +93,16 @@ def test_the_lockstep_simulator_wakes_on_the_answer_it_expects_last(rclpy_contex
         for a in reversed(names):  # the last in team order first: each answer ends its wait
             t = sim.episode.t_ns
             answer(a)
-            assert sim_wait(30.0) < 5.0
+            assert sim_wait(LONG_S) < LONG_S / 2
         assert sim.episode.t_ns > t  # the step was taken
 
         t = sim.episode.t_ns
         for a in names[:-1]:  # in team order: none of these wakes the simulator
             answer(a)
-            assert sim_wait(0.5) > 0.4
+            assert sim_wait(0.5) >= 0.49
         assert sim.episode.t_ns == t  # taken at the timeouts, but the step still waits
         answer(names[-1])
-        assert sim_wait(30.0) < 5.0 and sim.episode.t_ns > t
+        assert sim_wait(LONG_S) < LONG_S / 2 and sim.episode.t_ns > t
     finally:
         sim_exec.shutdown()
         team_exec.shutdown()

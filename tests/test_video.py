@@ -133,10 +133,15 @@ def test_mp4_goes_through_ffmpeg(tmp_path, monkeypatch):
     assert out.read_text() == "6"
 
 
-@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="needs a real ffmpeg on the PATH")
+@pytest.mark.skipif(
+    shutil.which("ffmpeg") is None,
+    reason="needs an ffmpeg on the PATH: a system one, or the dev extra's imageio-ffmpeg "
+    '(pip install -e ".[dev]"), whose binary conftest.py puts there',
+)
 def test_a_real_ffmpeg_writes_an_mp4_that_decodes_to_every_frame(tmp_path):
-    """Where ffmpeg exists (a system install, or the binary of the imageio-ffmpeg wheel): the
-    .mp4 decodes without an error, H.264 at the asked rate, one frame per 1/fps s."""
+    """With a real ffmpeg (a system install, or the static binary of the imageio-ffmpeg wheel,
+    which CI has): the .mp4 decodes without an error, H.264 at the asked rate, one frame per
+    1/fps s."""
     from cotransport_sim.run import run_scenario
     from cotransport_sim.scenario import load_scenario
 

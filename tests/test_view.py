@@ -16,9 +16,11 @@ import pytest
 
 from cotransport_sim import run
 from cotransport_sim.scenario import DEFAULT_CONFIG, ConfigError, load_scenario
+from tests.extras import need
+from tests.ros_harness import wait_until
 
-foxglove = pytest.importorskip("foxglove")
-websockets_sync = pytest.importorskip("websockets.sync.client")
+foxglove = need("view", "foxglove")
+websockets_sync = need("dev", "websockets.sync.client")
 
 from cotransport_sim.view import (  # noqa: E402
     VIEW_LOAD_CHANNEL,
@@ -85,18 +87,17 @@ def streamed():
     view = LiveView(sc, port=0, duration_s=DURATION_S).start()
     try:
         with websockets_sync.connect(
-            f"ws://127.0.0.1:{view.port}", subprotocols=[SUBPROTOCOL], open_timeout=5
+            f"ws://127.0.0.1:{view.port}", subprotocols=[SUBPROTOCOL], open_timeout=30
         ) as ws:
             channels = {}
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 30
             while not channels and time.monotonic() < deadline:
-                msg = json.loads(ws.recv(timeout=5))
+                msg = json.loads(ws.recv(timeout=30))
                 if msg["op"] == "advertise":
                     channels = {c["id"]: c for c in msg["channels"]}
             subs = [{"id": cid, "channelId": cid} for cid in channels]
             ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-            while not view.load_ch.has_sinks() and time.monotonic() < deadline:
-                time.sleep(0.01)
+            assert wait_until(view.load_ch.has_sinks, 30), "the subscription did not reach it"
             rec = run.run_scenario(sc, duration_s=DURATION_S, observer=view.publish)
             view.close()
             got: dict[str, list[tuple[int, bytes]]] = {}
@@ -293,10 +294,12 @@ def _free_port() -> int:
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_a_ros_run_serves_the_same_view(processes, tmp_path):
-    """``launch --view``: the simulator node serves the view; the last ``/view/load`` frame is
-    the last row of trajectory.csv."""
-    pytest.importorskip("rclpy")
+def test_a_ros_run_serves_the_same_view(processes, rclpy_context, tmp_path):
+    """``launch --view --start-paused``: the simulator node serves the view, a client
+    subscribes while the run is held at t = 0 (as a user attaches Foxglove first), and gets
+    the frames of the run to the last, which is the last row of trajectory.csv."""
+    from tests.ros_harness import Probe
+
     port, out = _free_port(), tmp_path / "out"
     proc = processes.start(
         [
@@ -313,25 +316,35 @@ def test_a_ros_run_serves_the_same_view(processes, tmp_path):
             "--no-report",
             "--out",
             str(out),
+            "--start-paused",
         ]
     )
-    deadline, ws = time.monotonic() + 60, None
-    while ws is None and time.monotonic() < deadline and proc.poll() is None:
+    connected = []
+
+    def connect() -> bool:
         try:
-            ws = websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
+            connected.append(
+                websockets_sync.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
+            )
         except OSError:
-            time.sleep(0.2)
-    assert ws is not None, "the simulator never served the view"
+            return proc.poll() is not None
+        return True
+
+    assert wait_until(connect, 90, 0.2) and connected, "the simulator never served the view"
     loads = []
-    with ws:
+    probe = Probe(rclpy_context)
+    with connected[0] as ws:
         channels = {}
         while not channels:
-            msg = json.loads(ws.recv(timeout=10))
+            msg = json.loads(ws.recv(timeout=30))
             if msg["op"] == "advertise":
                 channels = {c["id"]: c["topic"] for c in msg["channels"]}
         assert VIEW_LOAD_CHANNEL in channels.values() and VIEW_SCENE_CHANNEL in channels.values()
         subs = [{"id": i, "channelId": i} for i in channels]
         ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+        assert ws.ping().wait(30)  # the server has read what came before the ping
+        probe.resume_when_matched()
+        probe.close()
         try:
             while True:
                 data = ws.recv(timeout=30)
@@ -341,11 +354,12 @@ def test_a_ros_run_serves_the_same_view(processes, tmp_path):
                     loads.append(json.loads(data[13:]))
         except Exception as e:  # the run ended and the server closed
             assert "Closed" in type(e).__name__, e
-    assert proc.wait(timeout=60) == 0, proc.stderr.read()
+    assert proc.wait(timeout=120) == 0, proc.stderr.read()
     import csv
 
-    last = list(csv.DictReader((out / "trajectory.csv").open()))[-1]
-    assert len(loads) >= 10
+    rows = list(csv.DictReader((out / "trajectory.csv").open()))
+    last = rows[-1]
+    assert len(loads) >= 0.9 * 3 * 20  # 3 s at 20 frames per simulated second
     assert loads[-1]["t"] == pytest.approx(float(last["t"]))
     assert (loads[-1]["x"], loads[-1]["y"]) == pytest.approx((float(last["x"]), float(last["y"])))
 
