@@ -197,9 +197,28 @@ def test_the_launch_files_record_remappings_and_params_file_arguments(monkeypatc
     assert sim["/cotransport_sim"]["ros__parameters"]["bag_dir"] == str(bag.resolve())
 
 
+def test_start_paused_reaches_the_simulator_alone(monkeypatch, tmp_path):
+    """``start_paused:=true``: the simulator's params file holds it (the run waits for
+    ~/resume); the agents' files are those of a run without it."""
+    bringup = _bringup(monkeypatch)
+    files = {}
+    for given in ("false", "true"):
+        out = tmp_path / given
+        bringup.nodes(_Context(_arguments(bringup, out=str(out), start_paused=given)))
+        files[given] = {p.name: yaml.safe_load(p.read_text()) for p in (out / "params").iterdir()}
+    sim = {k: f["cotransport_sim.yaml"]["/cotransport_sim"]["ros__parameters"]
+           for k, f in files.items()}  # fmt: skip
+    assert "start_paused" not in sim["false"] and sim["true"]["start_paused"] is True
+    agents = {
+        k: {n: d for n, d in f.items() if n != "cotransport_sim.yaml"} for k, f in files.items()
+    }
+    assert agents["true"] == agents["false"]
+
+
 @pytest.mark.parametrize(
     "given, message",
     [
+        ({"start_paused": "maybe"}, "start_paused"),
         ({"mode": "fast"}, "--mode"),
         ({"duration": "-1"}, "--duration"),
         ({"set": "timing.control_hz=-1"}, "timing.control_hz"),
