@@ -246,8 +246,12 @@ class EstimatorConfig(Strict):
     """Random walk of the load velocity ((m/s)^2 per s): unmodelled effects."""
     omega_rw: NonNegFloat = 1e-4
     """Random walk of the load yaw rate ((rad/s)^2 per s): unmodelled effects."""
-    initial_others_accel_std: PositiveFloat = 5.0
-    """Prior std of the others' wrench at the first step, in acceleration units."""
+    initial_others_accel_std: PositiveFloat = 1.0
+    """Prior std of the others' wrench at the first step, in acceleration units [m/s^2]: about
+    what the team commands (the leader's rates law gives about 1 m/s^2 for a 0.3 m, 0.6 m/s
+    error; the assist 0.5). It sets the robust margins of the first few tenths of a second: at
+    5 m/s^2 a team started in motion brakes against its leader until the observer has learnt
+    the others' wrench (0.23 m of tracking RMSE in free space, against 0.006 m at 1 m/s^2)."""
     stabilize_team: bool = True
     """Lower the random-walk intensity (by halves) until the worst-case team prediction loop
     (every other follower reacting to one barrier, trust at psi_min) is stable."""

@@ -79,7 +79,10 @@ class CentralizedOracle:
             (np.asarray(c.attachments[0], float), np.asarray(c.attachments[1], float))
             for c in self.followers.values()
         ]
-        self.perception = Perception(self.g.perception, self.protected)
+        any_follower = next(iter(self.followers.values()))
+        self.perception = Perception(
+            self.g.perception, self.protected, any_follower.load.outline, self.dt
+        )
         self.qp = SafetyQP(
             self.g.qp, [c.follower.max_point_force_n for c in self.followers.values()]
         )
@@ -109,13 +112,22 @@ class CentralizedOracle:
             [velocity_barrier(pd, self.g.delta_v), omega_barrier(pd, self.g.delta_omega)]
             for pd in pds
         ]
-        ops = self.perception.update(state, tuple(scans))
-        if ops:
-            pts = self.protected[[op.point for op in ops]]
-            obs = np.array([op.position for op in ops])
-            keys = [f"d/{op.track}/{op.point}" for op in ops]
+        ops = self.perception.points(state, tuple(scans))
+        if len(ops):
+            keys = [
+                f"d/{t}/{k}" for t, k in zip(ops.track.tolist(), ops.point.tolist(), strict=True)
+            ]
             for row, pd in zip(per, pds, strict=True):
-                row += distance_barriers(pd, pts, obs, self.g.delta_p, keys)
+                row += distance_barriers(
+                    pd,
+                    ops.body,
+                    ops.position,
+                    self.g.delta_p + self.g.robust.obstacle_margin_m,
+                    keys,
+                    ops.velocity,
+                    ops.obstacle_tangent,
+                    ops.body_tangent,
+                )
         joint = [
             Barrier(
                 b.key, b.kind, b.degree, b.h, b.lf, np.concatenate([r[j].lg for r in per]), b.lf2

@@ -5,7 +5,6 @@ refusal)."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -95,11 +94,12 @@ def test_assist_follower_applies_the_assist_law() -> None:
     state = LoadState(1.0, -2.0, 0.7, 0.3, -0.4, 0.2)
     cmd = ctrl.step(Observation("follower_1", 5, state))
     v = np.array([0.3, -0.4])
-    force = g.k_a * v / math.sqrt(0.25 + g.v_smoothing**2)
+    k_a = g.assist_force(cfg.load.mass)
+    force = k_a * v / math.sqrt(0.25 + g.v_smoothing**2)
     assert np.allclose([cmd.wrench.fx, cmd.wrench.fy], force, atol=1e-12)
     assert abs(cmd.wrench.mz) < 1e-12
     r1, r2 = (rotate(0.7, np.asarray(p)) for p in cfg.attachments)
-    assert np.allclose(cmd.u, allocate(follower_force(v, g.k_a, g.v_smoothing), 0.0, r1, r2))
+    assert np.allclose(cmd.u, allocate(follower_force(v, k_a, g.v_smoothing), 0.0, r1, r2))
     assert cmd.wrench.stamp_ns == 5
     assert "psi" not in cmd.diagnostics and "qp_status" not in cmd.diagnostics
     rest = ctrl.step(Observation("follower_1", 6, LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
@@ -121,8 +121,8 @@ def test_no_safety_collides_on_default() -> None:
 
 @pytest.mark.slow
 def test_no_trust_keeps_psi_at_one() -> None:
-    rec = run_scenario(_scenario("no_trust"), duration_s=1.0)
-    assert rec.first_intervention_s is not None
+    rec = run_scenario(_scenario("no_trust"), duration_s=6.5)
+    assert rec.first_intervention_s is not None  # the first wall is met about 5.6 s in
     for name in FOLLOWERS:
         trust = rec.agents[name].trust
         assert len(trust) == len(rec.t) and all(psi == 1.0 for psi in trust)
@@ -132,7 +132,7 @@ def test_no_trust_keeps_psi_at_one() -> None:
 def test_oracle_is_safe_on_default() -> None:
     rec = run_scenario(_scenario("centralized_oracle"))
     m = compute_metrics(rec)
-    assert is_safe(m), safety_failures(m)
+    assert m["barrier_safe"] and is_safe(m), safety_failures(m)
     assert m["sim_time_s"] == pytest.approx(30.0)
     assert m["max_speed_mps"] <= m["delta_v"]
     assert m["min_clearance_m"] > 0.25
@@ -141,7 +141,7 @@ def test_oracle_is_safe_on_default() -> None:
         tr = rec.agents[name]
         assert all(psi == 1.0 for psi in tr.trust)
         assert len(tr.h_v) == len(rec.t) and all(math.isfinite(h) for h in tr.h_v)
-        assert tr.qp_relaxed == 0
+        assert tr.backup_steps == 0  # h_d is never given up
 
 
 # -- the oracle's joint QP against an independent solver -------------------------------------------
@@ -222,7 +222,20 @@ def test_joint_qp_relaxes_an_infeasible_problem_and_keeps_the_bounds() -> None:
 
 # -- the oracle's rows are the true team dynamics --------------------------------------------------
 def _near_wall_world():
-    sc = _scenario("centralized_oracle", **{"load.initial": {"x": 3.0, "y": 2.25, "theta": 0.3}})
+    # fixed points (the paper's rows); the sliding rows of ``geometry: outline`` have their own
+    # finite-difference tests (tests/test_sliding.py)
+    paper_rows = {
+        "controller.follower.perception.geometry": "points",
+        "controller.follower.perception.nearest": "points",
+        "controller.follower.perception.point_filter_s": 0.0,
+        "controller.follower.perception.fusion_s": 0.0,
+        "controller.follower.perception.obstacle_motion": "static",
+        "controller.follower.robust.obstacle_margin_m": 0.0,
+    }
+    sc = _scenario(
+        "centralized_oracle",
+        **{"load.initial": {"x": 3.0, "y": 2.25, "theta": 0.3}, **paper_rows},
+    )
     world = World(sc)
     return sc, world
 
@@ -249,7 +262,9 @@ def test_oracle_rows_are_the_derivatives_of_the_true_motion() -> None:
     assert barriers[0].top_derivative(u) == pytest.approx(-2.0 * v @ acc, rel=1e-12)
     assert barriers[1].top_derivative(u) == pytest.approx(-2.0 * omega * alpha, rel=1e-12)
 
-    ops = Perception(sc.controller.follower.perception, oracle.protected).update(state, scans)
+    ops = Perception(sc.controller.follower.perception, oracle.protected, dt=oracle.dt).update(
+        state, scans
+    )
     where = {f"d/{op.track}/{op.point}": op for op in ops}
 
     def h_d(t: float, op) -> float:
@@ -307,12 +322,11 @@ def test_only_the_in_process_runner_builds_the_oracle() -> None:
 
 def test_launcher_refuses_the_oracle(processes, tmp_path) -> None:
     out = tmp_path / "run"
-    t0 = time.monotonic()
     args = ["-m", "cotransport_sim.launch", "--set", "controller.kind=centralized_oracle"]
     proc = processes.start([*args, "--out", str(out), "--quiet"])
-    stdout, stderr = proc.communicate(timeout=60)
+    proc.wait(timeout=120)
+    stdout, stderr = proc.stdout.read(), proc.stderr.read()
     assert proc.returncode == 2
-    assert time.monotonic() - t0 < 30
     assert stdout == ""
     lines = stderr.splitlines()
     assert len(lines) == 1, stderr

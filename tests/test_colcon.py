@@ -149,7 +149,8 @@ def test_an_agent_started_from_the_installed_tree_reads_the_config_in_share(buil
             env={**ws.env, "NUMBA_DISABLE_JIT": "1"},
             cwd=ws.root,
         )  # fmt: skip
-        stdout, stderr = proc.communicate(timeout=180)
+        proc.wait(timeout=180)
+        stdout, stderr = proc.stdout.read(), proc.stderr.read()
     finally:
         installed.write_text(original)
     assert proc.returncode == 0, stderr

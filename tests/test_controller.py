@@ -66,8 +66,23 @@ PINNED = {
     # the paper's literal method (config/paper.yaml); the defaults beyond it are tested below
     # and in test_robustness.py
     "controller.follower.estimator": {"kind": "finite_difference"},
-    "controller.follower.robust": {"kappa": 0.0},
-    "controller.follower.perception": {"nearest": "points", "point_smoothing": 1.0},
+    "controller.follower.robust": {"kappa": 0.0, "obstacle_margin_m": 0.0},
+    "controller.follower.perception": {
+        "nearest": "points",
+        "geometry": "points",
+        "point_filter_s": 0.0,
+        "fusion_s": 0.0,
+        "obstacle_motion": "static",
+    },
+    "controller.follower.k_a": 10.0,
+    "controller.follower.assist_accel_mps2": None,
+    "controller.follower.circulation_mps2": 0.0,
+    "controller.leader.law": "paper",
+    "controller.leader.kp": [15.0, 15.0],
+    "controller.leader.kd": [20.0, 20.0],
+    "controller.leader.k_theta": 20.0,
+    "controller.leader.k_omega": 15.0,
+    "controller.leader.governor": {"enabled": False},
 }
 
 

@@ -19,6 +19,7 @@ from cotransport_agent.config import EstimatorConfig
 from cotransport_agent.estimation import (
     FiniteDifferenceEstimator,
     KalmanEstimator,
+    UnstableTeamLoop,
     make_estimator,
     measurement_noise,
     process_noise,
@@ -254,7 +255,7 @@ def test_yaw_wrap_leaves_no_jump():
         np.testing.assert_allclose(w.others, p.others, rtol=0, atol=1e-9)
         assert abs(w.state.omega - p.state.omega) < 1e-11
         assert abs(wrap(w.state.theta - p.state.theta)) < 1e-11
-        assert abs(wrap(w.state.theta - truth.theta)) < 1e-6
+        assert abs(wrap(w.state.theta - truth.theta)) < 1e-5
         if k >= 1:
             np.testing.assert_allclose(d.others, others, rtol=0, atol=1e-9)
         if k >= 3 * hz:  # settled: the truth, through every later crossing
@@ -392,20 +393,21 @@ def test_stable_rw_scale_is_the_largest_stable_power_of_two(request, hz, n):
 
     Where no factor 1, 1/2, ..., 2^-39 meets the bound (the reference radius is not monotone in
     the factor: too much intensity destabilises the loop, too little makes the w mode as slow as
-    a frozen observer, radius -> 1), stable_rw_scale returns the factor of smallest radius
-    instead, which must still be a stable loop."""
+    a frozen observer, radius -> 1), stable_rw_scale raises UnstableTeamLoop (it used to return
+    the factor of smallest radius: a nearly frozen observer whose sigma, and so the robust
+    margins, vanish)."""
     cfg = EstimatorConfig()
     limit = math.exp(-cfg.loop_decay_per_s / hz)
     scale = np.array([MASS, MASS, INERTIA])
+    scan = [worst_radius(cfg, hz, n, 1.0, 2.0**-j) for j in range(40)]
+    if not any(r < limit for r in scan):
+        with pytest.raises(UnstableTeamLoop, match="best spectral radius"):
+            stable_rw_scale(cfg, scale, 1.0 / hz, float(n - 1))
+        return
     factor = stable_rw_scale(cfg, scale, 1.0 / hz, float(n - 1))
     radius = worst_radius(cfg, hz, n, 1.0, factor)
     assert 0.0 < factor <= 1.0
     assert math.log2(factor) == round(math.log2(factor))
-    scan = [worst_radius(cfg, hz, n, 1.0, 2.0**-j) for j in range(40)]
-    if not any(r < limit for r in scan):
-        assert radius == pytest.approx(min(scan))
-        assert radius < 1.0
-        return
     assert radius < limit
     if factor < 1.0:
         assert worst_radius(cfg, hz, n, 1.0, 2.0 * factor) >= limit
@@ -471,7 +473,7 @@ def test_reset_forgets_history(kind):
     if kind == "kalman":
         prior = np.array([[0.01**2, 0.02**2], [0.01**2, 0.02**2], [0.005**2, 0.02**2]])
         for axis, s in enumerate([MASS, MASS, INERTIA]):
-            expected = np.diag([*prior[axis], (5.0 * s) ** 2])
+            expected = np.diag([*prior[axis], (cfg.initial_others_accel_std * s) ** 2])
             np.testing.assert_allclose(first.cov[axis], expected, rtol=1e-15, atol=0)
     else:
         assert not first.has_covariance

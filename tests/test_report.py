@@ -128,9 +128,10 @@ def test_metrics_of_a_hand_built_record_have_the_hand_worked_values():
     h_d = [1.0, 1.0, -0.1, -0.1, -0.1, 1.0, -0.2, 1.0, 1.0, 1.0]
     psi = [3.0, 3.0, 2.0, 1.0, 1.0, 2.0, 3.0, 3.0, 3.0, 3.0]
     fx = [0.0, 10.0, 10.0, 40.0, 40.0, 40.0, 0.0, 0.0, 0.0, 0.0]
+    clearance = [0.5, 0.5, 0.29, 0.29, 0.29, 0.5, 0.28, 0.5, 0.45, 0.41]  # delta_p = 0.3
     for k in range(10):
         state = LoadState(0.1 * k, 0.0, 0.0, speed[k], 0.0, omega[k])
-        truth = Truth((k + 1) * 10_000_000, state, speed[k], omega[k], 0.5 - 0.01 * k, 0, False)
+        truth = Truth((k + 1) * 10_000_000, state, speed[k], omega[k], clearance[k], 0, False)
         applied = {"follower_1": Wrench(fx[k], 0.0, 0.0)}
         diag = {
             "leader": {"p_d": [0.1 * k, 0.3]},
@@ -142,11 +143,24 @@ def test_metrics_of_a_hand_built_record_have_the_hand_worked_values():
     assert m["speed_violation_s"] == pytest.approx(0.04)
     assert m["omega_violation_s"] == pytest.approx(0.01)
     assert m["max_speed_mps"] == 1.5 and m["max_omega_radps"] == 0.7
+    # the barriers of the truth: h_d = clearance^2 - delta_p^2 < 0 at steps 2-4 and 6
     assert m["h_d_violation_s"] == pytest.approx(0.04)
     assert m["h_d_longest_violation_s"] == pytest.approx(0.03)
-    assert m["min_h_d"] == -0.2
-    assert m["tracking_rmse_m"] == pytest.approx(0.3)
-    assert m["min_clearance_m"] == pytest.approx(0.41)
+    assert m["min_h_d"] == pytest.approx(0.28**2 - 0.3**2)
+    assert m["h_v_violation_s"] == pytest.approx(0.04)
+    assert m["h_omega_violation_s"] == pytest.approx(0.01)
+    # within the verdict's tolerances: 0.04 s <= 0.2 s below zero each, min h_d -0.0116 >= -0.02
+    assert m["barrier_safe"] and m["collision_free"]
+    # ... those the follower perceived (its h_d_min)
+    assert m["perceived_h_d_violation_s"] == pytest.approx(0.04)
+    assert m["perceived_min_h_d"] == -0.2
+    # against the circle's p_d(t) = (3 cos phi, 3 + 3 sin phi), phi = -pi/2 + 2 pi t / 30, at
+    # the step's start t = 0.01 k (the state is the one after it)
+    t = 0.01 * np.arange(10)
+    phi = -math.pi / 2 + 2 * math.pi * t / 30.0
+    err = np.hypot(0.1 * np.arange(10) - 3 * np.cos(phi), -3 - 3 * np.sin(phi))
+    assert m["tracking_rmse_m"] == pytest.approx(float(np.sqrt(np.mean(err**2))), rel=1e-9)
+    assert m["min_clearance_m"] == pytest.approx(0.28)
     f1 = m["agents"]["follower_1"]
     assert f1["mean_trust"] == pytest.approx(2.4) and f1["min_trust"] == 1.0
     assert f1["peak_force_n"] == 40.0

@@ -86,7 +86,7 @@ def test_load_is_drawn_where_trajectory_csv_puts_it(tmp_path):
     from cotransport_sim.run import run_scenario
     from cotransport_sim.scenario import load_scenario
 
-    sc = load_scenario(DEFAULT_CONFIG, {"load.initial.vx": 1.0, "load.initial.vy": 0.5})
+    sc = load_scenario(DEFAULT_CONFIG, {"load.initial.vx": 0.8, "load.initial.vy": 0.3})
     rec = run_scenario(sc, duration_s=1.0)
     write_outputs(rec, tmp_path, report=False)
     style = VideoStyle(load_face=MAGENTA, load_edge="magenta")

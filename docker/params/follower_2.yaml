@@ -20,7 +20,8 @@
       -0.5, 0.0, -0.5, -0.20000000000000007]
     load.outline: [-0.5, -0.4, 0.5, -0.4, 0.5, 0.4, -0.5, 0.4]
     follower.safety_filter: true
-    follower.k_a: 10.0
+    follower.k_a: 20.0
+    follower.assist_accel_mps2: 0.5
     follower.v_smoothing: 0.05
     follower.delta_p: 0.3
     follower.delta_v: 1.0
@@ -32,6 +33,9 @@
     follower.alpha_v: 2.0
     follower.alpha_omega: 2.0
     follower.max_point_force_n: 100.0
+    follower.circulation_mps2: 1.5
+    follower.circulation_h: 1.0
+    follower.backup_brake_s: 0.5
     follower.estimator.kind: kalman
     follower.estimator.position_std: 0.01
     follower.estimator.yaw_std: 0.005
@@ -41,7 +45,7 @@
     follower.estimator.others_alpha_rw: 0.1
     follower.estimator.velocity_rw: 0.0001
     follower.estimator.omega_rw: 0.0001
-    follower.estimator.initial_others_accel_std: 5.0
+    follower.estimator.initial_others_accel_std: 1.0
     follower.estimator.stabilize_team: true
     follower.estimator.loop_decay_per_s: 1.0
     follower.robust.kappa: 1.0
@@ -67,9 +71,6 @@
     follower.qp.eps_rel: 1.0e-09
     follower.qp.max_iter: 20000
     follower.qp.polish: true
-    follower.qp.slack_weights.d: 1000000.0
-    follower.qp.slack_weights.v: 1000.0
-    follower.qp.slack_weights.omega: 1000.0
     follower.perception.cluster_tolerance_m: 0.3
     follower.perception.track_gate_m: 0.5
     follower.perception.max_obstacles: 12

@@ -143,12 +143,43 @@ faults:
 controller:
   kind: paper
   leader:
+    law: rates
+    omega_n: 0.9
+    zeta: 0.7
+    ki: 0.2
+    integral_limit_mps2: 1.0
+    integral_band_m: 0.25
+    feedforward: true
+    expected_assist_mps2: 0.5
+    heading_omega_n: 2.0
+    heading_zeta: 0.9
+    governor:
+      enabled: false
+      error_free_m: 0.3
+      error_stop_m: 1.0
+      sigma_min: 0.3
+      sigma_max: 1.25
+      catch_up_per_s: 0.25
+    odometry_filter: true
+    estimator:
+      kind: kalman
+      position_std: 0.01
+      yaw_std: 0.005
+      velocity_std: 0.02
+      omega_std: 0.02
+      others_accel_rw: 0.1
+      others_alpha_rw: 0.1
+      velocity_rw: 0.0001
+      omega_rw: 0.0001
+      initial_others_accel_std: 1.0
+      stabilize_team: true
+      loop_decay_per_s: 1.0
     kp:
-    - 15.0
-    - 15.0
+    - 40.0
+    - 40.0
     kd:
-    - 20.0
-    - 20.0
+    - 30.0
+    - 30.0
     k_theta: 20.0
     k_omega: 15.0
     max_point_force_n: 100.0
@@ -174,7 +205,8 @@ controller:
     cmd_vel_script: []
   follower:
     safety_filter: true
-    k_a: 10.0
+    k_a: 20.0
+    assist_accel_mps2: 0.5
     v_smoothing: 0.05
     delta_p: 0.3
     delta_v: 1.0
@@ -186,6 +218,9 @@ controller:
     alpha_v: 2.0
     alpha_omega: 2.0
     max_point_force_n: 100.0
+    circulation_mps2: 1.5
+    circulation_h: 1.0
+    backup_brake_s: 0.5
     estimator:
       kind: kalman
       position_std: 0.01
@@ -196,7 +231,7 @@ controller:
       others_alpha_rw: 0.1
       velocity_rw: 0.0001
       omega_rw: 0.0001
-      initial_others_accel_std: 5.0
+      initial_others_accel_std: 1.0
       stabilize_team: true
       loop_decay_per_s: 1.0
     robust:
@@ -226,10 +261,6 @@ controller:
       eps_rel: 1.0e-09
       max_iter: 20000
       polish: true
-      slack_weights:
-        d: 1000000.0
-        v: 1000.0
-        omega: 1000.0
     perception:
       cluster_tolerance_m: 0.3
       track_gate_m: 0.5

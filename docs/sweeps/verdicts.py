@@ -1,0 +1,191 @@
+"""The barrier-safety verdicts of docs/robustness.md: every scene family, each run in-process.
+
+    python docs/sweeps/verdicts.py default3 teams mass unseen moving rates free --workers 2 \
+        --json runs/verdicts.json > runs/verdicts.md
+
+Families (each a list of runs, 30 s simulated unless the scene says otherwise):
+``default`` (default.yaml, L0-L3, seeds 1-10), ``default3`` (L0, L2, L3, seeds 1-3), ``teams``
+(team.yaml, 2..16 followers, L0 and L2), ``mass`` (5, 20, 60 kg, L0 and L2), ``unseen``
+(docs/sweeps/scenes, L0/L2/L3, seeds 1-3), ``moving`` (docs/sweeps/moving: a box crossing at
+45, 90, 135 degrees and one head-on, 0.2-0.8 m/s), ``movingL2`` (the same at L2), ``faults``
+(follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
+``rates`` (20 and 50 Hz, L2, seeds 1-3), ``free`` (no obstacles, 5/20/60 kg). ``KEY=VALUE``
+arguments override the scenario of every run (as ``--set``).
+
+Each table row is one family member over its seeds: how many were barrier-safe and
+collision-free (cotransport_sim/safety.py), then the worst seed's h_d time below zero, min h_d,
+h_v and h_omega time below zero, clearance, tracking RMSE, follower force variation, peak force,
+saturation time, QP failures (steps the follower kept a barrier by priority), path deviation and
+the reference governor's delay.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+
+import yaml
+
+NOISE = {
+    "L0": {},
+    "L1": {
+        "noise.odom.position_std": 0.005,
+        "noise.odom.yaw_std": 0.0025,
+        "noise.odom.velocity_std": 0.01,
+        "noise.odom.omega_std": 0.01,
+        "noise.laser_range_std": 0.01,
+    },
+    "L2": {
+        "noise.odom.position_std": 0.01,
+        "noise.odom.yaw_std": 0.005,
+        "noise.odom.velocity_std": 0.02,
+        "noise.odom.omega_std": 0.02,
+        "noise.laser_range_std": 0.02,
+    },
+    "L3": {
+        "noise.odom.position_std": 0.02,
+        "noise.odom.yaw_std": 0.01,
+        "noise.odom.velocity_std": 0.03,
+        "noise.odom.omega_std": 0.03,
+        "noise.laser_range_std": 0.03,
+    },
+}
+CROSSING = "docs/sweeps/moving/crossing.yaml"
+HEAD_ON = "docs/sweeps/moving/head_on.yaml"
+SPEED = "world.moving_obstacles.0.motion.speed"
+HEADING = "world.moving_obstacles.0.motion.heading_deg"
+
+
+def jobs(families: list[str]) -> list[tuple]:
+    """(label, config, overrides, seed) of every run of ``families``."""
+    out: list[tuple] = []
+    if "default" in families:
+        for lv in ("L0", "L1", "L2", "L3"):
+            out += [(f"default {lv}", "config/default.yaml", NOISE[lv], s) for s in range(1, 11)]
+    if "default3" in families:
+        for lv in ("L0", "L2", "L3"):
+            out += [(f"default {lv}", "config/default.yaml", NOISE[lv], s) for s in (1, 2, 3)]
+    if "teams" in families:
+        for lv in ("L0", "L2"):
+            for n in (2, 3, 4, 6, 8, 10, 12, 16):
+                ov = {**NOISE[lv], "team.followers": n}
+                out.append((f"team of {n + 1} {lv}", "config/team.yaml", ov, 1))
+    if "mass" in families:
+        for lv in ("L0", "L2"):
+            for m in (5, 20, 60):
+                ov = {**NOISE[lv], "load.mass": m}
+                out.append((f"{m} kg {lv}", "config/default.yaml", ov, 1))
+    if "unseen" in families:
+        for lv in ("L0", "L2", "L3"):
+            for sc in ("hexagon", "long_bar", "square_heavy_big_team", "triangle_light"):
+                path = f"docs/sweeps/scenes/{sc}.yaml"
+                out += [(f"{sc} {lv}", path, NOISE[lv], s) for s in (1, 2, 3)]
+    for fam, noise in (("moving", "L0"), ("movingL2", "L2")):
+        if fam in families:
+            for v in (0.2, 0.35, 0.5, 0.65, 0.8):
+                for h in (45, 90, 135):
+                    ov = {**NOISE[noise], SPEED: v, HEADING: h}
+                    out.append((f"crossing {h} deg {v} m/s {noise}", CROSSING, ov, 1))
+                ov = {**NOISE[noise], SPEED: v}
+                out.append((f"head-on {v} m/s {noise}", HEAD_ON, ov, 1))
+    for who in ("follower_1", "follower_2", "follower_3"):
+        if f"faults_{who}" in families or ("faults" in families and who == "follower_1"):
+            for at in (5, 10, 15):
+                for mode in ("silent", "frozen"):
+                    fault = [{"agent": who, "at_s": at, "mode": mode}]
+                    ov = {**NOISE["L2"], "faults.agent_failures": fault}
+                    out.append((f"{who} {mode} at {at} s L2", "config/default.yaml", ov, 1))
+    if "rates" in families:
+        for hz in (20, 50):
+            ov = {**NOISE["L2"], "timing.control_hz": hz}
+            out += [(f"{hz} Hz L2", "config/default.yaml", ov, s) for s in (1, 2, 3)]
+    if "free" in families:
+        for m in (5, 20, 60):
+            ov = {"load.mass": m, "world.obstacles": [], "world.moving_obstacles": []}
+            out.append((f"free {m} kg", "config/default.yaml", ov, 1))
+    return out
+
+
+EXTRA: dict = {}
+
+
+def run(job: tuple) -> dict:
+    """One run's verdict and the table's metrics."""
+    from cotransport_sim.recording import compute_metrics
+    from cotransport_sim.run import run_scenario
+    from cotransport_sim.scenario import load_scenario
+
+    label, config, overrides, seed = job
+    sc = load_scenario(config, {**overrides, **EXTRA, "seed": seed})
+    m = compute_metrics(run_scenario(sc))
+    keys = (
+        "barrier_safe collision_free h_d_violation_s min_h_d h_v_violation_s "
+        "h_omega_violation_s min_clearance_m tracking_rmse_m max_follower_force_tv_nps "
+        "peak_force_n saturation_s qp_failures path_deviation_max_m path_delay_max_s"
+    ).split()
+    return {"label": label, "seed": seed, **{k: m[k] for k in keys}, "why": m["safety_failures"]}
+
+
+def table(results: list[dict]) -> str:
+    """The markdown table: one row per label, the worst seed in each column."""
+    rows = [
+        "| scene | barrier-safe | collision-free | h_d<0 (s) | min h_d (m²) | h_v<0 (s) "
+        "| h_ω<0 (s) | clearance (m) | RMSE (m) | follower TV (N/s) | peak (N) | sat. (s) "
+        "| QP fail | path dev. max (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    groups: dict[str, list[dict]] = {}
+    for r in results:
+        groups.setdefault(r["label"], []).append(r)
+    for label, rs in groups.items():
+        n = len(rs)
+
+        def worst(key, fn=max, rs=rs):
+            return fn(r[key] if r[key] is not None else 0.0 for r in rs)
+
+        rows.append(
+            f"| {label} | {sum(r['barrier_safe'] for r in rs)}/{n} "
+            f"| {sum(r['collision_free'] for r in rs)}/{n} "
+            f"| {worst('h_d_violation_s'):.2f} | {worst('min_h_d', min):.4f} "
+            f"| {worst('h_v_violation_s'):.2f} | {worst('h_omega_violation_s'):.2f} "
+            f"| {worst('min_clearance_m', min):.3f} | {worst('tracking_rmse_m'):.3f} "
+            f"| {worst('max_follower_force_tv_nps'):.1f} | {worst('peak_force_n'):.1f} "
+            f"| {worst('saturation_s'):.2f} | {worst('qp_failures')} "
+            f"| {worst('path_deviation_max_m'):.2f} |"
+        )
+    safe = sum(r["barrier_safe"] for r in results)
+    free = sum(r["collision_free"] for r in results)
+    rows.append("")
+    rows.append(f"Barrier-safe {safe}/{len(results)}, collision-free {free}/{len(results)}.")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("items", nargs="+", help="families, and KEY=VALUE overrides")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", help="write every run's row here")
+    args = p.parse_args(argv)
+    for item in args.items:
+        if "=" in item:
+            key, value = item.split("=", 1)
+            EXTRA[key] = yaml.safe_load(value)
+    todo = jobs([i for i in args.items if "=" not in i])
+    if not todo:
+        p.error("no run: name at least one family")
+    t0 = time.monotonic()
+    with mp.get_context("fork").Pool(args.workers) as pool:
+        results = pool.map(run, todo, chunksize=1)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(results, fh, indent=1)
+    print(table(results))
+    print(f"\n{len(results)} runs in {time.monotonic() - t0:.0f} s of wall time.", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
