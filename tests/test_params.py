@@ -14,7 +14,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cotransport_agent.config import AgentConfig, LaserSpec
+from cotransport_agent.config import ERROR_SCALE_DEFAULT, AgentConfig, LaserSpec
 from cotransport_agent.params import (
     BOOL,
     DOUBLE,
@@ -195,23 +195,23 @@ def test_absent_optional_parameters_take_schema_defaults(default_configs) -> Non
     assert back.follower.trust.initial is None
 
 
-@pytest.mark.parametrize(
-    ("key", "mapping", "default"),
-    [
-        ("follower.trust.error_scale.v", ("trust", "error_scale"), 0.01),
-        ("follower.qp.slack_weights.d", ("qp", "slack_weights"), 1e6),
-    ],
-)
-def test_absent_mapping_key_takes_schema_default(default_configs, key, mapping, default) -> None:
+@pytest.mark.parametrize("kind", ["d", "v", "omega"])
+def test_absent_mapping_key_takes_schema_default(default_configs, kind) -> None:
+    """``follower.trust.error_scale`` (one parameter per barrier kind): a kind left out takes
+    its schema default (ERROR_SCALE_DEFAULT, 0.01 each), the kinds given keep their values."""
     params = to_parameters(default_configs["follower_1"])
+    given = {"d": 0.25, "v": 0.5, "omega": 0.75}
+    for k, v in given.items():
+        params[f"follower.trust.error_scale.{k}"] = v
+    key = f"follower.trust.error_scale.{kind}"
     del params[key]
     try:
         back = from_parameters("follower_1", params)
     except ParameterError as e:  # refusing it, naming the parameter, is fine too
         assert e.name == key
         return
-    section = getattr(getattr(back.follower, mapping[0]), mapping[1])
-    assert section[key.rsplit(".", 1)[1]] == default
+    assert ERROR_SCALE_DEFAULT[kind] == 0.01
+    assert back.follower.trust.error_scale == {**given, kind: 0.01}
 
 
 # hypothesis: random but valid agent configs -------------------------------------------------------
@@ -280,13 +280,18 @@ def follower_gains(draw: st.DrawFn) -> dict[str, Any]:
         "eps_rel": draw(pos(1.0)),
         "max_iter": draw(st.integers(10, 10**6)),
         "polish": draw(st.booleans()),
-        "slack_weights": {k: draw(pos(1e9)) for k in ("d", "v", "omega")},
+        "solver": draw(st.sampled_from(["daqp", "osqp"])),
     }
     out["perception"] = {
         "cluster_tolerance_m": draw(pos(10.0)),
         "track_gate_m": draw(pos(10.0)),
         "max_obstacles": draw(st.integers(1, 128)),
         "activation_range_m": draw(st.none() | pos(10.0)),
+        "geometry": draw(st.sampled_from(["outline", "points"])),
+        "nearest": draw(st.sampled_from(["faces", "surface", "points"])),
+        "point_filter_s": draw(nonneg(10.0)),
+        "fusion_s": draw(nonneg(10.0)),
+        "obstacle_motion": draw(st.sampled_from(["tracked", "static"])),
     }
     return out
 
@@ -324,6 +329,7 @@ def agent_configs(draw: st.DrawFn) -> AgentConfig:
             "mass": draw(pos()),
             "inertia": draw(pos()),
             "protected_points": draw(st.lists(points2, min_size=1, max_size=12)),
+            "outline": draw(st.none() | st.lists(points2, min_size=3, max_size=12)),
         },
     }
     if role == "leader":
@@ -355,6 +361,14 @@ def test_round_trip_property(cfg: AgentConfig) -> None:
     assert sum(k.startswith("lasers.") for k in params) == 1 + sum(
         6 - (las.noise_std is None) for las in cfg.lasers
     )
+    # the load: mass, inertia, protected points, and the outline when it is set (flattened)
+    load = {k for k in params if k.startswith("load.")}
+    outline = cfg.load.outline
+    assert load == {"load.mass", "load.inertia", "load.protected_points"} | (
+        set() if outline is None else {"load.outline"}
+    )
+    if outline is not None:
+        assert params["load.outline"] == [float(v) for p in outline for v in p]
 
 
 # -- wire types ------------------------------------------------------------------------------------
@@ -576,6 +590,7 @@ OPTIONAL_NONE_FOLLOWER = {
     "follower.trust.initial",
     "follower.trust.psi_max",
     "follower.perception.activation_range_m",
+    "load.outline",  # None: the protected points in order
 }
 
 
@@ -624,7 +639,8 @@ def test_spec_defaults_match_schema_defaults() -> None:
             else:
                 assert type(s.default) is PY_TYPE[s.kind], s.name
     assert defaults["follower.k_a"] == 20.0 and defaults["lasers.0.beams"] == 90
-    assert defaults["follower.qp.slack_weights.d"] == 1e6
+    assert defaults["follower.trust.error_scale.d"] == 0.01
+    assert "load.outline" not in params and "load.outline" not in defaults
 
 
 def _full_follower(default_configs) -> AgentConfig:
@@ -714,6 +730,13 @@ def test_error_odd_protected_points(fparams) -> None:
     assert e.name == "load.protected_points" and "multiple of 2" in e.rule
 
 
+def test_error_outline_odd_or_too_short(fparams) -> None:
+    e = _raises("follower_1", {**fparams, "load.outline": [0.0, 1.0, 2.0]})
+    assert e.name == "load.outline" and "multiple of 2" in e.rule
+    e = _raises("follower_1", {**fparams, "load.outline": [0.0, 0.0, 1.0, 0.0]})
+    assert e.name == "load.outline" and "at least 3" in e.rule
+
+
 def test_error_attachments_wrong_count(fparams) -> None:
     e = _raises("follower_1", {**fparams, "attachments": [0.0, 1.0, 2.0]})
     assert e.name == "attachments" and "multiple of 2" in e.rule
@@ -799,6 +822,7 @@ ARRAY_ELEMENT_CASES = [
     ("follower_1", "attachments", [math.nan, 0.0, 1.0, 0.0]),
     ("follower_1", "lasers.0.mount", [0.0, math.inf, 0.0]),
     ("follower_1", "load.protected_points", [0.0, 0.0, math.nan, 1.0]),
+    ("follower_1", "load.outline", [0.0, 0.0, 1.0, 0.0, math.inf, 1.0]),
     ("leader", "leader.kp", [-1.0, 1.0]),
     ("leader", "leader.trajectory.center", [math.nan, 0.0]),
 ]
@@ -825,17 +849,19 @@ def test_errors_leave_input_untouched(fparams) -> None:
     assert values == before
 
 
-def test_a_partial_per_kind_mapping_keeps_the_other_kinds_defaults() -> None:
-    sc = load_scenario(
-        DEFAULT_CONFIG,
-        {
-            "controller.follower.trust.error_scale": {"d": 0.02},
-            "controller.follower.qp.slack_weights": {"v": 5.0},
-        },
-    )
+@pytest.mark.parametrize(
+    ("given", "want"),
+    [
+        ({"d": 0.02}, {"d": 0.02, "v": 0.01, "omega": 0.01}),
+        ({"v": 5.0, "omega": 0.3}, {"d": 0.01, "v": 5.0, "omega": 0.3}),
+    ],
+)
+def test_a_partial_per_kind_mapping_keeps_the_other_kinds_defaults(given, want) -> None:
+    sc = load_scenario(DEFAULT_CONFIG, {"controller.follower.trust.error_scale": given})
     g = sc.agent_configs()["follower_1"].follower
-    assert g.trust.error_scale == {"d": 0.02, "v": 0.01, "omega": 0.01}
-    assert g.qp.slack_weights == {"d": 1e6, "v": 5.0, "omega": 1e3}
+    assert g.trust.error_scale == want
+    params = to_parameters(sc.agent_configs()["follower_1"])
+    assert {k: params[f"follower.trust.error_scale.{k}"] for k in want} == want
 
 
 def test_ranges_are_the_schemas_bounds(default_configs) -> None:
@@ -858,6 +884,7 @@ def test_ranges_are_the_schemas_bounds(default_configs) -> None:
     assert (specs["team_size"].low, specs["team_size"].high) == (1, None)
     assert (specs["lasers.0.fov_deg"].low, specs["lasers.0.fov_deg"].high) == (0, 360)
     assert (specs["follower.trust.tau_max"].low, specs["follower.trust.tau_max"].high) == (0, 1)
-    assert specs["follower.qp.slack_weights.v"].low == 0  # a mapping's values carry theirs
+    assert specs["follower.trust.error_scale.v"].low == 0  # a mapping's values carry theirs
+    assert specs["load.outline"].row == 2 and specs["load.outline"].low is None
     assert specs["follower.qp.max_constraints"].high == 512
     assert specs["role"].low is None and specs["attachments"].low is None

@@ -67,6 +67,19 @@ def laser(mount=(0.0, 0.0, 0.0), beams=720, range_max=8.0) -> Laser:
     return Laser(spec, FRAME, 0.0, np.random.default_rng(0))
 
 
+def paper_points(**kw) -> PerceptionConfig:
+    """The paper's reading (section IV-D): one row per protected point, its obstacle point
+    the nearest return, unfiltered, static within a step."""
+    base = dict(
+        geometry="points",
+        nearest="points",
+        point_filter_s=0.0,
+        fusion_s=0.0,
+        obstacle_motion="static",
+    )
+    return PerceptionConfig(**{**base, **kw})
+
+
 def world_protected(state: LoadState) -> np.ndarray:
     c, s = math.cos(state.theta), math.sin(state.theta)
     return np.array(
@@ -215,6 +228,17 @@ def test_two_separated_obstacles_give_two_tracks():
     state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     segs = np.concatenate([square(2.5, 0.0), square(-1.0, 3.0)])
     per = Perception(PerceptionConfig(), PROTECTED)
+    # geometry: outline (the default) of the 5 protected points in order: 5 vertex rows, then
+    # 5 edge rows (the closed polygon's edges) per track
+    assert per.rows_per_track == 5 + 5
+    out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
+    assert len({o.track for o in out}) == 2
+    assert len(out) == 2 * 10
+    for t in {o.track for o in out}:
+        assert [o.point for o in out if o.track == t] == list(range(10))
+    # geometry: points, one row per protected point
+    per = Perception(paper_points(), PROTECTED)
+    assert per.rows_per_track == len(PROTECTED)
     out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
     assert len({o.track for o in out}) == 2
     assert len(out) == 2 * len(PROTECTED)
@@ -299,9 +323,7 @@ def test_nearest_points_match_brute_force(pose, base, obstacles):
     las = laser(mount=(0.1, 0.0, 0.3))
     segs = np.concatenate([disc(*c) for c in cs])
     state = LoadState(pose[0], pose[1], pose[2], 0.0, 0.0, 0.0)
-    per = Perception(
-        PerceptionConfig(max_obstacles=12, nearest="points", point_smoothing=1.0), PROTECTED
-    )
+    per = Perception(paper_points(max_obstacles=12), PROTECTED)
     out = per.update(state, (las.scan(pose, segs, 0),))
     pts = scan_world_points(las, pose, segs)
     owner = np.argmin(np.hypot(*(pts[:, None] - cs[None]).transpose(2, 0, 1)), axis=1)
@@ -338,7 +360,7 @@ def test_max_obstacles_keeps_the_nearest_tracks():
     out = per.update(state, (las.scan((0, 0, 0), segs, 0),))
     kept = {int(np.argmin([math.dist(o.position, c) for c in centers])) for o in out}
     assert kept == {1, 2}
-    assert len(out) == 2 * len(PROTECTED)
+    assert len(out) == 2 * per.rows_per_track == 2 * (5 + 5)
 
 
 def test_activation_range_ignores_distant_points():
@@ -377,8 +399,8 @@ def test_surface_distance_to_a_wall_is_continuous_and_exact():
     wall = np.array([[[-5.0, 1.0], [5.0, 1.0]]])
     las = laser(mount=(0.0, 0.0, math.pi / 2), beams=73, range_max=4.0)
     protected = np.array([[0.0, 0.0]])
-    surf = Perception(PerceptionConfig(point_smoothing=1.0), protected)
-    pts_mode = Perception(PerceptionConfig(nearest="points", point_smoothing=1.0), protected)
+    surf = Perception(paper_points(nearest="surface"), protected)
+    pts_mode = Perception(paper_points(), protected)
     prev = None
     for k in range(40):
         x = 0.01 * k
@@ -393,18 +415,78 @@ def test_surface_distance_to_a_wall_is_continuous_and_exact():
         prev = d_surf
 
 
-def test_point_smoothing_low_passes_a_fixed_feature():
-    """gain g: the obstacle point moves g of the way to each new measurement."""
+def test_point_filter_low_passes_a_fixed_feature():
+    """``point_filter_s`` = tau: each row's obstacle point goes through an alpha-beta filter,
+    alpha = 1 - exp(-dt / tau), beta = alpha^2 / (2 - alpha): with q = p + dt c the
+    prediction (a static obstacle: no velocity; a nearest return slides on no face), r = m - q
+    the residual of the measurement m, p <- q + alpha r and c <- c + beta r / dt; but a
+    measurement nearer to the load than q by more than 3 range_std is taken as it is
+    (p <- m, c <- 0). Here: the nearest return of a square's face at x = 1.8 or 1.9, seen by
+    the beam at angle 0, from a protected point at the origin."""
+    dt, tau, jump = 0.01, 0.05, 3 * 0.02
     protected = np.array([[0.0, 0.0]])
-    per = Perception(PerceptionConfig(point_smoothing=0.25), protected)
-    las = laser(mount=(0.0, 0.0, 0.0), beams=361, range_max=4.0)
+    per = Perception(paper_points(point_filter_s=tau, range_std=0.02), protected, dt=dt)
+    las = laser(beams=360, range_max=4.0)  # beam 180 at angle 0
     state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    first = per.update(state, (las.scan((0, 0, 0), square(2.0, 0.0, 0.2), 0),))
-    x0 = first[0].position[0]
-    moved = per.update(state, (las.scan((0, 0, 0), square(2.1, 0.0, 0.2), 0),))
-    assert moved[0].track == first[0].track
-    assert moved[0].position[0] == pytest.approx(x0 + 0.25 * 0.1, abs=1e-4)
-    assert moved[0].distance == pytest.approx(np.hypot(*moved[0].position))
+    tracks = set()
+
+    def step(face: float) -> float:
+        (row,) = per.update(state, (las.scan((0, 0, 0), square(face + 0.2, 0.0, 0.2), 0),))
+        tracks.add(row.track)
+        assert row.position[1] == pytest.approx(0.0, abs=1e-9)
+        assert row.distance == pytest.approx(float(np.hypot(*row.position)), abs=1e-12)
+        return float(row.position[0])
+
+    # hand-worked: alpha = 1 - exp(-0.2) = 0.1812692, beta = alpha^2 / (2 - alpha) = 0.0180667
+    assert per.gain == pytest.approx(0.18126925, abs=1e-8)
+    assert per.beta == pytest.approx(0.01806674, abs=1e-8)
+    assert step(1.8) == pytest.approx(1.8, abs=1e-6)  # a new track: its nearest return
+    # the face recedes by 0.1 m: p1 = 1.8 + alpha 0.1, c1 = beta 0.1 / dt = 0.1806674 m/s;
+    # q2 = p1 + dt c1 = 1.8199336, p2 = q2 + alpha (1.9 - q2) = 1.8344472 (c2 = 0.3253213)
+    assert step(1.9) == pytest.approx(1.8181269, abs=1e-6)
+    assert step(1.9) == pytest.approx(1.8344472, abs=1e-6)
+    # it comes back, but only 1.8377004 - 1.8 = 0.037 < 3 range_std nearer than the
+    # prediction q3 = 1.8344472 + dt 0.3253213: filtered, p3 = q3 + alpha (1.8 - q3)
+    assert step(1.8) == pytest.approx(1.8308665, abs=1e-6)
+
+    # the same law, re-implemented here, over a longer run
+    alpha = 1.0 - math.exp(-dt / tau)
+    beta = alpha**2 / (2.0 - alpha)
+    p, c = 1.8, 0.0
+    for m in (1.9, 1.9, 1.8):
+        q = p + dt * c
+        p, c = q + alpha * (m - q), c + beta * (m - q) / dt
+    assert p == pytest.approx(1.8308665, abs=1e-6)
+    faces = [1.9] * 10 + [1.8, 1.8] + [1.9] * 100 + [1.88]
+    got, want, taken = [], [], []
+    for k, m in enumerate(faces):
+        got.append(step(m))
+        q = p + dt * c
+        if m > q - jump:
+            p, c = q + alpha * (m - q), c + beta * (m - q) / dt
+        else:
+            p, c = m, 0.0
+            taken.append(k)
+        want.append(p)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+    assert tracks == {0}
+    # the one measurement taken at once: the face back at 1.8 after ten steps at 1.9 (the
+    # prediction then near 1.918, 0.118 farther); its correction velocity (0.55 m/s) is
+    # dropped, so the next step with the same face stays at 1.8 (kept, it would be 1.8045)
+    assert taken == [10]
+    assert got[9] > 1.8 + jump
+    assert got[10] == pytest.approx(1.8, abs=1e-6)
+    assert got[11] == pytest.approx(1.8, abs=1e-6)
+    # after 1 s (20 tau) of the fixed face at 1.9 the point has converged to it ...
+    assert got[-2] == pytest.approx(1.9, abs=1e-5)
+    # ... and a 2 cm approach, within 3 range_std, is low-passed: 1.9 - alpha 0.02
+    assert got[-1] == pytest.approx(1.9 - alpha * 0.02, abs=1e-5)
+    # tau = 0: no filter, every step its nearest return as it is
+    raw = Perception(paper_points(point_filter_s=0.0), protected, dt=dt)
+    assert raw.gain == 1.0 and raw.beta == 0.0
+    for face in (1.8, 1.9, 1.8, 1.85):
+        scan = las.scan((0, 0, 0), square(face + 0.2, 0.0, 0.2), 0)
+        assert raw.update(state, (scan,))[0].position[0] == pytest.approx(face, abs=1e-6)
 
 
 @pytest.mark.parametrize("hold", [0, 3])
@@ -417,14 +499,38 @@ def test_an_empty_scan_is_a_dropout_held_for_dropout_hold_steps(hold):
     state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     scan = las.scan((0, 0, 0), square(2.0, 0.0), 0)
     empty = dataclasses.replace(scan, ranges=np.zeros(0, dtype=np.float32))
-    per = Perception(PerceptionConfig(dropout_hold_steps=hold, point_smoothing=1.0), PROTECTED)
+
+    def rows(out):
+        return [(o.track, o.point) for o in out], np.array([o.position for o in out])
+
+    # the default pipeline (outline rows, faces, filter, tracked motion): a held step is the
+    # step the last scan itself would give, to the bit
+    per = Perception(PerceptionConfig(dropout_hold_steps=hold), PROTECTED)
+    twin = Perception(PerceptionConfig(dropout_hold_steps=hold), PROTECTED)
     first = per.update(state, (scan,))
-    assert first
+    assert first and len(first) == per.rows_per_track
+    twin.update(state, (scan,))
     for _ in range(hold):
-        held = per.update(state, (empty,))
-        assert [(o.track, o.point) for o in held] == [(o.track, o.point) for o in first]
-        np.testing.assert_array_equal([o.position for o in held], [o.position for o in first])
+        held, again = rows(per.update(state, (empty,))), rows(twin.update(state, (scan,)))
+        assert held[0] == again[0] == rows(first)[0]
+        np.testing.assert_array_equal(held[1], again[1])
+        np.testing.assert_allclose(held[1], rows(first)[1], rtol=0, atol=1e-9)
     assert per.update(state, (empty,)) == []
+    # the paper's reading, the load moving on during the dropout: the held returns stay where
+    # the last scan saw them in the world; each row is the nearest of them (brute force)
+    paper = Perception(paper_points(dropout_hold_steps=hold), PROTECTED)
+    assert paper.update(state, (scan,))
+    seen = scan_points(scan, (0.0, 0.0, 0.0))
+    for k in range(1, hold + 1):
+        moved = LoadState(0.05 * k, 0.02 * k, 0.03 * k, 0.0, 0.0, 0.0)
+        out = paper.update(moved, (empty,))
+        assert [o.point for o in out] == list(range(len(PROTECTED)))
+        for o, q in zip(out, world_protected(moved), strict=True):
+            d = np.hypot(*(seen - q).T)
+            np.testing.assert_array_equal(o.position, seen[int(np.argmin(d))])
+            assert o.distance == pytest.approx(d.min(), abs=1e-12)
+    moved = LoadState(0.05 * (hold + 1), 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert paper.update(moved, (empty,)) == []
 
 
 @settings(max_examples=200, deadline=None)

@@ -272,29 +272,140 @@ def test_bounded_qp_is_optimal_against_quadprog(seed, k, solver):
     np.testing.assert_allclose(res.u, ref, atol=1e-6)
 
 
-def test_relaxed_qp_is_optimal_against_quadprog_on_the_slack_problem():
-    """Infeasible rows: the slack-relaxed fallback minimises |u - u_nom|^2 + sum w s^2 exactly
-    (quadprog on the same slack problem)."""
-    quadprog = pytest.importorskip("quadprog")
-    cfg = QPConfig(max_constraints=4)
-    qp = SafetyQP(cfg, max_point_force=LIMIT)
-    a = np.array([[1.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 1.0, 0.0]])
-    b = np.array([2.0, 0.0, 3.0 * LIMIT])  # x0 >= 2 and x0 <= 0 contradict; the last overshoots
-    kinds = ["d", "v", "omega"]
-    u_nom = np.array([0.5, -1.0, 2.0, 0.3])
-    res = qp.solve(u_nom, a, b, kinds)
-    assert res.status == "relaxed"
+def lexicographic_reference(quadprog, qp, u_nom, a, b, kinds, contact, backup):
+    """The infeasible QP's priority solve, written out with quadprog: on unit rows (b, and
+    the contact bounds of the d rows, divided by the row's norm), level by level in the order
+    contact, d, v, omega, the least sum of squared violations s_i of that level's rows, with
+    every level above held to its own least violation and u inside the octagon; then the u
+    nearest the target (``backup`` if the contact or d level is left violated and a backup is
+    given, u_nom otherwise) meeting every row to its level's least violation. (A level's least
+    violation is unique, its u need not be: |u - u_nom|^2 weighs eps = 1e-10 beside it.)
+    Returns u, the status it implies and the unit rows' residuals max(b - a u, 0)."""
+    eps = 1e-10
+    norms = np.linalg.norm(a, axis=1)
     an, bn = unit_rows(a, b)
-    w = np.array([cfg.slack_weights[kk] for kk in kinds])
-    n, m = N, len(kinds)
-    h = np.diag(np.concatenate([np.ones(n), w]))
-    g = np.concatenate([u_nom, np.zeros(m)])
-    rows = [np.hstack([an, np.eye(m)]), np.hstack([np.zeros((m, n)), np.eye(m)])]
-    bound = np.hstack([qp.bound_a, np.zeros((qp.nb, m))])
-    c = np.vstack([*rows, bound, -bound]).T
-    d = np.concatenate([bn, np.zeros(m), -qp.bound_c, -qp.bound_c])
-    ref = quadprog.solve_qp(h, g, c, d)[0]
-    np.testing.assert_allclose(res.u, ref[:n], atol=1e-6)
+    level = [("contact", "d", "v", "omega").index(k) for k in kinds]
+    rows_a, rows_b = [an], [bn]
+    if contact is not None:
+        d_rows = [i for i, k in enumerate(kinds) if k == "d"]
+        rows_a.append(an[d_rows])
+        rows_b.append(contact[d_rows] / norms[d_rows])
+        level += [0] * len(d_rows)
+    big_a, big_b, level = np.vstack(rows_a), np.concatenate(rows_b), np.array(level)
+    octagon = np.vstack([qp.bound_a, -qp.bound_a]), np.concatenate([-qp.bound_c, -qp.bound_c])
+    least = np.zeros(big_b.size)
+    for lv in range(4):
+        mine, above = np.flatnonzero(level == lv), np.flatnonzero(level < lv)
+        m = mine.size
+        if m == 0:
+            continue
+        # over x = [u, s]: min eps |u - u_nom|^2 + |s|^2, a u + s >= b (mine), s >= 0,
+        # a u >= b - least (above), the octagon
+        c = [np.hstack([big_a[mine], np.eye(m)]), np.hstack([np.zeros((m, N)), np.eye(m)])]
+        c += [np.hstack([big_a[above], np.zeros((above.size, m))])]
+        c += [np.hstack([octagon[0], np.zeros((octagon[0].shape[0], m))])]
+        d = [big_b[mine], np.zeros(m), big_b[above] - least[above], octagon[1]]
+        h = np.diag(np.concatenate([np.full(N, eps), np.ones(m)]))
+        g = np.concatenate([eps * u_nom, np.zeros(m)])
+        x = quadprog.solve_qp(h, g, np.vstack(c).T, np.concatenate(d))[0]
+        least[mine] = np.maximum(big_b[mine] - big_a[mine] @ x[:N], 0.0)
+    keeps_d = bool(np.all(least[level <= 1] <= 1e-6))
+    target = u_nom if keeps_d or backup is None else backup
+    c = np.vstack([big_a, octagon[0]]).T
+    u = quadprog.solve_qp(np.eye(N), target, c, np.concatenate([big_b - least, octagon[1]]))[0]
+    status = "relaxed" if keeps_d or backup is None else "backup"
+    return u, status, np.maximum(bn - an @ u, 0.0)
+
+
+E0, E1, E2, E3 = np.eye(N)
+BACKUP = np.array([-1.0, -5.0, 6.0, 0.5])
+PRIORITY_CASES = {
+    # h_d: F1x >= 2 against h_v: F1x <= 0 (v gives way); h_v: F2y <= 0 against h_omega:
+    # F2y >= 1 (omega gives way); h_omega: F2x + F1y >= 3 LIMIT, beyond the octagon (its
+    # least violation puts both at the octagon's edge)
+    "d-kept": (
+        [E0, -E0, -E3, E1 + E2, E3],
+        [2.0, 0.0, 0.0, 3 * LIMIT, 1.0],
+        ["d", "v", "v", "omega", "omega"],
+        None,
+        None,
+    ),
+    # two h_d margins that contradict (2 F1x >= 4 and F1x <= 0: on unit rows they would
+    # split at F1x = 1), their contact bounds (2 F1x >= 3.6, i.e. F1x >= 1.8, and F1x <= 3)
+    # kept first: F1x = 1.8; h_v: F2y >= 1, which the backup (0.5) and u_nom (0.3) break;
+    # F2x and F1y are left to the target
+    "contact-kept": ([2 * E0, -E0, E3], [4.0, 0.0, 1.0], ["d", "d", "v"], [3.6, -3.0, 0.0], BACKUP),
+    "contact-kept-no-backup": (
+        [2 * E0, -E0, E3],
+        [4.0, 0.0, 1.0],
+        ["d", "d", "v"],
+        [3.6, -3.0, 0.0],
+        None,
+    ),
+    # contact itself cannot be kept (2 F1x >= 3, i.e. F1x >= 1.5, and F1x <= 0.5): it splits
+    # at F1x = 1 on the unit rows (at 1.3 on the raw ones), the d margins then have no room
+    # left, and the backup is the target; h_v: F2y <= 0.25, which the backup breaks
+    "contact-lost": (
+        [2 * E0, -E0, -E3],
+        [4.0, 0.0, -0.25],
+        ["d", "d", "v"],
+        [3.0, -0.5, 0.0],
+        BACKUP,
+    ),
+}
+PRIORITY_STATUS = {
+    "d-kept": "relaxed",  # h_d kept: the target stays u_nom
+    "contact-kept": "backup",  # h_d's margin lost: the backup is the target
+    "contact-kept-no-backup": "relaxed",  # ... but there is none
+    "contact-lost": "backup",
+}
+
+
+@pytest.mark.parametrize("case", sorted(PRIORITY_CASES))
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_infeasible_qp_is_the_lexicographic_optimum_against_quadprog(case, solver):
+    """Infeasible rows within the octagon bound: the prioritised fallback's u, status and
+    residuals equal quadprog's level-by-level solve of the same lexicographic problem
+    (:func:`lexicographic_reference`), to the pull towards u_nom with which qp.py finds each
+    level's least violation (LEVEL_REG: about 1e-6 N per N of distance)."""
+    quadprog = pytest.importorskip("quadprog")
+    rows, b, kinds, contact, backup = PRIORITY_CASES[case]
+    a, b = np.array(rows, dtype=float), np.array(b)
+    contact = None if contact is None else np.array(contact)
+    qp = SafetyQP(QPConfig(max_constraints=8, solver=solver), max_point_force=LIMIT)
+    u_nom = np.array([0.5, -1.0, 2.0, 0.3])
+    res = qp.solve(u_nom, a, b, kinds, contact, backup)
+    ref, status, residual = lexicographic_reference(
+        quadprog, qp, u_nom, a, b, kinds, contact, backup
+    )
+    assert res.status == status == PRIORITY_STATUS[case]
+    np.testing.assert_allclose(res.u, ref, atol=1e-5)
+    np.testing.assert_allclose(res.slack, residual, atol=1e-5)
+    assert np.all(np.abs(qp.bound_a @ res.u) <= qp.bound_c * (1 + 1e-9))
+    if case == "d-kept":
+        # u = (2, c, c, 0), c = LIMIT cos(pi/8): F1x for h_d, F2y = 0 for h_v, F2x and
+        # F1y at the octagon's edge, the h_omega rows' least violation
+        c = LIMIT * math.cos(math.pi / 8)
+        np.testing.assert_allclose(res.u, [2.0, c, c, 0.0], atol=1e-5)
+        omega_gap = (3 * LIMIT - 2 * c) / math.sqrt(2)  # along the unit row
+        np.testing.assert_allclose(res.slack, [0.0, 2.0, 0.0, omega_gap, 1.0], atol=1e-5)
+        # (whether it is reported ``safe``: see test_priority_qp's xfail on LEVEL_REG)
+    else:
+        # every case with two contradicting d margins leaves one violated: not safe
+        assert not res.safe
+        assert max(residual[: kinds.count("d")]) > 0.1
+    if case.startswith("contact-kept"):
+        # contact holds F1x at 1.8 (the d margins alone would split at 1): margins 0.2, 1.8
+        assert res.u[0] == pytest.approx(1.8, abs=1e-5)
+        assert np.all(a[:2] @ res.u >= contact[:2] - 1e-5)
+        np.testing.assert_allclose(res.slack, [0.2, 1.8, 0.0], atol=1e-5)
+    if case == "contact-kept":  # the backup's, but for h_v (F2y >= 1), kept
+        np.testing.assert_allclose(res.u[1:], [BACKUP[1], BACKUP[2], 1.0], atol=1e-5)
+    if case == "contact-kept-no-backup":  # u_nom's, but for h_v
+        np.testing.assert_allclose(res.u[1:], [u_nom[1], u_nom[2], 1.0], atol=1e-5)
+    if case == "contact-lost":  # F1x = 1, h_v (F2y <= 0.25) kept, the rest the backup's
+        np.testing.assert_allclose(res.u, [1.0, BACKUP[1], BACKUP[2], 0.25], atol=1e-5)
+        np.testing.assert_allclose(res.slack, [1.0, 1.0, 0.0], atol=1e-5)
 
 
 def test_scale_into_octagon_hand_worked():

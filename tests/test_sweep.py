@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller
-from cotransport_sim.safety import is_safe
+from cotransport_sim.safety import is_collision_free, is_safe
 from cotransport_sim.sweep import (
     Axis,
     Job,
@@ -171,9 +171,20 @@ def test_results_rows_columns_and_outputs(tmp_path):
         (c1, c2, s) for c1 in GRID[C1] for c2 in GRID[C2] for s in (1, 2)
     ]
     header = list(rows[0])
-    assert header[:8] == ["run_id", C1, C2, "seed", "status", "safe", "failures", "error"]
+    assert header[:9] == [
+        "run_id", C1, C2, "seed", "status", "safe", "collision_free", "failures", "error"
+    ]  # fmt: skip
+    assert len(header) == len(set(header))  # the metrics' own collision_free is that column
     assert "agents.follower_1.peak_force_n" in header
     assert "min_clearance_m" in header
+    # the verdicts' inputs on the truth, the tracking, the backup and the verdicts themselves
+    for column in (
+        "min_h_d", "h_d_violation_s", "h_d_longest_violation_s", "min_h_v", "h_v_violation_s",
+        "min_h_omega", "h_omega_violation_s", "barriers.d.min", "perceived_min_h_d",
+        "tracking_rmse_m", "path_deviation_max_m", "backup_steps", "agents.follower_1.backup_s",
+        "barrier_safe", "safety_failures",
+    ):  # fmt: skip
+        assert column in header, column
     assert not [c for c in header if "wall_time" in c or "step_time_s" in c]
     for row, r in zip(rows, res.rows, strict=True):
         run = out / "runs" / row["run_id"]
@@ -181,6 +192,10 @@ def test_results_rows_columns_and_outputs(tmp_path):
         assert "wall_time_s" in metrics
         assert (run / "trajectory.csv").stat().st_size > 0
         assert row["safe"] == str(is_safe(metrics)) == str(r["safe"]) == "True"
+        assert row["safe"] == str(metrics["barrier_safe"]) == row["barrier_safe"]
+        assert row["collision_free"] == str(is_collision_free(metrics)) == "True"
+        assert row["collision_free"] == str(metrics["collision_free"]) == str(r["collision_free"])
+        assert row["failures"] == "" and row["safety_failures"] == "[]"
         assert row["status"] == "completed"
     assert not list(out.rglob("*.tmp"))
 
@@ -254,6 +269,7 @@ def test_a_run_that_raises_becomes_an_error_row(tmp_path):
     assert [r["status"] for r in rows] == ["completed", "completed", "error", "error"]
     bad = rows[2]
     assert bad["safe"] == "False" and "RuntimeError: boom at c1=8" in bad["error"]
+    assert bad["collision_free"] == "False"
     assert bad["min_clearance_m"] == ""
     assert "boom" in (out / "runs" / bad["run_id"] / "error.json").read_text()
     assert res.errors == 2 and res.safe == 2
