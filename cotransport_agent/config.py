@@ -382,7 +382,8 @@ class PerceptionConfig(Strict):
     track_gate_m: PositiveFloat = 0.5
     """A cluster keeps a track's id if it comes this close to the track's last points [m]."""
     max_obstacles: Annotated[int, Field(ge=1, le=128)] = 12
-    """Most tracks kept (the nearest), each with one barrier per protected point."""
+    """Most tracks kept (the nearest), each with its rows (``geometry``: a row per outline
+    vertex and per outline edge, or one per protected point)."""
     nearest: Literal["faces", "surface", "points"] = "faces"
     """Obstacle point of a barrier: the nearest point of the obstacle's faces as the scan
     shows them (straight faces fitted to the returns, meeting at corners, each end extended

@@ -1217,8 +1217,9 @@ class Perception:
             verts = self.protected if outline is None else outline
             self.vertices = np.ascontiguousarray(verts, dtype=float).reshape(-1, 2)
             nv = self.vertices.shape[0]
+            # a closed polygon; two vertices are one segment (not the same edge twice)
             self.edges = (
-                np.array([(i, (i + 1) % nv) for i in range(nv)], dtype=np.int64)
+                np.array([(i, (i + 1) % nv) for i in range(nv if nv > 2 else 1)], np.int64)
                 if nv >= 2
                 else np.zeros((0, 2), dtype=np.int64)
             )
@@ -1228,7 +1229,8 @@ class Perception:
         self.rows_per_track = self.vertices.shape[0] + self.edges.shape[0]
         tau = config.point_filter_s
         self.gain = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.dt / tau)
-        # Kalata's alpha-beta pair: beta = alpha^2 / (2 - alpha), a critically damped filter
+        # Kalata's steady-state alpha-beta pair, beta = alpha^2 / (2 - alpha) (slightly
+        # under-damped: a receding step overshoots by about 17 %; docs/method.md)
         self.beta = self.gain**2 / (2.0 - self.gain) if self.gain < 1.0 else 0.0
         self.fusion_scans = max(1, round(config.fusion_s / self.dt) + 1)
         self.jump = 3.0 * config.range_std

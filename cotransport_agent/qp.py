@@ -48,10 +48,13 @@ CHECK_TOL = 1e-7
 class QPResult:
     u: np.ndarray
     status: str
-    """``nominal`` (u_nom feasible), ``optimal``, ``relaxed`` (slack QP) or ``failed``."""
+    """``nominal`` (u_nom feasible), ``optimal``, ``relaxed`` (infeasible: the rows kept by
+    priority, contact, d, v, omega, some of the lower ones given up), ``backup`` (even h_d given
+    up: the braking target) or ``failed``."""
     safe: bool
     """All barrier constraints hold at ``u`` (always true for nominal/optimal)."""
     slack: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Each row's residual ``b - a u`` where positive (how far it is given up), when relaxed."""
     solve_time_s: float = 0.0
     iterations: int = 0
 

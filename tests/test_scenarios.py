@@ -34,28 +34,32 @@ def test_default_completes_without_collision(default_metrics: dict) -> None:
     assert m["first_intervention_s"] is not None, "the followers never had to act"
 
 
-def test_default_violations_are_mild_and_short(default_metrics: dict) -> None:
+def test_default_is_barrier_safe(default_metrics: dict) -> None:
+    """The verdict (cotransport_sim/safety.py): the truth's h_d < 0 for at most 0.2 s with
+    min h_d >= -0.02 m^2, h_v and h_omega < 0 for at most 0.2 s each, no collision."""
     m = default_metrics
-    delta_p = m["delta_p"]
-    assert m["min_clearance_m"] > 0.5 * delta_p
-    assert m["min_h_d"] > -0.5 * delta_p**2
-    assert m["h_d_violation_s"] < 0.2 * m["sim_time_s"]
-    assert m["h_d_longest_violation_s"] < 2.0, "no quick recovery"
-    assert m["speed_violation_s"] < 1.0
-    assert m["omega_violation_s"] < 1.0
+    assert m["barrier_safe"], m["safety_failures"]
+    assert m["h_d_violation_s"] <= 0.2 and m["min_h_d"] >= -0.02
+    assert m["h_v_violation_s"] <= 0.2 and m["h_omega_violation_s"] <= 0.2
+    assert m["min_clearance_m"] > 0.9 * m["delta_p"]
     assert m["qp_failures"] == 0
-    assert m["peak_force_n"] < 412.0 * 2
+    assert m["peak_force_n"] < 100.0
 
 
 def test_default_no_worse_than_the_paper_reading(default_metrics: dict) -> None:
-    """The robust defaults against config/paper.yaml on the same 30 s (docs/robustness.md):
-    clearance >= 0.24 m (paper reading 0.246), h_d < 0 for at most 3.7 s (3.71), tracking
-    RMSE <= 0.7 m (0.66), and the followers' force variation within 30 N/s (115-194 N/s)."""
+    """The defaults against config/paper.yaml on the same 30 s (docs/results.md): the paper's
+    reading keeps delta_p lost for 4.9 s (min h_d -0.027 m^2) and tracks at 0.71 m RMSE with
+    235 N/s of follower force variation; the defaults keep h_d >= 0, track within 0.65 m and
+    vary their forces by at most 30 N/s."""
     m = default_metrics
-    assert m["min_clearance_m"] >= 0.24
-    assert m["h_d_violation_s"] <= 3.7
-    assert m["tracking_rmse_m"] <= 0.7
+    paper = metrics_of("paper.yaml")
+    assert paper["collisions"] == 0 and not paper["barrier_safe"]
+    assert paper["h_d_violation_s"] > 1.0
+    assert m["h_d_violation_s"] < paper["h_d_violation_s"]
+    assert m["min_h_d"] > paper["min_h_d"]
+    assert m["tracking_rmse_m"] <= 0.65 and m["tracking_rmse_m"] < paper["tracking_rmse_m"]
     assert m["max_follower_force_tv_nps"] <= 30.0
+    assert m["max_follower_force_tv_nps"] < 0.5 * paper["max_follower_force_tv_nps"]
     assert m["force_within_bound"] and m["saturation_s"] == 0.0
 
 

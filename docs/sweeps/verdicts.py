@@ -5,11 +5,12 @@
 
 Families (each a list of runs, 30 s simulated unless the scene says otherwise):
 ``default`` (default.yaml, L0-L3, seeds 1-10), ``default3`` (L0, L2, L3, seeds 1-3), ``teams``
-(team.yaml, 2..16 followers, L0 and L2), ``mass`` (5, 20, 60 kg, L0 and L2), ``unseen``
+(team.yaml, 2..16 followers, L0 and L2; ``teams_agents``: teams of 2..16 agents), ``mass`` (5, 20, 60 kg, L0 and L2), ``unseen``
 (docs/sweeps/scenes, L0/L2/L3, seeds 1-3), ``moving`` (docs/sweeps/moving: a box crossing at
 45, 90, 135 degrees and one head-on, 0.2-0.8 m/s), ``movingL2`` (the same at L2), ``faults``
 (follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
-``rates`` (20 and 50 Hz, L2, seeds 1-3), ``free`` (no obstacles, 5/20/60 kg). ``KEY=VALUE``
+``rates`` (20 and 50 Hz, L2, seeds 1-3), ``free`` (no obstacles, 5/20/60 kg), ``ablation``
+(default L0 and L2 seeds 1-2, a crossing and a head-on box, the hexagon at L2). ``KEY=VALUE``
 arguments override the scenario of every run (as ``--set``).
 
 Each table row is one family member over its seeds: how many were barrier-safe and
@@ -70,9 +71,14 @@ def jobs(families: list[str]) -> list[tuple]:
             out += [(f"default {lv}", "config/default.yaml", NOISE[lv], s) for s in (1, 2, 3)]
     if "teams" in families:
         for lv in ("L0", "L2"):
-            for n in (2, 3, 4, 6, 8, 10, 12, 16):
+            for n in (2, 3, 4, 6, 8, 10, 12, 16):  # followers (the team has n + 1 agents)
                 ov = {**NOISE[lv], "team.followers": n}
-                out.append((f"team of {n + 1} {lv}", "config/team.yaml", ov, 1))
+                out.append((f"{n} followers {lv}", "config/team.yaml", ov, 1))
+    if "teams_agents" in families:  # teams of 2..16 agents, the leader among them
+        for lv in ("L0", "L2"):
+            for n in (2, 3, 4, 6, 8, 10, 12, 16):
+                ov = {**NOISE[lv], "team.followers": n - 1}
+                out.append((f"{n - 1} followers {lv}", "config/team.yaml", ov, 1))
     if "mass" in families:
         for lv in ("L0", "L2"):
             for m in (5, 20, 60):
@@ -102,6 +108,13 @@ def jobs(families: list[str]) -> list[tuple]:
         for hz in (20, 50):
             ov = {**NOISE["L2"], "timing.control_hz": hz}
             out += [(f"{hz} Hz L2", "config/default.yaml", ov, s) for s in (1, 2, 3)]
+    if "ablation" in families:  # the suite of docs/sweeps/ablation.sh's table, short
+        for lv in ("L0", "L2"):
+            out += [(f"default {lv}", "config/default.yaml", NOISE[lv], s) for s in (1, 2)]
+        ov = {SPEED: 0.35, HEADING: 90}
+        out.append(("crossing 90 deg 0.35 m/s L0", CROSSING, ov, 1))
+        out.append(("head-on 0.5 m/s L0", HEAD_ON, {SPEED: 0.5}, 1))
+        out.append(("hexagon L2", "docs/sweeps/scenes/hexagon.yaml", NOISE["L2"], 1))
     if "free" in families:
         for m in (5, 20, 60):
             ov = {"load.mass": m, "world.obstacles": [], "world.moving_obstacles": []}
