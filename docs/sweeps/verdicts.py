@@ -5,7 +5,8 @@
 
 Families (each a list of runs, 30 s simulated unless the scene says otherwise):
 ``default`` (default.yaml, L0-L3, seeds 1-10), ``default3`` (L0, L2, L3, seeds 1-3), ``teams``
-(team.yaml, 2..16 followers, L0 and L2; ``teams_agents``: teams of 2..16 agents), ``mass`` (5, 20, 60 kg, L0 and L2), ``unseen``
+(team.yaml, 2..16 followers, L0 and L2; ``teams_agents``: teams of 2..16 agents), ``mass``
+(5, 20, 60 kg, L0 and L2), ``unseen``
 (docs/sweeps/scenes, L0/L2/L3, seeds 1-3), ``moving`` (docs/sweeps/moving: a box crossing at
 45, 90, 135 degrees and one head-on, 0.2-0.8 m/s), ``movingL2`` (the same at L2), ``faults``
 (follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
