@@ -13,11 +13,17 @@ import contextlib
 import ctypes
 import os
 import signal
+import threading
 from types import FrameType
 
 PARENT_PID_VAR = "COTRANSPORT_PARENT_PID"
 """Set by the launcher: the pid whose death must stop this node."""
 _PR_SET_PDEATHSIG = 1
+STOP_GRACE_S = 15.0
+"""After its first SIGINT/SIGTERM a process that has not exited by then (a loop blocked where it
+never checks :attr:`StopSignals.requested`) exits anyway, with 128 + the signal: a node whose
+launcher died (SIGTERM from ``PR_SET_PDEATHSIG``, and nobody to escalate to SIGKILL) never
+outlives it."""
 
 
 def stop_with_parent() -> None:
@@ -37,8 +43,9 @@ class StopSignals:
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self) -> None:
+    def __init__(self, grace_s: float | None = STOP_GRACE_S) -> None:
         self.signum: int | None = None
+        self.grace_s = grace_s
         self._previous: dict[int, object] = {}
 
     def install(self, follow_parent: bool = True) -> StopSignals:
@@ -57,6 +64,10 @@ class StopSignals:
     def _record(self, signum: int, frame: FrameType | None) -> None:
         if self.signum is None:
             self.signum = signum
+            if self.grace_s is not None:
+                timer = threading.Timer(self.grace_s, os._exit, args=(128 + signum,))
+                timer.daemon = True
+                timer.start()
 
     @property
     def requested(self) -> bool:

@@ -281,7 +281,7 @@ def launch(
     holds at t = 0 until ``~/resume`` or ``~/step``."""
     if scenario.controller.kind in IN_PROCESS_ONLY:
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
-    stop = StopSignals().install(follow_parent=False)
+    stop = StopSignals(grace_s=None).install(follow_parent=False)
     bar = StepFileProgress(out / PROGRESS_FILE, progress)
     try:
         try:

@@ -161,7 +161,7 @@ class Processes:
             [sys.executable, *args],
             env=self.env(**kw.pop("env", {})),
             cwd=kw.pop("cwd", REPO),
-            stdin=subprocess.DEVNULL,
+            stdin=kw.pop("stdin", subprocess.DEVNULL),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
