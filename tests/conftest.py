@@ -52,6 +52,10 @@ def _ffmpeg_on_path() -> None:
     os.environ["PATH"] = f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}"
 
 
+_SESSION_CACHE_VAR = "COTRANSPORT_TEST_SESSION_NUMBA_CACHE"
+"""The numba cache this session made (its pytest-xdist workers inherit it)."""
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Before any test initialises rclpy, imports numba or starts a process: this session's
     ROS domain and localhost discovery, its numba cache, ffmpeg, and the import check of the
@@ -66,9 +70,13 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.pop("ROS_STATIC_PEERS", None)
     cache = os.environ.get("COTRANSPORT_TEST_NUMBA_CACHE")
+    if not cache and os.environ.get("PYTEST_XDIST_WORKER"):
+        # a pytest-xdist worker shares the cache its controller made (and removes)
+        cache = os.environ.get(_SESSION_CACHE_VAR)
     if not cache:
         cache = tempfile.mkdtemp(prefix="cotransport-numba-")
         _TEMP.append(cache)
+        os.environ[_SESSION_CACHE_VAR] = cache
     os.environ["NUMBA_CACHE_DIR"] = cache
     _ffmpeg_on_path()
     check_imports()

@@ -50,6 +50,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "cluster": ("distributed",),
     "dev": (
         "pytest_timeout",
+        "xdist",
         "hypothesis",
         "quadprog",
         "jsonschema",
