@@ -74,9 +74,9 @@ def replay(
     if record:
         solve = ctrl.qp.solve
 
-        def recording_solve(u_nom, a, b, kinds):
+        def recording_solve(u_nom, a, b, kinds, contact=None, backup=None):
             problems.append((u_nom.copy(), a.copy(), b.copy(), list(kinds)))
-            return solve(u_nom, a, b, kinds)
+            return solve(u_nom, a, b, kinds, contact, backup)
 
         ctrl.qp.solve = recording_solve
         ctrl.reset()
