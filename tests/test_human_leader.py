@@ -271,7 +271,7 @@ def test_ros_leader_follows_a_published_twist_and_the_followers_keep_it_off(
             all(odom_topic(a) in subscribed(a) for a in agents)
             and cmd_vel_topic("leader") in subscribed("leader")
         ),
-        10,
+        90,  # a deadline, as the nodes' above: discovery runs in wall time on a loaded machine
     ), {a: subscribed(a) for a in agents}
     for a, cfg in agents.items():  # only the cmd_vel leader listens to cmd_vel
         subs = subscribed(a)
