@@ -26,7 +26,6 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.barrier import distance_barriers
-from cotransport_agent.prediction import PredictiveDynamics, f_vector, g_matrix
 from cotransport_agent.robust import (
     distance_sensitivity,
     margins,
@@ -34,53 +33,16 @@ from cotransport_agent.robust import (
     row_margins,
     velocity_sensitivity,
 )
-
-Z_INDEX = [(0, 1), (2, 3), (4, 5)]
-STEP = 1e-5
-RTOL = 1e-7
-
-
-def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
-
-
-vec2 = st.tuples(fl(-1.0, 1.0), fl(-1.0, 1.0))
-
-
-def rot(theta: float, p) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1]])
-
-
-def perp(v) -> np.ndarray:
-    return np.array([-v[1], v[0]])
-
-
-def dynamics(z, others, mass, inertia, a1, a2, arms_theta=None) -> PredictiveDynamics:
-    theta = z[4] if arms_theta is None else arms_theta
-    g, r1, r2 = g_matrix(theta, a1, a2, mass, inertia)
-    f = f_vector(z, others, mass, inertia)
-    return PredictiveDynamics(z.copy(), f, g, others.copy(), r1, r2, mass, inertia)
-
-
-@st.composite
-def setups(draw):
-    z = np.array(
-        [
-            draw(fl(-5, 5)),
-            draw(fl(-3, 3)),
-            draw(fl(-5, 5)),
-            draw(fl(-3, 3)),
-            draw(fl(-math.pi, math.pi)),
-            draw(fl(-3, 3)),
-        ]
-    )
-    others = np.array([draw(fl(-50, 50)), draw(fl(-50, 50)), draw(fl(-20, 20))])
-    mass, inertia = draw(fl(0.5, 50)), draw(fl(0.1, 20))
-    a1, a2 = np.array(draw(vec2)), np.array(draw(vec2))
-    assume(np.hypot(*(a1 - a2)) > 0.05)
-    u = np.array([draw(fl(-30, 30)) for _ in range(4)])
-    return z, others, mass, inertia, a1, a2, u
+from tests.test_robust import (
+    RTOL,
+    arm_work,
+    dynamics,
+    fd_sensitivity,
+    fl,
+    rot,
+    setups,
+)
+from tests.test_sliding import perp
 
 
 def unit(angle: float) -> np.ndarray:
@@ -134,22 +96,6 @@ def residual_of(row, v_o, u, mass, inertia, a1, a2):
     return residual
 
 
-def fd_sensitivity(residual, z, others, hold_arms: bool) -> np.ndarray:
-    s = np.zeros((3, 3))
-    arms = z[4] if hold_arms else None
-    for axis, (iq, iv) in enumerate(Z_INDEX):
-        for col, idx in enumerate((iq, iv)):
-            zp, zm = z.copy(), z.copy()
-            zp[idx] += STEP
-            zm[idx] -= STEP
-            s[axis, col] = (residual(zp, others, arms) - residual(zm, others, arms)) / (2 * STEP)
-        op, om = others.copy(), others.copy()
-        op[axis] += STEP
-        om[axis] -= STEP
-        s[axis, 2] = (residual(z, op, arms) - residual(z, om, arms)) / (2 * STEP)
-    return s
-
-
 def row_scale(z, others, mass, inertia, u, row, v_o) -> float:
     point, offset, _, _, _, _, k0, k1 = row
     dist = np.hypot(*(point - offset))
@@ -159,10 +105,6 @@ def row_scale(z, others, mass, inertia, u, row, v_o) -> float:
     alpha = (abs(others[2]) + 2 * np.abs(u).sum()) / inertia
     h_ddot = 6 * speed**2 + 2 * dist * (acc + alpha * arm + z[5] ** 2 * arm)
     return h_ddot + k1 * 2 * dist * speed + k0 * dist * dist
-
-
-def arm_work(pd: PredictiveDynamics, u: np.ndarray) -> float:
-    return float(pd.r1 @ u[[0, 2]] + pd.r2 @ u[[1, 3]])
 
 
 def closed_form(pd, z, rows, u):

@@ -35,31 +35,16 @@ from cotransport_agent.barrier import (
     step_barriers,
     velocity_barrier,
 )
-from cotransport_agent.prediction import PredictiveDynamics, f_vector, g_matrix
+from cotransport_agent.prediction import PredictiveDynamics
+from tests.test_robust import dynamics, fl, rot
 
 TAU = 2e-3
 RTOL = 1e-7
 
 
-def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False)
-
-
-def rot(theta: float, p) -> np.ndarray:
-    c, s = math.cos(theta), math.sin(theta)
-    return np.array([c * p[0] - s * p[1], s * p[0] + c * p[1]])
-
-
 def perp(v) -> np.ndarray:
     """J v: v turned by +90 degrees."""
     return np.array([-v[1], v[0]])
-
-
-def dynamics(z, others, mass, inertia, a1, a2) -> PredictiveDynamics:
-    """What ZerothOrderPredictor.update builds (as tests/test_robust.py does)."""
-    g, r1, r2 = g_matrix(z[4], a1, a2, mass, inertia)
-    f = f_vector(z, others, mass, inertia)
-    return PredictiveDynamics(z.copy(), f, g, others.copy(), r1, r2, mass, inertia)
 
 
 @st.composite
