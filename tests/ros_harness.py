@@ -297,6 +297,7 @@ class Probe:
         publishers: Iterable = (),
         namespace: str = "/",
         timeout_s: float = 90.0,
+        writers: Iterable[str] = (),
     ) -> None:
         """Wait until a run launched with ``--start-paused`` may go with this probe seeing all
         of it:
@@ -308,7 +309,11 @@ class Probe:
         * a ``~/pause`` (a no-op while held) is answered: the simulator's answer goes to a
           reader this probe created after its subscriptions, which the simulator discovers
           after them (DDS announces a participant's readers in order), so by then its
-          writers have matched the probe's readers too.
+          writers have matched the probe's readers too;
+        * the same for each node of ``writers`` (fully qualified names, e.g. an agent's
+          ``/follower_1/controller`` whose wrench the probe reads): its ``list_parameters``
+          answers, so that node's participant has matched the probe's earlier readers (a
+          publisher count seen here is only the probe's side of the discovery).
 
         Nothing of the run is published before the simulator is resumed or stepped, so the
         probe then gets every message from the first."""
@@ -329,6 +334,10 @@ class Probe:
         assert self.clocks and set(self.clocks) == {0}, f"the run did not hold: {self.clocks[-3:]}"
         answer = self.trigger("pause", namespace)
         assert answer.success and answer.message == "paused at t=0.000 s", answer.message
+        from rcl_interfaces.srv import ListParameters
+
+        for fqn in writers:
+            self.call(ListParameters, f"{fqn.rstrip('/')}/list_parameters", timeout_s=timeout_s)
 
     def resume_when_matched(
         self,

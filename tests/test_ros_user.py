@@ -140,6 +140,10 @@ def test_set_parameters_on_a_running_follower_changes_its_next_command(processes
         a: p.poll() for a, p in agents.items()
     }
     assert all(p.poll() is None for p in agents.values())  # the shared file was fine
+    # follower_1's writer has matched the probe's reader (not only the probe its writer): a
+    # wrench of a lockstep step is published once, and a volatile reader not yet matched
+    # misses it
+    probe.wait_matched([sub], writers=[f"/follower_1/{AGENT_NODE}"])
     n = 10
     for k in range(1, n + 1):  # step N's wrench seen: the set comes after it, before N + 1
         assert probe.step() == k * 10_000_000
