@@ -249,10 +249,11 @@ class SafetyQP:
     def _solve_prioritized(self, u_nom, a, b, kinds, contact, backup, t0, iters) -> QPResult:
         """When the exact QP is infeasible: the rows kept lexicographically, in the order of
         :data:`PRIORITY` (no contact, then h_d's margin delta_p, then the speed limit, then the
-        spin limit), within the actuator bound. Level by level, the least squared violation
-        of that level's rows (in newtons along the unit rows) is found with the levels above
-        held at theirs, by DAQP on [u, slacks]; then the input nearest the target meets every
-        row to its level's least violation. The target is u_nom, or ``backup`` (braking the
+        spin limit), within the actuator bound. Level by level, with the levels above held
+        at theirs: if the level's rows can be met exactly they are (a feasibility solve),
+        else their least squared violation (in newtons along the unit rows) is found by DAQP
+        on [u, slacks]; then the input nearest the target meets every row to its level's
+        least violation (kept rows exactly). The target is u_nom, or ``backup`` (braking the
         load to rest) when h_d itself cannot be kept: the load is then brought to rest by
         the best input that keeps contact, rather than steered on."""
         n = self.n
@@ -272,22 +273,32 @@ class SafetyQP:
             if mine.size == 0:
                 continue
             fixed = np.flatnonzero(level_of < level)
+            both = np.concatenate([fixed, mine])
+            # a level that can be met exactly is met exactly: the least-violation problem's
+            # pull towards u_nom (LEVEL_REG) would leave it ~1e-6 N per N violated
+            keep, _, it = self._nearest(u_nom, aa[both], bb[both] - achieved[both])
+            total += it
+            if keep:
+                continue
             ok, slack, it = self._least_violation(u_nom, aa, bb, mine, fixed, achieved)
             total += it
             if not ok:
                 return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0),
                                 time.perf_counter() - t0, total)  # fmt: skip
-            achieved[mine] = slack
-        keeps_d = not np.any(achieved[level_of <= 1] > SLACK_TOL)
+            achieved[mine] = slack + SLACK_TOL  # the levels below then keep it feasibly
+        keeps_d = not np.any(achieved[level_of <= 1] > 0.0)
         target = u_nom if keeps_d or backup is None else backup
-        ok, u, it = self._nearest(target, aa, bb - achieved - SLACK_TOL)
+        ok, u, it = self._nearest(target, aa, bb - achieved)
         total += it
         dt = time.perf_counter() - t0
         if not (ok and np.all(np.isfinite(u))):
             return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0), dt, total)
         residual = np.maximum(b - a @ u, 0.0)
         safe = bool(np.all(residual[np.asarray([k == "d" for k in kinds])] <= CHECK_TOL))
-        status = "relaxed" if keeps_d or backup is None else "backup"
+        if not np.any(achieved > 0.0):
+            status = "optimal"  # every row kept: the exact QP's solution (its solver had failed)
+        else:
+            status = "relaxed" if keeps_d or backup is None else "backup"
         return QPResult(u, status, safe, residual, dt, total)
 
     def _least_violation(self, u_nom, a, b, mine, fixed, achieved):
@@ -302,7 +313,7 @@ class SafetyQP:
         up = [np.full(m, _DAQP_INF)]
         if fixed.size:
             rows.append(np.hstack([a[fixed], np.zeros((fixed.size, m))]))
-            low.append(b[fixed] - achieved[fixed] - SLACK_TOL)
+            low.append(b[fixed] - achieved[fixed])
             up.append(np.full(fixed.size, _DAQP_INF))
         if self.nb:
             rows.append(np.hstack([self.bound_a, np.zeros((self.nb, m))]))
@@ -334,7 +345,9 @@ LEVEL_REG = 1e-6
 """Weight of |u - u_nom|^2 beside the slacks while a level's least violation is found (it
 makes the problem strictly convex; the slacks are in newtons)."""
 SLACK_TOL = 1e-7
-"""Violation (N, along a unit row) within which a level counts as kept."""
+"""Room (N, along a unit row) added to a level's least violation when it cannot be kept, so
+that the levels below, and the final solve, hold it feasibly despite rounding. A level that
+can be kept exactly is held exactly (its rows at their bound, not relaxed)."""
 
 
 @functools.lru_cache(maxsize=256)

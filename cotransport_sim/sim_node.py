@@ -752,6 +752,19 @@ class SimNode(LeanNode):
         if self.running:
             self._advance()
 
+    def _slow_down(self) -> None:
+        """:data:`SLOWDOWN_VAR`'s wait before a step: F - 1 times what the step took so far.
+        The /clock keepalive goes on meanwhile (the wait blocks this node's executor, and a
+        step that waited seconds for a stopped agent would otherwise fall silent for twice
+        that, which the other agents take for a dead simulator)."""
+        end = time.monotonic() + (self.slowdown - 1.0) * max(
+            0.0, time.monotonic() - self._step_began
+        )
+        while (left := end - time.monotonic()) > 0.0:
+            time.sleep(min(left, CLOCK_KEEPALIVE_S / 2))
+            if time.monotonic() - self._clock_sent_at > CLOCK_KEEPALIVE_S:
+                self._publish_clock(self.episode.t_ns)  # the same time again: "still here"
+
     def _anchor(self) -> None:
         """Realtime: the wall-clock time that corresponds to simulation time 0."""
         self.wall_origin = time.monotonic() - self.episode.t_ns * 1e-9
@@ -762,7 +775,7 @@ class SimNode(LeanNode):
         step), unless this step ends the run."""
         ep = self.episode
         if self.slowdown > 1.0:  # tests only (SLOWDOWN_VAR): as if this machine were slower
-            time.sleep((self.slowdown - 1.0) * max(0.0, time.monotonic() - self._step_began))
+            self._slow_down()
         held = self.pending if self.mode == "lockstep" else self.latest
         last = self.steps + 1 >= self.total_steps
         sent: list[tuple[str, Any]] = []

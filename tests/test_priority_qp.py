@@ -5,11 +5,10 @@ actuator's octagon; the braking backup as the target when h_d itself cannot be k
 Rows are written in u = [F1x F2x F1y F2y]; most cases constrain u0 = F1x only, so that the
 other components show which target the solution was drawn to.
 
-Each level's least violation is found with a small pull towards u_nom (``LEVEL_REG``), which
-leaves a level that could be met exactly violated by about LEVEL_REG times the nominal's
-distance from it (1e-6 N per N): the priorities below are checked to ATOL = 1e-5 N. That
-residual is larger than ``SLACK_TOL`` and decides the status and the ``safe`` flag; the two
-xfail tests at the end pin what it breaks.
+A level that cannot be kept has its least violation found with a small pull towards u_nom
+(``LEVEL_REG``), which biases the relaxed rows by about 1e-6 N per N of the nominal's distance:
+the priorities below are checked to ATOL = 1e-5 N. A level that can be kept is held exactly, so
+the status and the ``safe`` flag do not depend on that bias (the two tests at the end).
 """
 
 from __future__ import annotations
@@ -228,17 +227,12 @@ def test_feasible_d_rows_are_kept_whatever_v_and_omega_ask(seed, solver):
         assert np.any((a_v @ res.u - b_v) / norms[nd:] < -1e-7)
 
 
-# -- what the pull towards u_nom breaks (see the module docstring) -------------------------------
-@pytest.mark.xfail(
-    strict=True,
-    reason="qp.py _least_violation's LEVEL_REG pull leaves a keepable h_d level violated by "
-    "~1e-6 N per N of distance, > SLACK_TOL, so keeps_d is False and the brake is chosen",
-)
+# -- a keepable level is kept exactly, whatever the pull towards u_nom -------------------------
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
 def test_a_keepable_d_level_does_not_trigger_the_backup(solver):
     """h_d asks u0 >= 1, only h_v contradicts it (u0 <= 0), u_nom is 1 N away: h_d can be kept
-    exactly, so the backup (meant for when h_d cannot be kept) must not be the target.
-    Observed: status ``backup``, u = (0.9999989, backup's rest)."""
+    exactly, so the backup (meant for when h_d cannot be kept) must not be the target (it was,
+    with u = (0.9999989, backup's rest), while the slack solve decided it)."""
     qp = SafetyQP(QPConfig(max_constraints=16, solver=solver))
     a, b = rows((E0, 1.0), (-E0, 0.0))
     res = qp.solve(np.array([0.0, 2.0, -3.0, 4.0]), a, b, ["d", "v"], None, BACKUP)
@@ -246,17 +240,11 @@ def test_a_keepable_d_level_does_not_trigger_the_backup(solver):
     np.testing.assert_allclose(res.u, [1.0, 2.0, -3.0, 4.0], atol=ATOL)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="qp.py _solve_prioritized relaxes every kept row by SLACK_TOL in the final solve "
-    "and then requires residual <= CHECK_TOL (the same 1e-7): a kept, active h_d row is "
-    "reported unsafe",
-)
 @pytest.mark.parametrize("solver", ["daqp", "osqp"])
 def test_a_kept_d_row_is_reported_safe(solver):
     """u_nom 1 mN from the h_d row's boundary (so the pull costs only ~1e-9 N), the row
-    contradicted only by h_v: the row is kept, so the result must say ``safe``. Observed:
-    safe False, the row's residual 1.1e-7."""
+    contradicted only by h_v: the row is kept, so the result must say ``safe`` (it said not,
+    with the row's residual 1.1e-7, while every kept row was relaxed by SLACK_TOL)."""
     qp = SafetyQP(QPConfig(max_constraints=16, solver=solver))
     a, b = rows((E0, 1.0), (-E0, 0.0))
     res = qp.solve(np.array([0.999, 0.0, 0.0, 0.0]), a, b, ["d", "v"])

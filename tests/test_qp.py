@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.config import QPConfig
-from cotransport_agent.qp import SafetyQP
+from cotransport_agent.qp import CHECK_TOL, SafetyQP
 
 N = 4
 
@@ -137,17 +137,17 @@ def test_too_many_constraints_rejected():
 # -- infeasible: prioritised relaxation ----------------------------------------------------------
 @pytest.mark.parametrize("order", [("d", "v"), ("v", "d")])
 def test_contradicting_constraints_relax_velocity_before_collision(qp, order):
-    """F1x >= 1 (kind d) and F1x <= 0 (kind v) cannot both hold: the slack QP gives up the
-    velocity row, keeping the collision row nearly satisfied."""
+    """F1x >= 1 (kind d) and F1x <= 0 (kind v) cannot both hold: the priority solve gives up
+    the velocity row and keeps the collision row exactly, so the step is ``safe`` (h_d held)."""
     rows = {"d": (np.array([1.0, 0.0, 0.0, 0.0]), 1.0), "v": (np.array([-1.0, 0.0, 0.0, 0.0]), 0.0)}
     a = np.array([rows[k][0] for k in order])
     b = np.array([rows[k][1] for k in order])
     res = qp.solve(np.array([0.5, 0.3, -0.2, 0.1]), a, b, list(order))
     assert res.status == "relaxed"
-    assert not res.safe
+    assert res.safe
     violation = dict(zip(order, np.maximum(b - a @ res.u, 0.0), strict=True))
-    assert violation["d"] < 1e-2
-    assert violation["v"] > 0.9
+    assert violation["d"] <= CHECK_TOL
+    assert violation["v"] == pytest.approx(1.0, abs=1e-6)
     assert violation["d"] < 1e-2 * violation["v"]
     # the rows that do not matter are left at their nominal values
     np.testing.assert_allclose(res.u[1:], [0.3, -0.2, 0.1], atol=1e-6)
