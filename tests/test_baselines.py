@@ -215,8 +215,8 @@ def test_joint_qp_relaxes_an_infeasible_problem_and_keeps_the_bounds() -> None:
     a[1] *= -1.0
     b = np.array([1.0, 1.0])
     res = qp.solve(u_nom, a, b, ["v", "d"])
-    assert res.status == "relaxed" and not res.safe
-    assert res.u[0] < 0.0
+    assert res.status == "relaxed" and res.safe  # h_d kept exactly, the speed row given up
+    assert res.u[0] == pytest.approx(-1.0, abs=1e-9)
     assert np.all(np.abs(qp.bound_a @ res.u) <= qp.bound_c * (1 + 1e-9))
 
 
