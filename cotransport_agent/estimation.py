@@ -212,11 +212,18 @@ class KalmanEstimator:
             dt = (stamp_ns - self._prev_ns) * 1e-9
             a, b, q = self._model(dt)
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
+            inflate = _ONES
+            gate = self.config.innovation_gate
+            if gate is not None:
+                nis = _innovation_nis(self.x, self.p, y, a, b, own, q, self.r)
+                if np.any(nis > gate):
+                    inflate = np.maximum(nis / gate, 1.0)
+                    self._steady = None
             if self._steady is not None and self._steady[0] == dt:
                 k = self._steady[1]
             else:
-                p, k = _kalman_gain(self.p, a, q, self.r)
-                if np.all(np.abs(p - self.p) <= STEADY_RTOL * np.abs(p)):
+                p, k = _kalman_gain(self.p, a, q, self.r, inflate)
+                if inflate is _ONES and np.all(np.abs(p - self.p) <= STEADY_RTOL * np.abs(p)):
                     self._steady = (dt, k)  # the Riccati recursion has reached its fixed point
                 p.flags.writeable = False
                 self.p = p
@@ -260,15 +267,42 @@ def _predict_correct(x, y, a, b, own, k):
     return out
 
 
+_ONES = np.ones(3)
+_ONES.flags.writeable = False
+
+
 @numba.njit(cache=True)
-def _kalman_gain(p, a, q, r):
-    """The covariance half of one Kalman step per axis: predict P, gain K = P_xy S^-1, and P
-    updated in Joseph form (stays symmetric positive semi-definite). Returns P, K; the state
-    half is :func:`_predict_correct` with that K."""
+def _innovation_nis(x, p, y, a, b, own, q, r):
+    """Per axis, the normalised innovation squared nu' S^-1 nu of this step's odometry [q,
+    q_dot] against the prediction (nu = y - H (A x + B u), S = H (A P A' + Q) H' + R; 2
+    degrees of freedom, yaw wrapped): chi-square with 2 degrees of freedom while the model
+    holds."""
+    nis = np.empty(3)
+    for ax in range(3):
+        pp = a[ax] @ p[ax] @ a[ax].T + q[ax]
+        m0 = a[ax, 0, 0] * x[ax, 0] + a[ax, 0, 1] * x[ax, 1] + a[ax, 0, 2] * x[ax, 2]
+        m1 = a[ax, 1, 0] * x[ax, 0] + a[ax, 1, 1] * x[ax, 1] + a[ax, 1, 2] * x[ax, 2]
+        e0 = y[ax, 0] - (m0 + b[ax, 0] * own[ax])
+        if ax == 2:
+            e0 = (e0 + np.pi) % (2.0 * np.pi) - np.pi
+        e1 = y[ax, 1] - (m1 + b[ax, 1] * own[ax])
+        s00, s01 = pp[0, 0] + r[ax, 0, 0], pp[0, 1] + r[ax, 0, 1]
+        s10, s11 = pp[1, 0] + r[ax, 1, 0], pp[1, 1] + r[ax, 1, 1]
+        det = s00 * s11 - s01 * s10
+        nis[ax] = (e0 * (s11 * e0 - s01 * e1) + e1 * (s00 * e1 - s10 * e0)) / det
+    return nis
+
+
+@numba.njit(cache=True)
+def _kalman_gain(p, a, q, r, inflate):
+    """The covariance half of one Kalman step per axis: predict P (times ``inflate[axis]``,
+    a fading-memory factor >= 1; ones: the plain filter), gain K = P_xy S^-1, and P updated
+    in Joseph form (stays symmetric positive semi-definite). Returns P, K; the state half is
+    :func:`_predict_correct` with that K."""
     k = np.zeros((3, 3, 2))
     p_new = np.empty((3, 3, 3))
     for ax in range(3):
-        pp = a[ax] @ p[ax] @ a[ax].T + q[ax]
+        pp = inflate[ax] * (a[ax] @ p[ax] @ a[ax].T + q[ax])
         s00, s01 = pp[0, 0] + r[ax, 0, 0], pp[0, 1] + r[ax, 0, 1]
         s10, s11 = pp[1, 0] + r[ax, 1, 0], pp[1, 1] + r[ax, 1, 1]
         det = s00 * s11 - s01 * s10

@@ -477,3 +477,74 @@ def test_reset_forgets_history(kind):
             np.testing.assert_allclose(first.cov[axis], expected, rtol=1e-15, atol=0)
     else:
         assert not first.has_covariance
+
+
+# -- fading memory on surprise (innovation_gate) -----------------------------------------------
+def test_innovation_nis_is_the_textbook_quadratic_form():
+    """_innovation_nis against nu' S^-1 nu written out with numpy (predict, innovate, solve)."""
+    from cotransport_agent.estimation import _innovation_nis
+
+    rng = np.random.default_rng(3)
+    dt = 0.01
+    scale = np.array([MASS, MASS, INERTIA])
+    a, b = transition(dt, scale)
+    cfg = EstimatorConfig()
+    q, r = process_noise(dt, scale, cfg), measurement_noise(cfg)
+    x = rng.normal(0.0, 1.0, (3, 3))
+    m = rng.normal(0.0, 0.1, (3, 3, 3))
+    p = np.einsum("aij,akj->aik", m, m) + 1e-6 * np.eye(3)
+    y = rng.normal(0.0, 1.0, (3, 2))
+    own = rng.normal(0.0, 5.0, 3)
+    got = _innovation_nis(x, p, y, a, b, own, q, r)
+    for ax in range(3):
+        pp = a[ax] @ p[ax] @ a[ax].T + q[ax]
+        nu = y[ax] - H @ (a[ax] @ x[ax] + b[ax] * own[ax])
+        if ax == 2:
+            nu[0] = wrap(nu[0])
+        s = H @ pp @ H.T + r[ax]
+        assert got[ax] == pytest.approx(float(nu @ np.linalg.solve(s, nu)), rel=1e-9)
+
+
+def _jump_run(config: EstimatorConfig, steps: int = 60):
+    """Noise-free ZOH data at 100 Hz: the others' wrench constant for 3 s, then it jumps (the
+    moment by 100 N m, the force by 50 N); the estimate's moment error at each step after."""
+    dt_ns = 10_000_000
+    load = Load(MASS, INERTIA, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0])
+    kf = KalmanEstimator(config, MASS, INERTIA, 100)
+    others = np.array([5.0, -3.0, 1.0])
+    errors, previous = [], None
+    for k in range(300 + steps):
+        if k == 300:
+            others = others + np.array([50.0, 0.0, 100.0])
+        est = kf.update(k * dt_ns, load.state(), previous)
+        if k > 300:
+            errors.append(abs(est.others[2] - others[2]))
+        load.step(others, 0.01)
+        previous = Wrench(0.0, 0.0, 0.0, k * dt_ns)
+    return np.array(errors), kf
+
+
+def test_a_gated_filter_equals_the_plain_one_while_its_model_holds():
+    """Before the jump (a constant wrench, noise-free) no innovation exceeds the gate: the
+    gated filter's estimate is the plain filter's, bit for bit."""
+    plain = KalmanEstimator(EstimatorConfig(), MASS, INERTIA, 100)
+    gated = KalmanEstimator(EstimatorConfig(innovation_gate=13.8), MASS, INERTIA, 100)
+    load = Load(MASS, INERTIA, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0])
+    previous = None
+    for k in range(300):
+        a = plain.update(k * 10_000_000, load.state(), previous)
+        b = gated.update(k * 10_000_000, load.state(), previous)
+        assert a.state == b.state
+        np.testing.assert_array_equal(a.others, b.others)
+        np.testing.assert_array_equal(a.cov, b.cov)
+        load.step(np.array([5.0, -3.0, 1.0]), 0.01)
+        previous = Wrench(0.0, 0.0, 0.0, k * 10_000_000)
+
+
+def test_a_gated_filter_follows_a_jump_of_the_team_wrench_faster():
+    """After the jump the gate opens: the moment error a quarter second on is less than half
+    the plain filter's, and smaller summed over that quarter second."""
+    plain_err, _ = _jump_run(EstimatorConfig())
+    gated_err, _ = _jump_run(EstimatorConfig(innovation_gate=13.8))
+    assert gated_err[25] < 0.5 * plain_err[25], (gated_err[25], plain_err[25])
+    assert gated_err[:25].sum() < plain_err[:25].sum()
