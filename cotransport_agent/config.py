@@ -252,12 +252,12 @@ class EstimatorConfig(Strict):
     error; the assist 0.5). It sets the robust margins of the first few tenths of a second: at
     5 m/s^2 a team started in motion brakes against its leader until the observer has learnt
     the others' wrench (0.23 m of tracking RMSE in free space, against 0.006 m at 1 m/s^2)."""
-    innovation_gate: PositiveFloat | None = None
+    innovation_gate: NonNegFloat = 0.0
     """Fading memory on surprise (beyond the paper): where an axis' normalised innovation
     squared (2 degrees of freedom) exceeds this, that axis' predicted covariance is scaled by
     NIS / gate before the update, so that the filter follows what its model missed (a team
     that changes its wrench within a step) and its covariance says so. 13.8 is the chi-square
-    0.999 quantile; ``null``: the plain filter."""
+    0.999 quantile; 0: the plain filter."""
     stabilize_team: bool = True
     """Lower the random-walk intensity (by halves) until the worst-case team prediction loop
     (every other follower reacting to one barrier, trust at psi_min) is stable."""

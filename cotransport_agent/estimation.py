@@ -214,7 +214,7 @@ class KalmanEstimator:
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
             inflate = _ONES
             gate = self.config.innovation_gate
-            if gate is not None:
+            if gate > 0.0:
                 nis = _innovation_nis(self.x, self.p, y, a, b, own, q, self.r)
                 if np.any(nis > gate):
                     inflate = np.maximum(nis / gate, 1.0)

@@ -50,16 +50,26 @@ BACKUP_COLOR = "#e08a2c"
 """Shading of the time-series panels where a follower was on the backup."""
 
 
+LEGEND_AGENTS = 8
+"""A team with more agents is listed in the report's legend as its leaders and one line for
+the followers (their colours are in panels (g) and (h))."""
+
+
 def plot_report(rec: RunRecord, path: Path) -> None:
     """Draw the run summary figure of ``rec`` and save it as a PNG at ``path``."""
     path = Path(path)
+    report_figure(rec).savefig(path, dpi=DPI, format="png")
+
+
+def report_figure(rec: RunRecord) -> Figure:
+    """The run summary figure of ``rec`` (what :func:`plot_report` saves)."""
     fig = Figure(figsize=FIGSIZE, dpi=DPI)
     FigureCanvasAgg(fig)
     if not rec.t:
         _no_data(fig, rec)
     else:
         _Report(rec, fig).draw()
-    fig.savefig(path, dpi=DPI, format="png")
+    return fig
 
 
 def map_axes(ax: Axes, xlim: tuple[float, float], ylim: tuple[float, float]) -> None:
@@ -254,12 +264,12 @@ class _Report:
         self._h_omega(ax_ts[2])
         self._forces(ax_ts[3])
         self._trust(ax_ts[4])
-        self._legend(ax_legend)
         for ax in ax_ts[:-1]:
             ax.tick_params(labelbottom=False)
         ax_ts[-1].set_xlabel("t [s]")
         t_end = self.t[-1] if self.n else 1.0
         ax_ts[0].set_xlim(0.0, max(t_end, 1e-3))
+        self._legend(ax_legend, ax_ts, [ax_map])
         if self.rec.status in ("diverged", "aborted") and self.rec.status_time_s is not None:
             for ax in ax_ts:
                 ax.axvline(self.rec.status_time_s, color=NOTE_COLOR, lw=0.8, ls="--", alpha=0.7)
@@ -480,8 +490,12 @@ class _Report:
             bad = int(np.count_nonzero(~self.pose_ok))
             _note(ax, f"{bad} step(s) with a non-finite load pose not drawn", "lower right")
 
-    def _legend(self, ax: Axes) -> None:
-        """One legend for every panel (agent colours are the same everywhere)."""
+    def _legend(self, ax: Axes, beside: list[Axes], above: list[Axes]) -> None:
+        """One legend for every panel (agent colours are the same everywhere), in the room
+        left of the time series (``beside``, their tick labels included) and below the map
+        (``above``): a team of more than :data:`LEGEND_AGENTS` agents is listed as its leaders
+        and one line for the followers, and the font shrinks until the legend fits, so that
+        it never covers data at any team size."""
         ax.axis("off")
         snaps = bool(self._snapshot_steps())
         h: list[Any] = [Line2D([], [], color="black", lw=2.2, label="static obstacle")]
@@ -499,16 +513,33 @@ class _Report:
         h.append(Line2D([], [], color=HIT_COLOR, marker=".", ls="none", ms=4, label="laser hits"))
         if self.delta_p > 0 and self.zooms:
             h.append(Patch(fc=MARGIN_COLOR, ec="none", alpha=0.7, label="obstacle + δp (b, c)"))
+        followers = [n for n in self.names if self.roles[n] != "leader"]
+        compact = len(self.names) > LEGEND_AGENTS and len(followers) > 1
         for name in self.names:
             leader = self.roles[name] == "leader"
+            if compact and not leader:
+                continue
             h.append(Line2D([], [], color=self.colors[name], marker="^" if leader else "o",
                             lw=1.2, ms=6, mec="white", label=name))  # fmt: skip
+        if compact:
+            h.append(Line2D([], [], color=self.colors[followers[0]], marker="o", lw=1.2, ms=6,
+                            mec="white", label=f"{len(followers)} followers"))  # fmt: skip
         h.append(Line2D([], [], color="black", ls=":", lw=1.2, label="safety margin (0)"))
         if self._backup_spans():
             h.append(Patch(fc=BACKUP_COLOR, ec="none", alpha=0.35, label="backup (braking)"))
-        ax.legend(handles=h, fontsize=7.5, loc="center left", frameon=False,
-                  ncol=1 if len(h) <= 16 else 2, borderaxespad=0.0, handlelength=2.0,
-                  bbox_to_anchor=(0.0, 0.5))  # fmt: skip
+        fig = ax.figure
+        renderer = fig.canvas.get_renderer()
+        right = min(a.get_tightbbox(renderer).x0 for a in beside) - 4.0
+        top = min(a.get_tightbbox(renderer).y0 for a in above) - 4.0
+        size = 7.5
+        while True:
+            legend = ax.legend(handles=h, fontsize=size, loc="center left", frameon=False,
+                               borderaxespad=0.0, handlelength=2.0,
+                               bbox_to_anchor=(0.0, 0.5))  # fmt: skip
+            box = legend.get_window_extent(renderer)
+            if (box.x1 <= right and box.y1 <= top and box.y0 >= 0.0) or size <= 4.0:
+                break
+            size -= 0.5
 
     # -- (b), (c) zooms --------------------------------------------------------------------------
     def _zoom_steps(self) -> list[int]:

@@ -166,3 +166,26 @@ def test_metrics_of_a_hand_built_record_have_the_hand_worked_values():
     assert f1["peak_force_n"] == 40.0
     # total variation: |10 - 0| + |30| + |40| over 0.1 s
     assert f1["force_tv_nps"] == pytest.approx(800.0)
+
+
+@pytest.mark.parametrize("followers", [3, 6, 16])
+def test_the_legend_never_covers_a_panel_at_any_team_size(followers: int) -> None:
+    """team.yaml with 3, 6 and 16 followers: the legend's box lies inside the figure and meets
+    no other panel (its tick labels and titles included)."""
+    from cotransport_sim.report import report_figure
+
+    sc = load_scenario(Path("config/team.yaml"), {"team.followers": followers})
+    rec = run_scenario(sc, duration_s=0.05)
+    fig = report_figure(rec)
+    renderer = fig.canvas.get_renderer()
+    (legend,) = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    box = legend.get_window_extent(renderer)
+    assert box.x0 >= 0 and box.y0 >= 0 and box.x1 <= fig.bbox.x1 and box.y1 <= fig.bbox.y1
+    for ax in fig.axes:
+        if ax.get_legend() is None:
+            other = ax.get_tightbbox(renderer)
+            assert not box.overlaps(other), (ax.get_title(), box, other)
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert (f"{followers} followers" in labels) == (followers + 1 > 8)
+    assert ("follower_2" in labels) == (followers + 1 <= 8)
+    assert min(t.get_fontsize() for t in legend.get_texts()) >= 6.0  # still legible
