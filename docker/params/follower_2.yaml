@@ -46,6 +46,7 @@
     follower.estimator.velocity_rw: 0.0001
     follower.estimator.omega_rw: 0.0001
     follower.estimator.initial_others_accel_std: 1.0
+    follower.estimator.innovation_gate: 0.0
     follower.estimator.stabilize_team: true
     follower.estimator.loop_decay_per_s: 1.0
     follower.robust.kappa: 1.0

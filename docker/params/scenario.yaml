@@ -172,6 +172,7 @@ controller:
       velocity_rw: 0.0001
       omega_rw: 0.0001
       initial_others_accel_std: 1.0
+      innovation_gate: 0.0
       stabilize_team: true
       loop_decay_per_s: 1.0
     kp:
@@ -232,6 +233,7 @@ controller:
       velocity_rw: 0.0001
       omega_rw: 0.0001
       initial_others_accel_std: 1.0
+      innovation_gate: 0.0
       stabilize_team: true
       loop_decay_per_s: 1.0
     robust:
