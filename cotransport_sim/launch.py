@@ -10,8 +10,9 @@ role's gains and, for the leader, the trajectory), starts ``cotransport_sim.sim_
 ``cotransport_agent.node`` as separate processes (``--ros-args -r __ns:=/<agent> --params-file
 ...``), forwards their output prefixed with the node's name (and logs it to ``<out>/logs/``) and
 supervises them: the run ends when the simulator finishes; a child that dies first ends it with
-a message and exit code 1. Ctrl-C or SIGTERM is forwarded to every child, each of which is
-stopped within 5 s (SIGINT, then SIGTERM, then SIGKILL). Then ``metrics.json``,
+a message and exit code 1. Ctrl-C or SIGTERM is forwarded to the simulator, then (once it
+has saved the run as interrupted) to every agent, each child stopped within 5 s of its first
+signal (SIGINT, then SIGTERM, then SIGKILL). Then ``metrics.json``,
 ``trajectory.csv`` and ``report.png`` are written from the ground truth the simulator recorded,
 exactly as ``python -m cotransport_sim.run`` writes them. With ``--start-paused`` the simulator
 holds at t = 0, once every agent is connected, until ``/cotransport_sim/resume`` (or ``~/step``):
@@ -424,7 +425,11 @@ def _run(
                     f"launch: {signal.Signals(stop.signum).name}: stopping every node",
                     file=sys.stderr,
                 )
-                stop_all([sim, *agents])
+                # the simulator first: it records the run as interrupted; an agent stopped
+                # before it would be declared lost (nothing publishes its wrench) and the
+                # run would end as that instead
+                stop_all([sim])
+                stop_all(agents)
                 code = 128 + stop.signum
                 break
             rc = sim.poll()
