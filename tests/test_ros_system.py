@@ -1013,6 +1013,17 @@ def test_domain_id_isolates_a_run(processes, probe, tmp_path):
         lock.close()
 
 
+def _proc_state(pid: int) -> str:
+    """The kernel's state line and the signals of ``/proc/<pid>/status`` (for a failure
+    message: what a process that outlived its launcher is doing)."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return "gone"
+    keep = ("State", "PPid", "SigBlk", "SigIgn", "SigCgt", "SigPnd", "ShdPnd")
+    return "; ".join(line for line in lines if line.split(":")[0] in keep)
+
+
 def test_no_node_outlives_a_killed_launcher(processes, probe, tmp_path):
     launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
     assert probe.until(lambda: probe.clock_ns > 100_000_000, 40), "the run did not start"
@@ -1020,7 +1031,8 @@ def test_no_node_outlives_a_killed_launcher(processes, probe, tmp_path):
     launcher.send_signal(signal.SIGKILL)
     assert wait_exit(launcher) == -signal.SIGKILL
     wait_until(lambda: not processes.running(), 30)
-    assert processes.running() == []  # each node got SIGTERM when its parent died
+    left = {pid: (cmdline(pid), _proc_state(pid)) for pid in processes.running()}
+    assert left == {}  # each node got SIGTERM when its parent died (left: what and its state)
 
 
 def test_realtime_reset_restarts_the_agents(processes, probe, tmp_path):
