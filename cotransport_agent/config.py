@@ -258,6 +258,13 @@ class EstimatorConfig(Strict):
     NIS / gate before the update, so that the filter follows what its model missed (a team
     that changes its wrench within a step) and its covariance says so. 13.8 is the chi-square
     0.999 quantile; 0: the plain filter."""
+    covariance_matching_s: NonNegFloat = 0.0
+    """Covariance matching (beyond the paper; Mehra 1972): each axis' reported covariance
+    (the one the robust margins use) is scaled by the running mean, over this time constant,
+    of that axis' normalised innovation squared per degree of freedom, where it exceeds 1: an
+    odometry noisier than the assumed sensor model (or a team wrench the random walk does not
+    describe) shows in the innovations, and the margins grow with it. The estimate itself is
+    unchanged. 0: off [s]."""
     stabilize_team: bool = True
     """Lower the random-walk intensity (by halves) until the worst-case team prediction loop
     (every other follower reacting to one barrier, trust at psi_min) is stable."""
@@ -443,6 +450,20 @@ class PerceptionConfig(Strict):
     activation_range_m: PositiveFloat | None = None
     """Only obstacle points within this distance of the load's protected points raise a
     barrier; ``None`` uses every detection."""
+    memory_s: NonNegFloat = 0.0
+    """How long a static obstacle's returns are remembered (world frame) once the agent's own
+    lasers no longer see them (out of the field of view or beyond range); a remembered point a
+    beam now points at is forgotten at once (the scan shows what is there). Beyond the paper,
+    whose barriers hold only what is in view: an obstacle that slides out of a follower's view
+    past the load keeps its barrier, which covers a silent teammate's blind side, but in teams
+    of 15-16 every follower then enforces it and the team's correction chatters
+    (docs/method.md) [s]. 0 (default): the current scan alone, the paper's reading."""
+    memory_spacing_m: PositiveFloat = 0.05
+    """Remembered points are kept at least this far apart [m]."""
+    memory_range_m: PositiveFloat = 1.0
+    """A remembered point farther than this from the load's outline (its circumscribed
+    circle) is forgotten: it raises no barrier that could act before the lasers see it
+    again [m]."""
     dropout_hold_steps: Annotated[int, Field(ge=0)] = 10
     """A scan that arrives empty (a dropout: no data, not "nothing there") is replaced by that
     laser's last non-empty scan, in the world frame, for up to this many steps in a row; 0

@@ -183,6 +183,8 @@ class KalmanEstimator:
         """Per axis, how far the observer's w lags a ramp of the team's wrench, per unit rate
         (s): its steady error for w = R t is R lag_s."""
         self._rate_gain = 1.0 - math.exp(-dt / max(0.25 * float(self.lag_s.max()), dt))
+        tau = config.covariance_matching_s
+        self._match_gain = 0.0 if tau <= 0.0 else 1.0 - math.exp(-dt / max(tau, dt))
         self.reset()
 
     def reset(self) -> None:
@@ -192,6 +194,9 @@ class KalmanEstimator:
         self._steady: tuple[float, np.ndarray] | None = None
         self._rate = np.zeros(3)
         self._prev_w: np.ndarray | None = None
+        self.nis_mean = np.ones(3)
+        """Per axis, the running mean of the normalised innovation squared per degree of
+        freedom (``covariance_matching_s``; 1 while the model and the sensor model hold)."""
 
     def _model(self, dt: float):
         if self._model_dt != dt:
@@ -214,9 +219,10 @@ class KalmanEstimator:
             own = own_previous.as_array() if own_previous is not None else np.zeros(3)
             inflate = _ONES
             gate = self.config.innovation_gate
-            if gate > 0.0:
+            if gate > 0.0 or self._match_gain > 0.0:
                 nis = _innovation_nis(self.x, self.p, y, a, b, own, q, self.r)
-                if np.any(nis > gate):
+                self.nis_mean += self._match_gain * (0.5 * nis - self.nis_mean)
+                if gate > 0.0 and np.any(nis > gate):
                     inflate = np.maximum(nis / gate, 1.0)
                     self._steady = None
             if self._steady is not None and self._steady[0] == dt:
@@ -245,6 +251,8 @@ class KalmanEstimator:
         term the normalised error is 2 to 4.5 on default.yaml; tests/test_estimation.py)."""
         cov = self.p.copy()
         cov[:, 2, 2] += (self.lag_s * self._rate) ** 2
+        if self._match_gain > 0.0:
+            cov *= np.maximum(self.nis_mean, 1.0)[:, None, None]
         cov.flags.writeable = False
         return cov
 

@@ -92,6 +92,63 @@ def _scan_surface(ranges, range_min, range_max, angle_min, inc, x, y, th, mx, my
 
 
 @numba.njit(cache=True)
+def _in_view(points, keep, ranges, range_max, angle_min, inc, x, y, th, mx, my, myaw):
+    """Clear ``keep[i]`` for each point (world) a beam of this scan points at within range
+    (the beam nearest to its bearing, whose reading is a return or +inf: the scan shows what
+    is there now); a point outside the field of view, beyond ``range_max`` or on a beam with
+    no valid reading (NaN, -inf) keeps its flag."""
+    n = ranges.size
+    if n == 0:
+        return
+    c, s = np.cos(th), np.sin(th)
+    lx, ly = x + c * mx - s * my, y + s * mx + c * my
+    yaw = th + myaw
+    two_pi = 2.0 * np.pi
+    for i in range(points.shape[0]):
+        if not keep[i]:
+            continue
+        dx, dy = points[i, 0] - lx, points[i, 1] - ly
+        if dx * dx + dy * dy >= range_max * range_max:
+            continue
+        a = np.arctan2(dy, dx) - yaw - angle_min
+        a -= two_pi * np.floor(a / two_pi)  # the bearing from angle_min, in [0, 2 pi)
+        k = int(np.floor(a / inc + 0.5))
+        if k >= n:
+            continue
+        r = np.float64(ranges[k])
+        if np.isnan(r) or r == -np.inf:
+            continue
+        keep[i] = False
+
+
+@numba.njit(cache=True)
+def _spaced(points, memory, spacing):
+    """The rows of ``points`` at least ``spacing`` from every row of ``memory`` and from each
+    other (greedy, in order)."""
+    out = np.empty_like(points)
+    count = 0
+    s2 = spacing * spacing
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        near = False
+        for j in range(memory.shape[0]):
+            dx, dy = px - memory[j, 0], py - memory[j, 1]
+            if dx * dx + dy * dy < s2:
+                near = True
+                break
+        if not near:
+            for j in range(count):
+                dx, dy = px - out[j, 0], py - out[j, 1]
+                if dx * dx + dy * dy < s2:
+                    near = True
+                    break
+        if not near:
+            out[count, 0], out[count, 1] = px, py
+            count += 1
+    return out[:count]
+
+
+@numba.njit(cache=True)
 def _silhouette_ends(ranges, range_max, pts, beam, links, tol):
     """The ends of the scanned surface's chains where the obstacle's outline ends: the next
     beam beyond the chain's end saw nothing (+inf) or something farther away (by more than
@@ -987,6 +1044,11 @@ class TrackMotion:
             return math.inf
         return float(np.sqrt(max(np.linalg.eigvalsh(m.p[2:, 2:]).max(), 0.0)))
 
+    def moving(self, track: int) -> float:
+        """The track's belief in [0, 1] that it moves (:meth:`_moving`); 0 if not seen before."""
+        m = self._tracks.get(track)
+        return m.moving if m is not None else 0.0
+
     def shift(self, track: int) -> np.ndarray:
         """Where the track is predicted to move in one period (for association)."""
         m = self._tracks.get(track)
@@ -1227,6 +1289,7 @@ class Perception:
             self.vertices = np.ascontiguousarray(self.protected)
             self.edges = np.zeros((0, 2), dtype=np.int64)
         self.rows_per_track = self.vertices.shape[0] + self.edges.shape[0]
+        self._radius = float(np.hypot(self.vertices[:, 0], self.vertices[:, 1]).max(initial=0.0))
         tau = config.point_filter_s
         self.gain = 1.0 if tau <= 0.0 else 1.0 - math.exp(-self.dt / tau)
         # Kalata's steady-state alpha-beta pair, beta = alpha^2 / (2 - alpha) (slightly
@@ -1236,6 +1299,7 @@ class Perception:
         self.jump = 3.0 * config.range_std
         self.tracker = ObstacleTracker(config)
         self.motion = TrackMotion(config, self.dt) if config.obstacle_motion == "tracked" else None
+        self.memory_steps = round(config.memory_s / self.dt)
         self.reset()
 
     def reset(self) -> None:
@@ -1245,6 +1309,76 @@ class Perception:
         self._smoothed: dict[int, np.ndarray] = {}
         self._fused: dict[int, tuple[np.ndarray, ...]] = {}
         self._held: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
+        self.memory = np.zeros((0, 2))
+        """Remembered returns of static obstacles (world, ``memory_s``), each tagged with its
+        track (``memory_track``); what stays is what left the agent's view."""
+        self.memory_track = np.zeros(0, dtype=np.int64)
+        self._memory_age = np.zeros(0, dtype=np.int64)
+
+    MAX_MEMORY = 2048
+    """Most remembered points (the oldest are forgotten first)."""
+
+    def _keep_memory(self, keep: np.ndarray) -> None:
+        self.memory = self.memory[keep]
+        self.memory_track = self.memory_track[keep]
+        self._memory_age = self._memory_age[keep]
+
+    def _forget_in_view(self, state: LoadState, scans: tuple[Scan, ...]) -> None:
+        """Forget the remembered points a beam of this step's scans points at (the scan shows
+        what is there), those older than ``memory_s`` and those beyond ``memory_range_m``."""
+        keep = self._memory_age < self.memory_steps
+        reach = self._radius + self.config.memory_range_m
+        keep &= np.hypot(self.memory[:, 0] - state.x, self.memory[:, 1] - state.y) <= reach
+        pose = (state.x, state.y, state.theta)
+        for scan in scans:
+            args = _scan_args(scan, pose)
+            _in_view(self.memory, keep, args[0], *args[2:])
+        self._keep_memory(keep)
+
+    def _recalled(self, tracks: list[Track]) -> tuple[dict[int, np.ndarray], list[Track]]:
+        """The remembered points of each live track (by id), and the tracks only the memory
+        holds now (out of view, their ids kept). A track now believed moving has its memory
+        forgotten: a moving obstacle is where the scans show it."""
+        if self.memory.shape[0] == 0:
+            return {}, []
+        live = {t.id for t in tracks}
+        moving = {
+            t.id for t in tracks if self.motion is not None and self.motion.moving(t.id) > 0.0
+        }
+        if moving:
+            self._keep_memory(~np.isin(self.memory_track, list(moving)))
+        joined: dict[int, np.ndarray] = {}
+        recalled: list[Track] = []
+        for tid in np.unique(self.memory_track).tolist():
+            pts = np.ascontiguousarray(self.memory[self.memory_track == tid])
+            if tid in live:
+                joined[tid] = pts
+            else:
+                recalled.append(Track(tid, pts, None))
+        return joined, recalled
+
+    def _remember(self, tracks: list[Track]) -> None:
+        """Age the memory by a step and add the returns of this step's static tracks (moving
+        belief 0), tagged with their track, not within ``memory_spacing_m`` of a remembered
+        point; those still in view are forgotten at the next step."""
+        self._memory_age = self._memory_age + 1
+        for t in tracks:
+            if self.motion is not None and self.motion.moving(t.id) != 0.0:
+                continue
+            new = _spaced(
+                np.ascontiguousarray(t.points), self.memory, float(self.config.memory_spacing_m)
+            )
+            if new.shape[0]:
+                self.memory = np.concatenate([self.memory, new])
+                self.memory_track = np.concatenate(
+                    [self.memory_track, np.full(new.shape[0], t.id, dtype=np.int64)]
+                )
+                self._memory_age = np.concatenate(
+                    [self._memory_age, np.zeros(new.shape[0], dtype=np.int64)]
+                )
+        if self.memory.shape[0] > self.MAX_MEMORY:
+            newest = np.sort(np.argsort(self._memory_age, kind="stable")[: self.MAX_MEMORY])
+            self._keep_memory(newest)
 
     def update(self, state: LoadState, scans: tuple[Scan, ...]) -> list[ObstaclePoint]:
         """:meth:`points` as a list of :class:`ObstaclePoint`."""
@@ -1288,6 +1422,9 @@ class Perception:
         that a steadily moving or sliding point is followed without lag."""
         cfg = self.config
         pts, seg, ends = self._returns(state, scans)
+        remembering = self.memory_steps > 0
+        if remembering and self.memory.shape[0]:
+            self._forget_in_view(state, scans)
         c, s = math.cos(state.theta), math.sin(state.theta)
         center = np.array([state.x, state.y])
         prot = self.vertices @ np.array([[c, s], [-s, c]]) + center
@@ -1301,22 +1438,29 @@ class Perception:
             cfg.nearest != "points" or self.motion is not None,
         )
         if ordered.shape[0] == 0:
-            self.tracker.update([], [])
+            tracks = self.tracker.update([], [])
             if self.motion is not None:
                 self.motion.update([], ends)
+        else:
+            bounds = starts.tolist()
+            link_bounds = link_starts.tolist()
+            clusters = [ordered[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
+            per_cluster = [
+                links[link_bounds[i] : link_bounds[i + 1]] for i in range(len(bounds) - 1)
+            ]
+            shifts = None
+            if self.motion is not None:
+                shifts = {t.id: self.motion.shift(t.id) for t in self.tracker.tracks}
+            tracks = self.tracker.update(clusters, per_cluster, shifts)
+            if self.motion is not None:
+                self.motion.update(tracks, ends)
+        joined, recalled = self._recalled(tracks) if remembering else ({}, [])
+        if remembering:
+            self._remember(tracks)
+        if not tracks and not recalled:
             self._smoothed = {}
             self._fused = {}
             return _NO_POINTS
-        bounds = starts.tolist()
-        link_bounds = link_starts.tolist()
-        clusters = [ordered[bounds[i] : bounds[i + 1]] for i in range(len(bounds) - 1)]
-        per_cluster = [links[link_bounds[i] : link_bounds[i + 1]] for i in range(len(bounds) - 1)]
-        shifts = None
-        if self.motion is not None:
-            shifts = {t.id: self.motion.shift(t.id) for t in self.tracker.tracks}
-        tracks = self.tracker.update(clusters, per_cluster, shifts)
-        if self.motion is not None:
-            self.motion.update(tracks, ends)
         surface = cfg.nearest == "surface"
         faces = cfg.nearest == "faces"
         tol = 3.0 * cfg.range_std
@@ -1327,23 +1471,30 @@ class Perception:
         smoothed: dict[int, np.ndarray] = {}
         found = []
         zero = np.zeros(2)
-        for t in tracks:
+        live = len(tracks)
+        for j, t in enumerate(tracks + recalled):
             old = self._smoothed.get(t.id)
             # the barriers take the shrunk velocity; the geometry (the fused returns, the
-            # low-pass's prediction) moves with the estimate itself, which lags nothing
-            vm = self.motion.barrier_velocity(t.id) if self.motion is not None else zero
-            v_est = self.motion.velocity(t.id) if self.motion is not None else zero
+            # low-pass's prediction) moves with the estimate itself, which lags nothing; a
+            # track the memory holds is static
+            in_view = j < live and self.motion is not None
+            vm = self.motion.barrier_velocity(t.id) if in_view else zero
+            v_est = self.motion.velocity(t.id) if in_view else zero
             links_t = t.segments if t.segments is not None else no_links
+            # a live track's remembered part: its returns out of view, after its live ones,
+            # unlinked (points of its outline)
+            mem = joined.get(t.id) if j < live else None
+            pts_in = t.points if mem is None else np.concatenate([t.points, mem])
             if faces:
                 past = self._fused.get(t.id, ())
                 fused = np.concatenate(past) if past else np.zeros((0, 2))
-                pts_t, links_t = _faces(t.points, links_t, tol, fused, band)
-                if self.fusion_scans > 1:
+                pts_t, links_t = _faces(pts_in, links_t, tol, fused, band)
+                if self.fusion_scans > 1 and j < live:
                     shift = self.dt * v_est
                     kept = [q + shift for q in past[-(self.fusion_scans - 2) :]]
                     fused_next[t.id] = (*kept, t.points + shift)
             else:
-                pts_t, links_t = t.points, (links_t if surface else no_links)
+                pts_t, links_t = pts_in, (links_t if surface else no_links)
             body, pos, otan, btan, dist, filt = _track_rows(
                 center,
                 float(state.theta),

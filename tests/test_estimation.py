@@ -548,3 +548,95 @@ def test_a_gated_filter_follows_a_jump_of_the_team_wrench_faster():
     gated_err, _ = _jump_run(EstimatorConfig(innovation_gate=13.8))
     assert gated_err[25] < 0.5 * plain_err[25], (gated_err[25], plain_err[25])
     assert gated_err[:25].sum() < plain_err[:25].sum()
+
+
+# -- covariance matching (covariance_matching_s) ------------------------------------------------
+def _noisy_run(config: EstimatorConfig, factor: float, steps: int = 600, seed: int = 5):
+    """100 Hz odometry of a load under a constant wrench, with white noise ``factor`` times the
+    estimator's assumed sensor model; the estimator and each step's estimate."""
+    dt_ns = 10_000_000
+    rng = np.random.default_rng(seed)
+    load = Load(MASS, INERTIA, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0])
+    kf = KalmanEstimator(config, MASS, INERTIA, 100)
+    std = factor * np.array(
+        [config.position_std, config.position_std, config.yaw_std,
+         config.velocity_std, config.velocity_std, config.omega_std]
+    )  # fmt: skip
+    out, previous = [], None
+    for k in range(steps):
+        out.append(kf.update(k * dt_ns, load.state(rng.normal(0.0, 1.0, 6) * std), previous))
+        load.step(np.array([5.0, -3.0, 1.0]), 0.01)
+        previous = Wrench(0.0, 0.0, 0.0, k * dt_ns)
+    return kf, out
+
+
+def test_covariance_matching_off_and_on_give_the_same_estimate():
+    """The matching scales only the reported covariance: the estimate is the plain filter's,
+    bit for bit, and with it off the covariance too."""
+    _, plain = _noisy_run(EstimatorConfig(), 2.0)
+    _, matched = _noisy_run(EstimatorConfig(covariance_matching_s=0.5), 2.0)
+    _, off = _noisy_run(EstimatorConfig(covariance_matching_s=0.0), 2.0)
+    for a, b, c in zip(plain, matched, off, strict=True):
+        assert a.state == b.state == c.state
+        np.testing.assert_array_equal(a.others, b.others)
+        np.testing.assert_array_equal(a.cov, c.cov)
+
+
+def test_covariance_matching_is_the_running_mean_of_the_nis():
+    """nis_mean is the exponential mean (time constant covariance_matching_s) of the
+    innovations' NIS per degree of freedom, written out here with the textbook kernel; the
+    reported covariance is the plain one times max(nis_mean, 1) per axis."""
+    from cotransport_agent.estimation import _innovation_nis
+
+    cfg = EstimatorConfig(covariance_matching_s=0.5)
+    plain = KalmanEstimator(EstimatorConfig(), MASS, INERTIA, 100)
+    kf = KalmanEstimator(cfg, MASS, INERTIA, 100)
+    gain = 1.0 - math.exp(-0.01 / 0.5)
+    rng = np.random.default_rng(2)
+    load = Load(MASS, INERTIA, [0.0, 0.0, 0.0], [0.2, 0.0, 0.0])
+    mean, previous = np.ones(3), None
+    for k in range(300):
+        y = load.state(rng.normal(0.0, 0.02, 6))
+        if k > 0:
+            a, b = transition(0.01, kf.scale)
+            q = process_noise(0.01, kf.scale, cfg, kf.rw_scale)
+            own = np.zeros(3)
+            obs = np.array([[y.x, y.vx], [y.y, y.vy], [y.theta, y.omega]])
+            nis = _innovation_nis(kf.x, kf.p, obs, a, b, own, q, kf.r)
+            mean = mean + gain * (0.5 * nis - mean)
+        est = kf.update(k * 10_000_000, y, previous)
+        ref = plain.update(k * 10_000_000, y, previous)
+        np.testing.assert_allclose(kf.nis_mean, mean, rtol=1e-12)
+        np.testing.assert_allclose(
+            est.cov, ref.cov * np.maximum(mean, 1.0)[:, None, None], rtol=1e-12
+        )
+        load.step(np.array([5.0, -3.0, 1.0]), 0.01)
+        previous = Wrench(0.0, 0.0, 0.0, k * 10_000_000)
+
+
+def test_covariance_matching_reads_the_odometry_noise_it_was_not_told():
+    """Odometry as noisy as the sensor model: the mean NIS per degree of freedom stays near 1
+    and the covariance as it is. Twice as noisy: near 4 on every axis (the innovations are
+    dominated by the measurement noise, 4 times the assumed variance); the plain filter's error
+    of the others' wrench grows by half against a covariance that does not move, while the
+    matched covariance grows with the innovations: the normalised error is then within the
+    plain filter's under its own sensor model, on the careful side."""
+    truth = np.array([5.0, -3.0, 1.0])
+
+    def rms(out):
+        r = np.array([(e.others - truth) / np.sqrt(e.cov[:, 2, 2]) for e in out[500:]])
+        return np.sqrt(np.mean(r**2, axis=0))
+
+    cfg = EstimatorConfig(covariance_matching_s=0.5)
+    kf1, matched1 = _noisy_run(cfg, 1.0, steps=2000)
+    kf2, matched2 = _noisy_run(cfg, 2.0, steps=2000)
+    _, plain1 = _noisy_run(EstimatorConfig(), 1.0, steps=2000)
+    _, plain2 = _noisy_run(EstimatorConfig(), 2.0, steps=2000)
+    assert np.all(np.abs(kf1.nis_mean - 1.0) < 0.35), kf1.nis_mean
+    assert np.all((kf2.nis_mean > 2.5) & (kf2.nis_mean < 6.0)), kf2.nis_mean
+    base = rms(plain1)
+    assert np.all(rms(plain2) / base > 1.4), rms(plain2) / base  # measured 1.5
+    # the whole P scaled by the NIS (x4) over-covers an error that grew by 1.5: measured 0.76,
+    # on the careful side, where the plain filter is optimistic by 1.5
+    assert np.all((rms(matched2) / base > 0.6) & (rms(matched2) / base < 1.1)), rms(matched2)
+    assert np.all(np.abs(rms(matched1) / base - 1.0) < 0.2), rms(matched1) / base

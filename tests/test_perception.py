@@ -76,6 +76,7 @@ def paper_points(**kw) -> PerceptionConfig:
         point_filter_s=0.0,
         fusion_s=0.0,
         obstacle_motion="static",
+        memory_s=0.0,
     )
     return PerceptionConfig(**{**base, **kw})
 
@@ -505,8 +506,10 @@ def test_an_empty_scan_is_a_dropout_held_for_dropout_hold_steps(hold):
 
     # the default pipeline (outline rows, faces, filter, tracked motion): a held step is the
     # step the last scan itself would give, to the bit
-    per = Perception(PerceptionConfig(dropout_hold_steps=hold), PROTECTED)
-    twin = Perception(PerceptionConfig(dropout_hold_steps=hold), PROTECTED)
+    # (memory_s: 0; a dropout carries no beam, so the memory of static returns would keep
+    # the obstacle beyond the hold, for memory_s: tested below)
+    per = Perception(PerceptionConfig(dropout_hold_steps=hold, memory_s=0.0), PROTECTED)
+    twin = Perception(PerceptionConfig(dropout_hold_steps=hold, memory_s=0.0), PROTECTED)
     first = per.update(state, (scan,))
     assert first and len(first) == per.rows_per_track
     twin.update(state, (scan,))
@@ -557,3 +560,168 @@ def test_near_returns_equals_the_masked_selection(n, q, reach, seed) -> None:
     got_pts, got_seg = _near_returns(pts, seg, prot, reach)
     np.testing.assert_array_equal(got_pts, pts[near])
     np.testing.assert_array_equal(got_seg, want_seg.reshape(-1, 2))
+
+
+# -- memory of static obstacles out of view (memory_s) -------------------------------------------
+def test_in_view_hand_worked():
+    """A point is forgotten where a beam of the scan points at it within range (a return or
+    +inf there); out of the field of view, beyond range or on a beam with no valid reading it
+    is kept."""
+    from cotransport_agent.perception import _in_view
+
+    # a laser at the load's centre facing +x, 5 beams over [-pi/4, pi/4], range 2 m
+    inc = math.pi / 8
+    ranges = np.array([1.0, np.inf, np.nan, -np.inf, 0.5])
+    pts = np.array(
+        [
+            [1.5 * math.cos(-math.pi / 4), 1.5 * math.sin(-math.pi / 4)],  # beam 0, behind
+            [1.0 * math.cos(-math.pi / 8), 1.0 * math.sin(-math.pi / 8)],  # beam 1: free (+inf)
+            [1.0, 0.0],  # beam 2: NaN, no reading
+            [1.0 * math.cos(math.pi / 8), 1.0 * math.sin(math.pi / 8)],  # beam 3: -inf
+            [-1.0, 0.0],  # behind the laser: out of the field of view
+            [2.5, 0.0],  # beyond range_max
+            [0.4 * math.cos(math.pi / 4), 0.4 * math.sin(math.pi / 4)],  # beam 4, before
+            [math.cos(math.pi / 4 + 0.6 * inc), math.sin(math.pi / 4 + 0.6 * inc)],  # past beam 4
+        ]
+    )
+    keep = np.ones(len(pts), dtype=bool)
+    _in_view(pts, keep, ranges, 2.0, -math.pi / 4, inc, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert keep.tolist() == [False, False, True, True, True, True, False, True]
+    # the same seen from a moved, turned load through a mounted laser: the same answer
+    x, y, th, mount = 1.0, -2.0, 0.7, (0.3, 0.1, -0.4)
+    c, s = math.cos(th), math.sin(th)
+    lx, ly = x + c * mount[0] - s * mount[1], y + s * mount[0] + c * mount[1]
+    yaw = th + mount[2]
+    moved = np.stack(
+        [
+            lx + math.cos(yaw) * pts[:, 0] - math.sin(yaw) * pts[:, 1],
+            ly + math.sin(yaw) * pts[:, 0] + math.cos(yaw) * pts[:, 1],
+        ],
+        axis=1,
+    )
+    keep = np.ones(len(pts), dtype=bool)
+    _in_view(moved, keep, ranges, 2.0, -math.pi / 4, inc, x, y, th, *mount)
+    assert keep.tolist() == [False, False, True, True, True, True, False, True]
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 60), st.integers(0, 20), fl(0.01, 0.5), st.integers(0, 2**31 - 1))
+def test_spaced_keeps_points_apart_and_covers_the_rest(n, m, spacing, seed):
+    """The points added to the memory are at least ``spacing`` from it and from each other,
+    and every point left out lies within ``spacing`` of a kept or remembered one."""
+    from cotransport_agent.perception import _spaced
+
+    rng = np.random.default_rng(seed)
+    pts, mem = rng.uniform(0, 1, (n, 2)), rng.uniform(0, 1, (m, 2))
+    new = _spaced(pts, mem, spacing)
+    both = np.concatenate([mem, new])
+    for i, p in enumerate(new):
+        d = np.hypot(*(both - p).T)
+        d[m + i] = np.inf
+        assert d.min() >= spacing
+    for p in pts:
+        assert np.hypot(*(both - p).T).min() < spacing or any((new == p).all(axis=1))
+
+
+def half_view_laser() -> Laser:
+    """A laser at the load's centre with a 180-degree field of view facing +x."""
+    spec = LaserSpec(mount=(0.0, 0.0, 0.0), fov_deg=180, beams=181, range_min=0.05, range_max=4.0)
+    return Laser(spec, FRAME, 0.0, np.random.default_rng(0))
+
+
+def turned(per: Perception, las: Laser, theta: float, segs) -> list:
+    state = LoadState(0.0, 0.0, theta, 0.0, 0.0, 0.0)
+    return per.update(state, (las.scan((0.0, 0.0, theta), segs, 0),))
+
+
+def test_a_static_obstacle_out_of_view_is_remembered_for_memory_s():
+    """A post that leaves the field of view as the load turns keeps its track and its
+    barrier rows, where it was, for ``memory_s``; then it is forgotten. With ``memory_s: 0``
+    (the paper) it is gone as soon as it leaves view."""
+    las = half_view_laser()
+    segs = square(0.0, 1.2, 0.1)  # a post to the load's left, 1 m from its side
+    dt = 0.01
+    per = Perception(PerceptionConfig(memory_s=0.5), PROTECTED, dt=dt)
+    paper = Perception(PerceptionConfig(memory_s=0.0), PROTECTED, dt=dt)
+    seen = [turned(per, las, 0.0, segs) for _ in range(20)]
+    assert {o.track for o in seen[-1]} == {seen[0][0].track}
+    before = min(o.distance for o in seen[-1])
+    assert turned(paper, las, 0.0, segs)
+    # the load turns by 50 degrees: the post is now behind the laser's field of view
+    out = turned(per, las, -0.9, segs)
+    assert (
+        las.scan((0.0, 0.0, -0.9), segs, 0).ranges.size
+        and not np.isfinite(las.scan((0.0, 0.0, -0.9), segs, 0).ranges).any()
+    )
+    assert turned(paper, las, -0.9, segs) == []
+    assert {o.track for o in out} == {seen[0][0].track}
+    # the post is where it was: its nearest point is as far from the (turned) outline as the
+    # outline's geometry says (within the laser's 1 cm spacing of remembered returns)
+    c, s = math.cos(-0.9), math.sin(-0.9)
+    outline = np.array(PROTECTED) @ np.array([[c, s], [-s, c]])
+    post = np.array([[x, y] for x in np.linspace(-0.1, 0.1, 21) for y in (1.1,)])
+    true = min(np.hypot(*(outline - p).T).min() for p in post)
+    assert min(o.distance for o in out) == pytest.approx(true, abs=0.03)
+    assert before > 0
+    steps = round(0.5 / dt)
+    for _ in range(steps - 2):
+        assert turned(per, las, -0.9, segs)
+    for _ in range(3):
+        last = turned(per, las, -0.9, segs)
+    assert last == []
+
+
+def test_a_remembered_point_is_forgotten_once_a_beam_shows_it_gone():
+    """The post leaves view, is removed, and the load turns back: the beams now pass through
+    where it was, and no barrier of it is left."""
+    las = half_view_laser()
+    segs = square(0.0, 1.2, 0.1)
+    per = Perception(PerceptionConfig(memory_s=5.0), PROTECTED)
+    for _ in range(10):
+        turned(per, las, 0.0, segs)
+    assert turned(per, las, -0.9, segs)  # remembered
+    empty = np.zeros((0, 2, 2))
+    assert turned(per, las, -0.9, empty)  # still out of view, still remembered
+    assert turned(per, las, 0.0, empty) == []  # in view again: the scan shows it gone
+
+
+def test_moving_obstacles_are_not_remembered():
+    """Only a track whose moving belief is 0 is remembered: a moving obstacle out of view
+    could be anywhere."""
+    las = half_view_laser()
+    segs = square(0.0, 1.2, 0.1)
+    per = Perception(PerceptionConfig(memory_s=5.0), PROTECTED)
+    per.motion.moving = lambda track: 1.0
+    for _ in range(10):
+        turned(per, las, 0.0, segs)
+    assert per.memory.shape[0] == 0
+    assert turned(per, las, -0.9, segs) == []
+
+
+def test_memory_forgets_points_beyond_memory_range():
+    las = half_view_laser()
+    segs = square(0.0, 1.2, 0.1)
+    per = Perception(PerceptionConfig(memory_s=5.0, memory_range_m=1.0), PROTECTED)
+    for _ in range(10):
+        turned(per, las, 0.0, segs)
+    assert turned(per, las, -0.9, segs)
+    # the load moves 1.5 m away (along -y, the post now behind it and out of view)
+    state = LoadState(0.0, -1.5, -0.9, 0.0, 0.0, 0.0)
+    assert per.update(state, (las.scan((0.0, -1.5, -0.9), segs, 0),)) == []
+
+
+def test_a_dropout_beyond_its_hold_keeps_the_remembered_obstacle():
+    """An empty scan shows nothing of where the obstacle was: the memory keeps it."""
+    import dataclasses
+
+    las = laser()
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    scan = las.scan((0, 0, 0), square(1.2, 0.0), 0)  # within memory_range_m of the load
+    empty = dataclasses.replace(scan, ranges=np.zeros(0, dtype=np.float32))
+    per = Perception(PerceptionConfig(dropout_hold_steps=0, memory_s=1.0), PROTECTED)
+    first = per.update(state, (scan,))
+    again = per.update(state, (empty,))
+    assert {o.track for o in again} == {o.track for o in first}
+    assert min(o.distance for o in again) == pytest.approx(min(o.distance for o in first), abs=0.03)
+    assert per.update(state, (scan,))  # seen again: the live track, the memory forgotten
+    assert per.memory.shape[0] <= 40  # only this step's returns, spaced, until the next scan

@@ -47,6 +47,7 @@
     follower.estimator.omega_rw: 0.0001
     follower.estimator.initial_others_accel_std: 1.0
     follower.estimator.innovation_gate: 0.0
+    follower.estimator.covariance_matching_s: 0.0
     follower.estimator.stabilize_team: true
     follower.estimator.loop_decay_per_s: 1.0
     follower.robust.kappa: 1.0
@@ -88,4 +89,7 @@
     follower.perception.range_std: 0.02
     follower.perception.speed_deadband_mps: 0.05
     follower.perception.motion_confirm_s: 0.2
+    follower.perception.memory_s: 0.0
+    follower.perception.memory_spacing_m: 0.05
+    follower.perception.memory_range_m: 1.0
     follower.perception.dropout_hold_steps: 10

@@ -42,6 +42,7 @@
     leader.estimator.omega_rw: 0.0001
     leader.estimator.initial_others_accel_std: 1.0
     leader.estimator.innovation_gate: 0.0
+    leader.estimator.covariance_matching_s: 0.0
     leader.estimator.stabilize_team: true
     leader.estimator.loop_decay_per_s: 1.0
     leader.kp: [40.0, 40.0]

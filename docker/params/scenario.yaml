@@ -173,6 +173,7 @@ controller:
       omega_rw: 0.0001
       initial_others_accel_std: 1.0
       innovation_gate: 0.0
+      covariance_matching_s: 0.0
       stabilize_team: true
       loop_decay_per_s: 1.0
     kp:
@@ -234,6 +235,7 @@ controller:
       omega_rw: 0.0001
       initial_others_accel_std: 1.0
       innovation_gate: 0.0
+      covariance_matching_s: 0.0
       stabilize_team: true
       loop_decay_per_s: 1.0
     robust:
@@ -280,6 +282,9 @@ controller:
       range_std: 0.02
       speed_deadband_mps: 0.05
       motion_confirm_s: 0.2
+      memory_s: 0.0
+      memory_spacing_m: 0.05
+      memory_range_m: 1.0
       dropout_hold_steps: 10
 sim:
   load_occludes_lasers: false

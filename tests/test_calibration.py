@@ -1,0 +1,116 @@
+"""The disturbance observer's covariance says how wrong its estimate is (issue: the robust
+margins of cotransport_agent/robust.py mean a probability only if it does).
+
+Measured against the simulator's truth: each follower's estimate of the others' wrench (the
+sum of every other agent's applied wrench, world frame) divided by the standard deviation its
+covariance reports, per axis. A calibrated estimator gives an RMS of 1; the acceptance band is
+0.7-1.5 on every axis at every noise level of docs/robustness.md.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cotransport_agent.controller import make_controller
+from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import load_scenario
+
+NOISE = {
+    "L0": {},
+    "L1": {
+        "noise.odom.position_std": 0.005,
+        "noise.odom.yaw_std": 0.0025,
+        "noise.odom.velocity_std": 0.01,
+        "noise.odom.omega_std": 0.01,
+        "noise.laser_range_std": 0.01,
+    },
+    "L2": {
+        "noise.odom.position_std": 0.01,
+        "noise.odom.yaw_std": 0.005,
+        "noise.odom.velocity_std": 0.02,
+        "noise.odom.omega_std": 0.02,
+        "noise.laser_range_std": 0.02,
+    },
+    "L3": {
+        "noise.odom.position_std": 0.02,
+        "noise.odom.yaw_std": 0.01,
+        "noise.odom.velocity_std": 0.03,
+        "noise.odom.omega_std": 0.03,
+        "noise.laser_range_std": 0.03,
+    },
+}
+SETTLE_STEPS = 200
+"""The start-up transient left out (2 s at 100 Hz: the observer starts knowing nothing)."""
+
+
+def normalised_errors(
+    level: str, duration_s: float, seed: int = 1, overrides: dict | None = None
+) -> np.ndarray:
+    """(K, 3): every follower's (w_hat - w_true) / sigma per step after the transient,
+    x / y / moment, on default.yaml at noise ``level``. The truth of step k's estimate is the
+    others' wrench applied over step k, which the QP's zeroth-order prediction takes it for."""
+    scenario = load_scenario(
+        "config/default.yaml", {**NOISE[level], "seed": seed, **(overrides or {})}
+    )
+    seen: dict[str, list] = {}
+
+    def factory(cfg):
+        ctl = make_controller(cfg)
+        if cfg.role == "follower":
+            update = ctl.predictor.update
+
+            def observed(stamp, state, previous, update=update, ctl=ctl, name=cfg.name):
+                out = update(stamp, state, previous)
+                est = ctl.predictor.estimate
+                sigma = np.sqrt(np.maximum(est.cov[:, 2, 2], 0.0))
+                seen.setdefault(name, []).append((est.others.copy(), sigma))
+                return out
+
+            ctl.predictor.update = observed
+        return ctl
+
+    rec = run_scenario(scenario, duration_s=duration_s, factory=factory)
+    forces = {n: np.array(tr.forces) for n, tr in rec.agents.items()}
+    total = sum(forces.values())
+    out = []
+    for name, rows in seen.items():
+        w = np.array([r[0] for r in rows])
+        sigma = np.array([r[1] for r in rows])
+        truth = total - forces[name]
+        k = min(len(w), len(truth))
+        out.append(((w[:k] - truth[:k]) / np.maximum(sigma[:k], 1e-12))[SETTLE_STEPS:])
+    return np.concatenate(out)
+
+
+def _rms(level: str, overrides: dict | None = None) -> np.ndarray:
+    r = normalised_errors(level, 12.0, overrides=overrides)
+    return np.sqrt(np.mean(r**2, axis=0))
+
+
+UNCALIBRATED = pytest.mark.xfail(
+    strict=True,
+    reason="the default observer is optimistic at L2 (moment 1.9) and L3 (y 1.5, moment 2.4): "
+    "its sensor model is L2's and the others' moment changes as their arms turn, which no "
+    "random walk describes; covariance_matching_s calibrates it but destabilises teams "
+    "(docs/method.md)",
+)
+
+
+@pytest.mark.parametrize(
+    "level",
+    ["L0", "L1", pytest.param("L2", marks=UNCALIBRATED), pytest.param("L3", marks=UNCALIBRATED)],
+)
+def test_the_others_wrench_estimate_is_calibrated(level):
+    """RMS of the normalised error within 0.7-1.5 on each axis (default.yaml, 12 s, through
+    the wall at (3, 3) where the team ramps its wrench), measured: L0 0.75 / 0.94 / 1.30,
+    L1 0.82 / 1.03 / 1.40."""
+    rms = _rms(level)
+    assert np.all(rms >= 0.7) and np.all(rms <= 1.5), f"{level}: RMS x/y/moment {rms.round(2)}"
+
+
+def test_covariance_matching_calibrates_the_noisiest_level():
+    """With ``covariance_matching_s: 0.5`` the L3 covariance grows with the innovations: RMS
+    within the band on every axis (measured 0.82 / 1.03 / 1.33; 0.99 / 1.54 / 2.44 without)."""
+    rms = _rms("L3", {"controller.follower.estimator.covariance_matching_s": 0.5})
+    assert np.all(rms >= 0.7) and np.all(rms <= 1.5), f"L3: RMS x/y/moment {rms.round(2)}"
