@@ -857,23 +857,26 @@ def _registration(points, lines, ends, key_ends, offset, gate, end_gate, range_v
     (:func:`_fit_lines`) shifted by ``offset``: the information Lambda = sum n n^T / var and
     eta = sum n r / var (r = n . (p - q), the residual along the face's normal n) of the
     translation still to apply, over the returns that fall inside a face's extent within
-    ``gate`` of it; and their count. An end is matched within ``end_gate``: the faces'
-    information pins the offset along their normals only, so along a face the prediction
-    may be off by more than a face's gate. Each residual's variance is the return's and the face's
-    range noise (2 ``range_var``) plus the face's direction error times the return's
-    distance s from the face's centre, s^2 range_var / sum (s_i - s_mean)^2: a face seen
-    through few returns, or a return far along it, weighs less (the points slide along a
-    face as the load moves, and a tilted face would turn that slide into motion). A face's
-    tangential shift is unobservable from it, but not from where its outline ends: each
-    silhouette end of the current scan (``ends``) is compared along its face with the
-    keyframe's end (``key_ends``) pointing the same way nearest to it. Where an end lies
-    between two beams is a quantisation whose error drifts as the beams slide along the face
-    (not white noise), so its variance is taken as (g^2 + g_key^2) / 3, four times a uniform
-    quantisation's, and an end whose returns are more than ``max_gap`` apart (far away) is
-    not used."""
+    ``gate`` of it (:func:`_face_information`), plus its silhouette ends'
+    (:func:`_end_information`); and the count of returns used."""
+    lam, eta, count = _face_information(points, lines, offset, gate, range_var)
+    lam_end, eta_end = _end_information(ends, key_ends, offset, end_gate, range_var, max_gap)
+    return lam + lam_end, eta + eta_end, count
+
+
+@numba.njit(cache=True)
+def _end_information(ends, key_ends, offset, end_gate, range_var, max_gap):
+    """The information (Lambda, eta) of a track's silhouette ends (:func:`_registration`). A
+    face's tangential shift is unobservable from it, but not from where its outline ends:
+    each silhouette end of the current scan (``ends``) is compared along its face with the
+    keyframe's end (``key_ends``) pointing the same way nearest to it, within ``end_gate``
+    (the faces' information pins the offset along their normals only, so along a face the
+    prediction may be off by more than a face's gate). Where an end lies between two beams is
+    a quantisation whose error drifts as the beams slide along the face (not white noise), so
+    its variance is taken as (g^2 + g_key^2) / 3, four times a uniform quantisation's, and an
+    end whose returns are more than ``max_gap`` apart (far away) is not used."""
     lam = np.zeros((2, 2))
     eta = np.zeros(2)
-    count = 0
     for e in range(ends.shape[0]):
         if ends[e, 4] > max_gap:
             continue
@@ -895,6 +898,20 @@ def _registration(points, lines, ends, key_ends, offset, gate, end_gate, range_v
             lam[1, 1] += ty * ty / var
             eta[0] += tx * res / var
             eta[1] += ty * res / var
+    return lam, eta
+
+
+@numba.njit(cache=True)
+def _face_information(points, lines, offset, gate, range_var):
+    """The faces' part of :func:`_registration`: each return's residual along the normal of
+    the keyframe face it falls on. Its variance is the return's and the face's range noise
+    (2 ``range_var``) plus the face's direction error times the return's distance s from the
+    face's centre, s^2 range_var / sum (s_i - s_mean)^2: a face seen through few returns, or
+    a return far along it, weighs less (the points slide along a face as the load moves, and
+    a tilted face would turn that slide into motion)."""
+    lam = np.zeros((2, 2))
+    eta = np.zeros(2)
+    count = 0
     for i in range(points.shape[0]):
         px, py = points[i, 0] - offset[0], points[i, 1] - offset[1]
         best, nx, ny, res, var = gate, 0.0, 0.0, 0.0, 0.0
@@ -920,7 +937,7 @@ def _registration(points, lines, ends, key_ends, offset, gate, end_gate, range_v
 
 
 @numba.njit(cache=True)
-def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving):
+def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving, lam_end):
     """One step of a track's Kalman filter over x = [offset (2), velocity (2)]: the velocity
     a random walk driven by white acceleration of spectral density ``accel_var`` that reverts
     to rest with time constant ``speed_time`` (an Ornstein-Uhlenbeck process: most obstacles
@@ -929,10 +946,12 @@ def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving)
     obstacle keeps its velocity where its faces stop showing it), the offset its integral;
     then an update with the registration's information (Lambda, eta) along each direction it
     observes
-    (:func:`_observed`). A direction it does not observe keeps its prediction: the gain is
-    projected onto the observed directions (and the covariance updated in Joseph form, which
-    holds for any gain), so that noise on nearly parallel faces' normals cannot leak into the
-    unobserved motion along them."""
+    (:func:`_observed` of the faces' part, ``lam - lam_end``; a direction the silhouette ends'
+    information ``lam_end`` covers is observed whatever its ratio to the faces'). A direction
+    it does not observe keeps its prediction: the gain is projected onto the observed
+    directions (and the covariance updated in Joseph form, which holds for any gain), so that
+    noise on nearly parallel faces' normals cannot leak into the unobserved motion along
+    them."""
     phi = np.exp(-dt * (1.0 - moving) / speed_time)
     qv = accel_var * dt
     f = np.eye(4)
@@ -945,7 +964,16 @@ def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving)
         q[2 + k, 2 + k] = qv
     x = f @ x
     p = f @ p @ f.T + q
-    dirs, count = _observed(lam, min_ratio)
+    dirs, count = _observed(lam - lam_end, min_ratio)
+    if count == 0:
+        dirs, count = _observed(lam, min_ratio)
+    elif count == 1:
+        wx, wy = dirs[1, 0], dirs[1, 1]  # the faces' weak direction
+        along = wx * (lam_end[0, 0] * wx + lam_end[0, 1] * wy) + wy * (
+            lam_end[1, 0] * wx + lam_end[1, 1] * wy
+        )
+        if along > END_INFO_MIN:
+            count = 2  # an outline's end shows the motion along the face
     for j in range(count):
         nx, ny = dirs[j, 0], dirs[j, 1]
         weight = nx * (lam[0, 0] * nx + lam[0, 1] * ny) + ny * (lam[1, 0] * nx + lam[1, 1] * ny)
@@ -969,6 +997,11 @@ def _motion_update(x, p, lam, eta, dt, accel_var, speed_time, min_ratio, moving)
         ikh = np.eye(4) - np.outer(k, h)
         p = ikh @ p @ ikh.T + r * np.outer(k, k)
     return x, 0.5 * (p + p.T)
+
+
+END_INFO_MIN = 1.0
+"""Least information (1/m^2: a position std of 1 m) a silhouette end must give along a face
+for :func:`_motion_update` to take that direction as observed."""
 
 
 @numba.njit(cache=True)
@@ -1072,13 +1105,14 @@ class TrackMotion:
                 out[t.id] = _Motion(_fit_lines(t.points, seg, tol, 0.15), mine, 0, np.zeros(4), p)
                 continue
             gate = 4.0 * cfg.range_std + 0.05
-            lam, eta, count = _registration(
-                t.points,
-                m.key_lines,
+            offset = m.x[:2] + self.dt * m.x[2:]
+            lam, eta, count = _face_information(
+                t.points, m.key_lines, offset, gate, self._range_var
+            )
+            lam_end, eta_end = _end_information(
                 mine,
                 m.key_ends,
-                m.x[:2] + self.dt * m.x[2:],
-                gate,
+                offset,
                 cfg.cluster_tolerance_m,
                 self._range_var,
                 cfg.motion_end_gap_m,
@@ -1086,13 +1120,14 @@ class TrackMotion:
             m.x, m.p = _motion_update(
                 m.x,
                 m.p,
-                lam,
-                eta,
+                lam + lam_end,
+                eta + eta_end,
                 self.dt,
                 self._accel_var,
                 cfg.motion_speed_time_s,
                 0.1,
                 m.moving,
+                lam_end,
             )
             m.key_age += 1
             if m.key_age >= self._keyframe_steps or count < max(3, t.points.shape[0] // 2):

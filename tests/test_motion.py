@@ -92,6 +92,49 @@ def test_a_crossing_box_is_estimated_and_believed_moving(noise, seed):
     assert per.motion.velocity_std(track) < 0.1
 
 
+@pytest.mark.parametrize(("noise", "seed"), [(0.0, 0), (0.02, 5), (0.02, 6)])
+def test_a_plate_moving_along_its_face_is_seen_moving_by_its_ends(noise, seed):
+    """A 0.6 m plate 1.2 m ahead of a load at rest slides along its own face at 0.35 m/s:
+    only one face is in view, whose information (thousands per m^2 along its normal) dwarfs
+    its two silhouette ends' (hundreds, along the face). The ends alone show the motion, and
+    the filter takes them (docs/method.md: a box crossing the course was believed static for
+    1.4 s while one follower saw only its side face); after 1 s the estimate is within
+    0.1 m/s of the truth and the barriers take it whole."""
+    las = laser((0.0, 0.0, math.pi / 2), 180, 181, 4.0, noise, seed)
+    per = Perception(PerceptionConfig(), OUTLINE, OUTLINE, DT)
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    truth = np.array([0.35, 0.0])
+    for k in range(151):
+        x0 = -0.6 + 0.35 * k * DT
+        plate = np.array([[[x0, 1.2], [x0 + 0.6, 1.2]]])
+        rows = per.points(state, (las.scan((0.0, 0.0, 0.0), plate, k),))
+        track = int(rows.track[0])
+        if k == 0:
+            first = track
+        assert track == first
+        if k >= 100:
+            v = per.motion.velocity(track)
+            assert np.hypot(*(v - truth)) < 0.1, (k, v)
+            np.testing.assert_array_equal(per.motion.barrier_velocity(track), v)
+
+
+def test_motion_update_takes_the_direction_only_an_end_observes():
+    """_motion_update with a face's information along y and an end's along x: the velocity
+    along x is corrected (the end is a measurement, whatever its ratio to the face's); with
+    the end's part given as face information instead, x keeps its prediction (the ratio test
+    of :func:`_observed`: a weak direction of nearly parallel faces is noise)."""
+    from cotransport_agent.perception import _motion_update
+
+    x, p = np.zeros(4), np.diag([1e-4, 1e-4, 0.25, 0.25])
+    face = np.diag([0.0, 10000.0])
+    end = np.diag([300.0, 0.0])
+    eta = np.array([300.0 * 0.01, 0.0])  # the end says: 1 cm further along x
+    with_end, _ = _motion_update(x, p, face + end, eta, DT, 0.0225, 2.0, 0.1, 0.0, end)
+    as_face, _ = _motion_update(x, p, face + end, eta, DT, 0.0225, 2.0, 0.1, 0.0, 0.0 * end)
+    assert with_end[0] > 1e-4 and with_end[2] > 1e-3  # both moved towards the end
+    assert as_face[0] == 0.0 and as_face[2] == 0.0
+
+
 # -- which directions the registration observes ---------------------------------------------------
 def test_observed_hand_worked():
     """Both eigenvectors where the information spans the plane, the strong one alone where
