@@ -80,15 +80,18 @@ def test_generated_teams_of_2_and_16_are_safe_at_l2(followers):
 
 def test_a_team_of_12_tracks_because_the_assist_is_not_divided_by_falling_trust():
     """Around the obstacles trust falls to about half of n - 1 in a team of 12. Divided by
-    that trust (``nominal_share: trust``) the followers' assist doubles, pushes the load past
-    the course and tracking fails; split over the expected team (the default) it tracks."""
+    that trust (``nominal_share: trust``) the followers' assist grows, pushes the load past
+    the course and the team fights it back; split over the expected team (the default) it
+    tracks. Measured (30 s, seed 1): RMSE 0.68 m and follower force variation 11 N/s by
+    default, 0.93 m and 59 N/s divided by trust (1.8 m before the moving obstacles' velocity
+    was seen through one face, docs/robustness.md)."""
     team = {"team.followers": 11}
     m = metrics(team, duration=30.0)
     assert is_safe(m), safety_failures(m)
     assert m["tracking_rmse_m"] <= 1.0
     by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 30.0)
-    assert by_trust["tracking_rmse_m"] > 1.3
-    assert by_trust["tracking_rmse_m"] > 2.0 * m["tracking_rmse_m"]
+    assert by_trust["tracking_rmse_m"] > 1.2 * m["tracking_rmse_m"]
+    assert by_trust["max_follower_force_tv_nps"] > 3.0 * m["max_follower_force_tv_nps"]
 
 
 @pytest.mark.parametrize(
