@@ -531,8 +531,8 @@ class SimNode(LeanNode):
             return
         if now - self._health_at >= HEALTH_S:
             self.publish_health()
-        if self.started and now - self._clock_sent_at > CLOCK_KEEPALIVE_S:
-            self._publish_clock(self.episode.t_ns)  # the same time again: "still here"
+        if self.started:
+            self._keepalive(now)
         if self.drain_until is not None:
             if now > self.drain_until or self._diagnostics_complete():
                 self._finish()
@@ -762,8 +762,13 @@ class SimNode(LeanNode):
         )
         while (left := end - time.monotonic()) > 0.0:
             time.sleep(min(left, CLOCK_KEEPALIVE_S / 2))
-            if time.monotonic() - self._clock_sent_at > CLOCK_KEEPALIVE_S:
-                self._publish_clock(self.episode.t_ns)  # the same time again: "still here"
+            self._keepalive(time.monotonic())
+
+    def _keepalive(self, now: float) -> None:
+        """/clock again at the same time ("still here") when nothing was sent on it for
+        :data:`CLOCK_KEEPALIVE_S`: a simulator waiting on a step is not a dead one."""
+        if now - self._clock_sent_at > CLOCK_KEEPALIVE_S:
+            self._publish_clock(self.episode.t_ns)
 
     def _anchor(self) -> None:
         """Realtime: the wall-clock time that corresponds to simulation time 0."""
