@@ -106,6 +106,34 @@ class Noise(Strict):
     """Gaussian noise on every laser range, unless the laser sets its own ``noise_std`` [m]."""
 
 
+NOISE_LEVELS: dict[str, dict[str, float]] = {
+    "L0": {},
+    "L1": {
+        "noise.odom.position_std": 0.005,
+        "noise.odom.yaw_std": 0.0025,
+        "noise.odom.velocity_std": 0.01,
+        "noise.odom.omega_std": 0.01,
+        "noise.laser_range_std": 0.01,
+    },
+    "L2": {
+        "noise.odom.position_std": 0.01,
+        "noise.odom.yaw_std": 0.005,
+        "noise.odom.velocity_std": 0.02,
+        "noise.odom.omega_std": 0.02,
+        "noise.laser_range_std": 0.02,
+    },
+    "L3": {
+        "noise.odom.position_std": 0.02,
+        "noise.odom.yaw_std": 0.01,
+        "noise.odom.velocity_std": 0.03,
+        "noise.odom.omega_std": 0.03,
+        "noise.laser_range_std": 0.03,
+    },
+}
+"""The noise levels of docs/robustness.md, as overrides of :func:`load_scenario` (L0: the
+scene's own noise). Read them, do not change them: sweeps and tests share them."""
+
+
 def _check_polyline(points: list[tuple[float, float]], closed: bool) -> None:
     n = len(points)
     for a in range(n if closed else n - 1):

@@ -14,32 +14,9 @@ import pytest
 
 from cotransport_agent.controller import make_controller
 from cotransport_sim.run import run_scenario
+from cotransport_sim.scenario import NOISE_LEVELS as NOISE
 from cotransport_sim.scenario import load_scenario
 
-NOISE = {
-    "L0": {},
-    "L1": {
-        "noise.odom.position_std": 0.005,
-        "noise.odom.yaw_std": 0.0025,
-        "noise.odom.velocity_std": 0.01,
-        "noise.odom.omega_std": 0.01,
-        "noise.laser_range_std": 0.01,
-    },
-    "L2": {
-        "noise.odom.position_std": 0.01,
-        "noise.odom.yaw_std": 0.005,
-        "noise.odom.velocity_std": 0.02,
-        "noise.odom.omega_std": 0.02,
-        "noise.laser_range_std": 0.02,
-    },
-    "L3": {
-        "noise.odom.position_std": 0.02,
-        "noise.odom.yaw_std": 0.01,
-        "noise.odom.velocity_std": 0.03,
-        "noise.odom.omega_std": 0.03,
-        "noise.laser_range_std": 0.03,
-    },
-}
 SETTLE_STEPS = 200
 """The start-up transient left out (2 s at 100 Hz: the observer starts knowing nothing)."""
 

@@ -12,24 +12,12 @@ import pytest
 from cotransport_sim.recording import compute_metrics
 from cotransport_sim.run import run_scenario
 from cotransport_sim.safety import is_safe, safety_failures
-from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, load_scenario
+from cotransport_sim.scenario import CONFIG_DIR, DEFAULT_CONFIG, NOISE_LEVELS, load_scenario
 
 pytestmark = pytest.mark.slow
 
-L2 = {
-    "noise.odom.position_std": 0.01,
-    "noise.odom.yaw_std": 0.005,
-    "noise.odom.velocity_std": 0.02,
-    "noise.odom.omega_std": 0.02,
-    "noise.laser_range_std": 0.02,
-}
-L3 = {
-    "noise.odom.position_std": 0.02,
-    "noise.odom.yaw_std": 0.01,
-    "noise.odom.velocity_std": 0.03,
-    "noise.odom.omega_std": 0.03,
-    "noise.laser_range_std": 0.03,
-}
+L2 = NOISE_LEVELS["L2"]
+L3 = NOISE_LEVELS["L3"]
 
 
 def metrics(overrides=None, duration=9.0, seed=1, config=DEFAULT_CONFIG):

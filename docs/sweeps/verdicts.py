@@ -31,30 +31,8 @@ import time
 
 import yaml
 
-NOISE = {
-    "L0": {},
-    "L1": {
-        "noise.odom.position_std": 0.005,
-        "noise.odom.yaw_std": 0.0025,
-        "noise.odom.velocity_std": 0.01,
-        "noise.odom.omega_std": 0.01,
-        "noise.laser_range_std": 0.01,
-    },
-    "L2": {
-        "noise.odom.position_std": 0.01,
-        "noise.odom.yaw_std": 0.005,
-        "noise.odom.velocity_std": 0.02,
-        "noise.odom.omega_std": 0.02,
-        "noise.laser_range_std": 0.02,
-    },
-    "L3": {
-        "noise.odom.position_std": 0.02,
-        "noise.odom.yaw_std": 0.01,
-        "noise.odom.velocity_std": 0.03,
-        "noise.odom.omega_std": 0.03,
-        "noise.laser_range_std": 0.03,
-    },
-}
+from cotransport_sim.scenario import NOISE_LEVELS as NOISE
+
 CROSSING = "docs/sweeps/moving/crossing.yaml"
 HEAD_ON = "docs/sweeps/moving/head_on.yaml"
 SPEED = "world.moving_obstacles.0.motion.speed"
