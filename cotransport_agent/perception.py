@@ -858,10 +858,11 @@ def _registration(points, lines, ends, key_ends, offset, gate, end_gate, range_v
     eta = sum n r / var (r = n . (p - q), the residual along the face's normal n) of the
     translation still to apply, over the returns that fall inside a face's extent within
     ``gate`` of it (:func:`_face_information`), plus its silhouette ends'
-    (:func:`_end_information`); and the count of returns used."""
+    (:func:`_end_information`); the count of returns used; and the ends' part of Lambda
+    (which :func:`_motion_update` needs apart)."""
     lam, eta, count = _face_information(points, lines, offset, gate, range_var)
     lam_end, eta_end = _end_information(ends, key_ends, offset, end_gate, range_var, max_gap)
-    return lam + lam_end, eta + eta_end, count
+    return lam + lam_end, eta + eta_end, count, lam_end
 
 
 @numba.njit(cache=True)
@@ -1105,14 +1106,13 @@ class TrackMotion:
                 out[t.id] = _Motion(_fit_lines(t.points, seg, tol, 0.15), mine, 0, np.zeros(4), p)
                 continue
             gate = 4.0 * cfg.range_std + 0.05
-            offset = m.x[:2] + self.dt * m.x[2:]
-            lam, eta, count = _face_information(
-                t.points, m.key_lines, offset, gate, self._range_var
-            )
-            lam_end, eta_end = _end_information(
+            lam, eta, count, lam_end = _registration(
+                t.points,
+                m.key_lines,
                 mine,
                 m.key_ends,
-                offset,
+                m.x[:2] + self.dt * m.x[2:],
+                gate,
                 cfg.cluster_tolerance_m,
                 self._range_var,
                 cfg.motion_end_gap_m,
@@ -1120,8 +1120,8 @@ class TrackMotion:
             m.x, m.p = _motion_update(
                 m.x,
                 m.p,
-                lam + lam_end,
-                eta + eta_end,
+                lam,
+                eta,
                 self.dt,
                 self._accel_var,
                 cfg.motion_speed_time_s,

@@ -170,6 +170,7 @@ def face_returns(start, tangent, count, spacing) -> tuple[np.ndarray, np.ndarray
 
 
 def register(points, lines, offset=(0.0, 0.0)):
+    """Lambda, eta and the count (no ends here, so no ends' part)."""
     return _registration(
         points,
         lines,
@@ -180,7 +181,7 @@ def register(points, lines, offset=(0.0, 0.0)):
         0.3,
         0.02**2,
         0.08,
-    )
+    )[:3]
 
 
 def test_wall_information_is_one_direction_and_a_corner_two():
