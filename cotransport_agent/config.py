@@ -385,6 +385,12 @@ class QPConfig(Strict):
     """OSQP iteration limit."""
     polish: bool = True
     """OSQP solution polishing (an active-set refinement of the ADMM result)."""
+    smoothing_s: NonNegFloat = 0.0
+    """A Delta-u penalty in the cost of (43) (beyond the paper; issue: smooth forces by
+    design): minimise |u - u_nom|^2 + (smoothing_s / dt) |u - u_prev|^2, u_prev the agent's
+    own last input, so that without an active row the input follows the nominal through a
+    first-order lag of about this time constant [s], at any control rate. The rows are kept
+    exactly as before (only the cost changes). 0: the paper's cost."""
 
 
 class PerceptionConfig(Strict):

@@ -309,6 +309,7 @@ class FollowerController:
         self.trust.reset()
         self.gains: dict[str, EcbfGains] = {}
         self._correction = np.zeros(4)
+        self._previous_input: np.ndarray | None = None
         self._key_names: dict[tuple[int, int], str] = {}
         self._layout: tuple[bytes, bytes] | None = None
         self._layout_keys: tuple[str, ...] = ()
@@ -404,6 +405,16 @@ class FollowerController:
             )
         return a, b, k
 
+    def _smoothed_target(self, share: np.ndarray) -> np.ndarray:
+        """The target of the QP with its Delta-u penalty (``qp.smoothing_s``, beyond the
+        paper): |u - share|^2 + rho |u - u_prev|^2, rho = smoothing_s / dt, is, up to a
+        constant, (1 + rho) |u - (share + rho u_prev) / (1 + rho)|^2: the same rows (43)
+        around a target that follows the nominal share through a first-order lag."""
+        rho = self.g.qp.smoothing_s / self.dt
+        if rho <= 0.0 or self._previous_input is None:
+            return share
+        return (share + rho * self._previous_input) / (1.0 + rho)
+
     def step(self, obs: Observation) -> Command:
         if obs.cmd_vel is not None:
             raise ValueError(f"{self.name} is a follower: it takes no operator cmd_vel")
@@ -438,12 +449,13 @@ class FollowerController:
             )
             / self.trust.initial
         )
-        res = self.qp.solve(share, a, b, barriers.kinds, contact, brake)
+        res = self.qp.solve(self._smoothed_target(share), a, b, barriers.kinds, contact, brake)
         u, saturated = scale_into_octagon(
             apply_trust(res.u, share, psi, self.g.trust.apply_to, self._correction),
             self.g.max_point_force_n,
         )
         self._correction = u - share
+        self._previous_input = u
         u_pred = res.u if self.g.trust.predict_with == "qp_solution" else u
         self.trust.predict(barriers, u_pred, self.dt)
         fx, fy, mz = wrench_of(u, pd.r1, pd.r2)

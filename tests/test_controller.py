@@ -286,6 +286,46 @@ def test_nominal_share_divides_the_assist_by_initial_trust_or_by_psi(configs, sh
     np.testing.assert_allclose(cmd.wrench.as_array()[:2], push / expected, rtol=1e-6)
 
 
+def test_the_delta_u_penalty_blends_the_nominal_with_the_last_input(configs):
+    """``qp.smoothing_s`` (no active row, trust off): the input minimises |u - u_nom|^2 +
+    rho |u - u_prev|^2, rho = smoothing_s / dt = 10 at 100 Hz and 0.1 s, so it is
+    (u_nom + rho u_prev) / (1 + rho); at the first step there is no u_prev and u = u_nom."""
+    cfg = configs["follower_2"]
+    trust = {**cfg.follower.trust.model_dump(), "enabled": False}
+    qp = {**cfg.follower.qp.model_dump(), "smoothing_s": 0.1}
+    ctrl = FollowerController(follower_with(cfg, trust=trust, qp=qp))
+    rho = 0.1 * cfg.control_hz
+    push = []
+    for k, v in enumerate(([0.4, 0.3], [0.4, 0.31])):  # a gentle change: the observer calm
+        v = np.array(v)
+        push.append(cfg.follower.k_a * v / math.sqrt(v @ v + cfg.follower.v_smoothing**2))
+        state = LoadState(0.0, 0.0, 0.0, v[0], v[1], 0.0)
+        cmd = ctrl.step(Observation(cfg.name, k * 10_000_000, state))
+        assert cmd.diagnostics["qp_status"] == "nominal"
+        if k == 0:
+            np.testing.assert_allclose(cmd.wrench.as_array(), [*push[0], 0.0], atol=1e-9)
+    expected = (push[1] + rho * push[0]) / (1.0 + rho)
+    np.testing.assert_allclose(cmd.wrench.as_array(), [*expected, 0.0], atol=1e-9)
+
+
+def test_the_delta_u_penalty_never_gives_up_a_row(configs):
+    """With ``qp.smoothing_s`` the rows of (43) are the same: a load too fast is slowed to meet
+    h_v's row exactly though the last input pushed it on."""
+    cfg = configs["follower_3"]
+    trust = {**cfg.follower.trust.model_dump(), "enabled": False}
+    qp = {**cfg.follower.qp.model_dump(), "smoothing_s": 0.5}
+    ctrl = FollowerController(follower_with(cfg, trust=trust, qp=qp))
+    ctrl.step(Observation(cfg.name, 0, LoadState(0, 0, 0, 0.5, 0.0, 0.0)))  # pushes along +x
+    v = np.array([1.3, 0.0])
+    cmd = ctrl.step(Observation(cfg.name, 10_000_000, LoadState(0, 0, 0, v[0], v[1], 0.0)))
+    assert cmd.diagnostics["qp_status"] == "optimal"
+    assert cmd.wrench.fx < 0
+    h_v = cfg.follower.delta_v**2 - v @ v
+    others = np.asarray(cmd.diagnostics["others"][:2])
+    f = cmd.wrench.as_array()[:2]
+    assert -2 * v @ (f + others) / cfg.load.mass >= -cfg.follower.alpha_v * h_v - 1e-6
+
+
 def test_follower_too_fast_is_slowed(configs):
     """|v| > delta_v: the velocity barrier (28) forces a braking input."""
     cfg = configs["follower_3"]

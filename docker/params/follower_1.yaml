@@ -73,6 +73,7 @@
     follower.qp.eps_rel: 1.0e-09
     follower.qp.max_iter: 20000
     follower.qp.polish: true
+    follower.qp.smoothing_s: 0.0
     follower.perception.cluster_tolerance_m: 0.3
     follower.perception.track_gate_m: 0.5
     follower.perception.max_obstacles: 12

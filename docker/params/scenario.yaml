@@ -265,6 +265,7 @@ controller:
       eps_rel: 1.0e-09
       max_iter: 20000
       polish: true
+      smoothing_s: 0.0
     perception:
       cluster_tolerance_m: 0.3
       track_gate_m: 0.5
