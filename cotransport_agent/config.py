@@ -312,7 +312,17 @@ class TrustConfig(Strict):
         default_factory=lambda: dict(ERROR_SCALE_DEFAULT)
     )
     """tau(e) = -tau_max tanh(e / scale), per barrier kind (units of that h); kinds not given
-    keep their default."""
+    keep their default. Used with ``error_units: barrier``."""
+    error_units: Literal["barrier", "acceleration"] = "barrier"
+    """Units of the prediction error e in tau (beyond the paper). ``barrier``: e in the units
+    of its h, scaled by ``error_scale`` (one number per kind, tied to the control rate: a
+    step's error grows with dt^r, r the row's relative degree). ``acceleration``: e divided by
+    its expected size, the error an unexpected input of m ``error_accel_mps2`` on the row's
+    most sensitive direction would make in one step, |L_g h| m error_accel_mps2 dt^r / r!: one
+    scale, in m/s^2, for h_d, h_v and h_omega at any rate, mass and geometry."""
+    error_accel_mps2: PositiveFloat = 1.0
+    """The unexpected load acceleration [m/s^2] at which tau is at 76 % of tau_max
+    (tanh 1), with ``error_units: acceleration``."""
     sign: Literal["decreasing", "paper_nondecreasing"] = "decreasing"
     """``decreasing``: trust falls when the system turns out less safe than predicted (the
     paper's sign rule). ``paper_nondecreasing``: the literal monotonicity of the text."""

@@ -291,7 +291,7 @@ class FollowerController:
             self.g.perception, self.protected, load.outline, 1.0 / config.control_hz
         )
         self.qp = SafetyQP(self.g.qp, self.g.max_point_force_n)
-        self.trust = TrustBank(self.g.trust, config.team_size, self.dt)
+        self.trust = TrustBank(self.g.trust, config.team_size, self.dt, load.mass)
         self._limit = wrench_limits(config.attachments, self.g.max_point_force_n)
         self.reset()
 

@@ -46,7 +46,9 @@ class TrustBank:
     that noise and barriers engaging or releasing cannot make psi jump up (docs/method.md).
     """
 
-    def __init__(self, config: TrustConfig, team_size: int, dt: float = 0.01) -> None:
+    def __init__(
+        self, config: TrustConfig, team_size: int, dt: float = 0.01, mass: float = 1.0
+    ) -> None:
         self.config = config
         others = max(1.0, team_size - 1.0)
         self.psi_max = max(config.psi_max if config.psi_max is not None else others, config.psi_min)
@@ -60,6 +62,9 @@ class TrustBank:
         self._fall = min(config.fall_rate_per_s * self.dt, 0.99)
         self._release = round(config.release_s / self.dt)
         self._error_scale = tuple(sorted(config.error_scale.items()))
+        self._per_accel = config.error_units == "acceleration"
+        self.mass = float(mass)
+        """The load's mass [kg] (``error_units: acceleration``)."""
         self.reset()
 
     def reset(self) -> None:
@@ -69,6 +74,7 @@ class TrustBank:
         self._err = np.zeros(0)
         self._idle = np.zeros(0, dtype=int)
         self._predicted: np.ndarray | None = None
+        self._predicted_scale: np.ndarray | None = None
         self._predicted_keys: tuple[str, ...] = ()
         self._predicted_index: dict[str, int] = {}
         self._applied: float | None = None
@@ -123,7 +129,11 @@ class TrustBank:
             pidx = _identity(len(bs))
         else:
             pidx = _positions(self._predicted_index, bs.keys)
-        scale = _scales(bs.kinds, self._error_scale)
+        if self._per_accel and has_pred:
+            # the expected size of each row's error, from the rows of the prediction's step
+            scale = self._predicted_scale[pidx] if len(pidx) else np.zeros(0)
+        else:
+            scale = _scales(bs.kinds, self._error_scale)
         psi, err, idle, used, mean = _trust_rows(
             idx,
             pidx,
@@ -162,11 +172,30 @@ class TrustBank:
         if self.config.enabled:
             bs = barriers if isinstance(barriers, BarrierSet) else as_barrier_set(list(barriers))
             self._predicted = bs.predicted_next(u_applied, dt)
+            if self._per_accel:
+                self._predicted_scale = _expected_errors(
+                    bs.degree, bs.lg, self.mass * self.config.error_accel_mps2, dt
+                )
             if bs.keys == self._keys:
                 self._predicted_keys, self._predicted_index = self._keys, self._index
             else:
                 self._predicted_keys = bs.keys
                 self._predicted_index = {k: i for i, k in enumerate(bs.keys)}
+
+
+@numba.njit(cache=True)
+def _expected_errors(degree, lg, input_n, dt):
+    """Each row's one-step prediction error from an unexpected input of ``input_n`` newtons
+    along its most sensitive direction: |L_g h| input_n dt (relative degree 1, (46)) or
+    |L_g h| input_n dt^2 / 2 (degree 2, (47)); at least 1e-12 (a row that no input moves)."""
+    out = np.empty(degree.size)
+    for i in range(degree.size):
+        g = 0.0
+        for j in range(lg.shape[1]):
+            g += lg[i, j] * lg[i, j]
+        step = dt if degree[i] == 1 else 0.5 * dt * dt
+        out[i] = max(np.sqrt(g) * input_n * step, 1e-12)
+    return out
 
 
 def _positions(index: dict[str, int], keys: tuple[str, ...]) -> np.ndarray:

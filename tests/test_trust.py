@@ -333,3 +333,49 @@ def test_increment_shares_a_correction_in_one_step():
     n, target = 3, np.array([6.0, 0.0, 0.0, 0.0])
     u = [apply_trust(target, np.zeros(4), float(n), "increment", np.zeros(4)) for _ in range(n)]
     np.testing.assert_allclose(sum(u), target)
+
+
+# -- the prediction error in acceleration units (error_units: acceleration) -------------------
+def test_expected_errors_hand_worked():
+    from cotransport_agent.trust import _expected_errors
+
+    lg = np.array([[3.0, 4.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 6.0, 8.0]])
+    out = _expected_errors(np.array([1, 2, 2]), lg, 20.0, 0.01)
+    # |L_g h| = 5 and 10; 20 N; dt = 0.01: 5 * 20 * dt, 1e-12 (no input moves it), 10 * 20 dt^2/2
+    np.testing.assert_allclose(out, [1.0, 1e-12, 0.01], rtol=1e-12)
+
+
+def _tau_after_surprise(units: str, hz: float, accel: float, degree: int) -> float:
+    """The trust factor after one step in which the load had ``accel`` m/s^2 more along the
+    row's most sensitive direction than predicted (an unexpected input m accel on a row with
+    L_g h = [2/m, 0, 0, 0]), mass 20 kg."""
+    dt, mass = 1.0 / hz, 20.0
+    cfg = paper_trust(initial=3.0, error_units=units, error_accel_mps2=0.5)
+    bank = TrustBank(cfg, 4, dt, mass)
+    lg = np.array([2.0 / mass, 0.0, 0.0, 0.0])
+    key, kind = ("d/0/0", "d") if degree == 2 else ("v", "v")
+    b0 = Barrier(key, kind, degree, 1.0, 0.0, lg, 0.0)
+    bank.aggregate([b0], [True])
+    bank.predict([b0], U, dt)
+    effect = float(lg @ np.array([mass * accel, 0.0, 0.0, 0.0]))  # on h_dot or h_ddot
+    step_ = dt if degree == 1 else 0.5 * dt * dt
+    worse = Barrier(key, kind, degree, 1.0 - effect * step_, 0.0, lg, 0.0)
+    bank.aggregate([worse], [True])
+    bank.predict([worse], U, dt)
+    return bank.aggregate([worse], [True])[1][key] / 3.0
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_an_unexpected_acceleration_moves_trust_alike_at_every_rate(degree):
+    """``error_units: acceleration``: the error is measured against its expected size, so the
+    same unexpected acceleration of the load gives the same factor (1 - tau_max tanh(a / a_s))
+    at 20 and at 100 Hz; ``barrier`` units do not (a step's error grows with dt^r)."""
+    for accel in (0.1, 0.5, 2.0):
+        expected = 1.0 - 0.2 * math.tanh(accel / 0.5)
+        for hz in (20.0, 100.0):
+            assert _tau_after_surprise("acceleration", hz, accel, degree) == pytest.approx(
+                expected, rel=1e-9
+            )
+    slow = _tau_after_surprise("barrier", 20.0, 0.1, degree)
+    fast = _tau_after_surprise("barrier", 100.0, 0.1, degree)
+    assert slow < fast < 1.0

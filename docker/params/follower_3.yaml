@@ -57,6 +57,8 @@
     follower.trust.error_scale.d: 0.01
     follower.trust.error_scale.v: 0.01
     follower.trust.error_scale.omega: 0.01
+    follower.trust.error_units: barrier
+    follower.trust.error_accel_mps2: 1.0
     follower.trust.sign: decreasing
     follower.trust.psi_min: 1.0
     follower.trust.predict_with: qp_solution

@@ -248,6 +248,8 @@ controller:
         d: 0.01
         v: 0.01
         omega: 0.01
+      error_units: barrier
+      error_accel_mps2: 1.0
       sign: decreasing
       psi_min: 1.0
       predict_with: qp_solution

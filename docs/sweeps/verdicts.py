@@ -10,9 +10,9 @@ Families (each a list of runs, 30 s simulated unless the scene says otherwise):
 (docs/sweeps/scenes, L0/L2/L3, seeds 1-3), ``moving`` (docs/sweeps/moving: a box crossing at
 45, 90, 135 degrees and one head-on, 0.2-0.8 m/s), ``movingL2`` (the same at L2), ``faults``
 (follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
-``rates`` (20 and 50 Hz, L2, seeds 1-3), ``free`` (no obstacles, 5/20/60 kg), ``ablation``
-(default L0 and L2 seeds 1-2, a crossing and a head-on box, the hexagon at L2). ``KEY=VALUE``
-arguments override the scenario of every run (as ``--set``).
+``rates`` (20 and 50 Hz, L2, seeds 1-3; ``rates10``: seeds 1-10), ``free`` (no obstacles,
+5/20/60 kg), ``ablation`` (default L0 and L2 seeds 1-2, a crossing and a head-on box, the
+hexagon at L2). ``KEY=VALUE`` arguments override the scenario of every run (as ``--set``).
 
 Each table row is one family member over its seeds: how many were barrier-safe and
 collision-free (cotransport_sim/safety.py), then the worst seed's h_d time below zero, min h_d,
@@ -83,10 +83,11 @@ def jobs(families: list[str]) -> list[tuple]:
                     fault = [{"agent": who, "at_s": at, "mode": mode}]
                     ov = {**NOISE["L2"], "faults.agent_failures": fault}
                     out.append((f"{who} {mode} at {at} s L2", "config/default.yaml", ov, 1))
-    if "rates" in families:
-        for hz in (20, 50):
-            ov = {**NOISE["L2"], "timing.control_hz": hz}
-            out += [(f"{hz} Hz L2", "config/default.yaml", ov, s) for s in (1, 2, 3)]
+    for fam, seeds in (("rates", (1, 2, 3)), ("rates10", range(1, 11))):
+        if fam in families:
+            for hz in (20, 50):
+                ov = {**NOISE["L2"], "timing.control_hz": hz}
+                out += [(f"{hz} Hz L2", "config/default.yaml", ov, s) for s in seeds]
     if "ablation" in families:  # the suite of docs/sweeps/ablation.sh's table, short
         for lv in ("L0", "L2"):
             out += [(f"default {lv}", "config/default.yaml", NOISE[lv], s) for s in (1, 2)]
