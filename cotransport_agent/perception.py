@@ -1281,6 +1281,8 @@ def _point_indices(points: int, tracks: int) -> np.ndarray:
     return out
 
 
+_NO_FUSED: tuple[np.ndarray, tuple[int, ...]] = (np.zeros((0, 2)), ())
+"""A track with no earlier scans to fuse."""
 _NO_POINTS = ObstaclePoints(
     np.zeros(0, dtype=int),
     np.zeros(0, dtype=int),
@@ -1342,7 +1344,9 @@ class Perception:
         if self.motion is not None:
             self.motion.reset()
         self._smoothed: dict[int, np.ndarray] = {}
-        self._fused: dict[int, tuple[np.ndarray, ...]] = {}
+        self._fused: dict[int, tuple[np.ndarray, tuple[int, ...]]] = {}
+        """Per track: the returns of its last ``fusion_scans - 1`` scans, moved with its
+        velocity to the current time, as one array, and each scan's number of returns."""
         self._held: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, int]] = {}
         self.memory = np.zeros((0, 2))
         """Remembered returns of static obstacles (world, ``memory_s``), each tagged with its
@@ -1521,13 +1525,14 @@ class Perception:
             mem = joined.get(t.id) if j < live else None
             pts_in = t.points if mem is None else np.concatenate([t.points, mem])
             if faces:
-                past = self._fused.get(t.id, ())
-                fused = np.concatenate(past) if past else np.zeros((0, 2))
+                fused, counts = self._fused.get(t.id, _NO_FUSED)
                 pts_t, links_t = _faces(pts_in, links_t, tol, fused, band)
                 if self.fusion_scans > 1 and j < live:
-                    shift = self.dt * v_est
-                    kept = [q + shift for q in past[-(self.fusion_scans - 2) :]]
-                    fused_next[t.id] = (*kept, t.points + shift)
+                    # the last fusion_scans - 2 of them and this scan, moved on by one period
+                    keep = counts[max(0, len(counts) - self.fusion_scans + 2) :]
+                    drop = fused.shape[0] - sum(keep)
+                    moved = np.concatenate([fused[drop:], t.points]) + self.dt * v_est
+                    fused_next[t.id] = (moved, (*keep, t.points.shape[0]))
             else:
                 pts_t, links_t = pts_in, (links_t if surface else no_links)
             body, pos, otan, btan, dist, filt = _track_rows(
@@ -1561,7 +1566,7 @@ class Perception:
             np.concatenate([f[3] for f in kept]),
             np.concatenate([f[6] for f in kept]),
             np.concatenate([f[2] for f in kept]),
-            np.concatenate([np.tile(f[7], (n, 1)) for f in kept]),
+            np.repeat(np.array([f[7] for f in kept]), n, axis=0),
             np.concatenate([f[4] for f in kept]),
             np.concatenate([f[5] for f in kept]),
         )

@@ -725,3 +725,22 @@ def test_a_dropout_beyond_its_hold_keeps_the_remembered_obstacle():
     assert min(o.distance for o in again) == pytest.approx(min(o.distance for o in first), abs=0.03)
     assert per.update(state, (scan,))  # seen again: the live track, the memory forgotten
     assert per.memory.shape[0] <= 40  # only this step's returns, spaced, until the next scan
+
+
+@pytest.mark.parametrize(("hz", "scans"), [(100.0, 11), (20.0, 3), (10.0, 2)])
+def test_scan_fusion_keeps_fusion_s_of_scans_at_any_rate(hz, scans):
+    """``fusion_s`` = 0.1 s: a face is refitted with the returns of the scans of the last
+    0.1 s, round(0.1 hz) + 1 scans with the current one; the fused memory never holds more
+    (at 10 Hz it used to keep every scan since the track appeared)."""
+    per = Perception(PerceptionConfig(fusion_s=0.1, memory_s=0.0), PROTECTED, dt=1.0 / hz)
+    assert per.fusion_scans == scans
+    las = laser()
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    scan = las.scan((0, 0, 0), square(2.0, 0.0), 0)
+    per_scan = scan_points(scan, (0.0, 0.0, 0.0)).shape[0]
+    for k in range(3 * scans):
+        assert per.update(state, (scan,))
+        ((fused, counts),) = per._fused.values()
+        assert len(counts) == min(k + 1, scans - 1)
+        assert fused.shape == (sum(counts), 2)
+        assert set(counts) == {per_scan}
