@@ -24,4 +24,5 @@ controller:
     trust: {update: paper, apply_to: input, psi_max: 10.0}
     circulation_mps2: 0.0
     perception: {nearest: points, geometry: points, point_filter_s: 0.0, fusion_s: 0.0,
-                 obstacle_motion: static, memory_s: 0.0}
+                 obstacle_motion: static, memory_s: 0.0,
+                 motion_detect_accel_std: 0.0}

@@ -448,6 +448,12 @@ class PerceptionConfig(Strict):
     motion_accel_std: PositiveFloat = 0.15
     """Spectral density (square root) of the white acceleration that drives an obstacle's
     velocity in its filter [m/s^2 per sqrt(Hz)]: how quickly it follows a change of speed."""
+    motion_detect_accel_std: NonNegFloat = 0.05
+    """The same for a second, slower filter of each track that only decides whether it moves
+    (beyond the paper): its velocity estimate settles at a smaller standard deviation (about
+    0.055 m/s at 0.15, 0.024 m/s at 0.05), so a slow obstacle clears the three-sigma test of
+    ``speed_deadband_mps`` sooner, while the barriers keep the responsive filter's velocity.
+    0: one filter decides both (the earlier default)."""
     motion_speed_time_s: PositiveFloat = 2.0
     """Time constant with which an obstacle's estimated velocity reverts to rest where nothing
     observes it [s]."""

@@ -1042,6 +1042,9 @@ class _Motion:
     p: np.ndarray
     moving: float = 0.0
     """Belief in [0, 1] that the track moves (``TrackMotion._moving``)."""
+    xd: np.ndarray | None = None
+    pd: np.ndarray | None = None
+    """The detector's state and covariance (``motion_detect_accel_std``; else unused)."""
 
 
 class TrackMotion:
@@ -1060,6 +1063,8 @@ class TrackMotion:
         self._keyframe_steps = max(1, round(config.motion_keyframe_s / self.dt))
         self._speed_var = config.motion_speed_std**2
         self._accel_var = config.motion_accel_std**2
+        detect = config.motion_detect_accel_std
+        self._detect_var = detect**2 if detect > 0.0 else None
         self._range_var = config.range_std**2
         self.reset()
 
@@ -1103,7 +1108,10 @@ class TrackMotion:
                 p = np.zeros((4, 4))
                 p[0, 0] = p[1, 1] = self._range_var
                 p[2, 2] = p[3, 3] = self._speed_var
-                out[t.id] = _Motion(_fit_lines(t.points, seg, tol, 0.15), mine, 0, np.zeros(4), p)
+                out[t.id] = _Motion(
+                    _fit_lines(t.points, seg, tol, 0.15), mine, 0, np.zeros(4), p,
+                    xd=np.zeros(4), pd=p.copy(),
+                )  # fmt: skip
                 continue
             gate = 4.0 * cfg.range_std + 0.05
             lam, eta, count, lam_end = _registration(
@@ -1117,6 +1125,22 @@ class TrackMotion:
                 self._range_var,
                 cfg.motion_end_gap_m,
             )
+            if self._detect_var is not None:
+                # the detector's own innovation: the registration measured the offset against
+                # the responsive filter's prediction
+                ahead = m.x[:2] + self.dt * m.x[2:] - (m.xd[:2] + self.dt * m.xd[2:])
+                m.xd, m.pd = _motion_update(
+                    m.xd,
+                    m.pd,
+                    lam,
+                    eta + lam @ ahead,
+                    self.dt,
+                    self._detect_var,
+                    cfg.motion_speed_time_s,
+                    0.1,
+                    m.moving,
+                    lam_end,
+                )
             m.x, m.p = _motion_update(
                 m.x,
                 m.p,
@@ -1133,14 +1157,19 @@ class TrackMotion:
             if m.key_age >= self._keyframe_steps or count < max(3, t.points.shape[0] // 2):
                 # a new keyframe: the current returns, the offset since it zero
                 m.key_lines, m.key_ends, m.key_age = _fit_lines(t.points, seg, tol, 0.15), mine, 0
-                m.x = np.concatenate([np.zeros(2), m.x[2:]])
-                p = np.zeros((4, 4))
-                p[0, 0] = p[1, 1] = self._range_var
-                p[2:, 2:] = m.p[2:, 2:]
-                m.p = p
+                m.x, m.p = self._rekeyed(m.x, m.p)
+                m.xd, m.pd = self._rekeyed(m.xd, m.pd)
             self._moving(m)
             out[t.id] = m
         self._tracks = out
+
+    def _rekeyed(self, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A filter's state at a new keyframe: the offset since it zero (known to the range
+        noise), the velocity and its covariance kept."""
+        q = np.zeros((4, 4))
+        q[0, 0] = q[1, 1] = self._range_var
+        q[2:, 2:] = p[2:, 2:]
+        return np.concatenate([np.zeros(2), x[2:]]), q
 
     def barrier_velocity(self, track: int) -> np.ndarray:
         """The velocity the barriers use: p v, with v the estimate and p in [0, 1] the
@@ -1158,12 +1187,13 @@ class TrackMotion:
         exceeds ``speed_deadband_mps`` and three standard deviations of the estimate along it,
         towards 0 while it is below half of both, at 1 / ``motion_confirm_s`` per second
         either way (hysteresis: an estimate in between keeps the belief)."""
-        v = m.x[2:]
+        x, p = (m.x, m.p) if self._detect_var is None else (m.xd, m.pd)
+        v = x[2:]
         speed = float(np.hypot(v[0], v[1]))
         sigma = 0.0
         if speed > 1e-12:
             u = v / speed
-            sigma = math.sqrt(max(float(u @ m.p[2:, 2:] @ u), 0.0))
+            sigma = math.sqrt(max(float(u @ p[2:, 2:] @ u), 0.0))
         band = self.config.speed_deadband_mps
         step = self.dt / self.config.motion_confirm_s
         if speed > band and speed > 3.0 * sigma:

@@ -228,3 +228,47 @@ def test_registration_recovers_the_normal_shift(angle, normal_shift, slide, offs
     assert abs(float(dirs[0] @ n)) == pytest.approx(1.0, abs=1e-9)
     weight = float(n @ lam @ n)
     assert float(n @ eta) / weight == pytest.approx(normal_shift - offset, abs=1e-9)
+
+
+# -- a slow obstacle: the detector's slower filter ------------------------------------------------
+def _approach(detect: float, noise: float, seed: int, speed: float = 0.15):
+    """A 0.5 m box 3 m ahead of a load at rest (default.yaml's 270-degree, 109-beam laser)
+    comes straight at it at ``speed``: when the barriers first take its whole velocity, and
+    the velocity they take after 4 s."""
+    las = laser((0.0, 0.0, math.pi / 2), 270, 109, 4.0, noise, seed)
+    cfg = PerceptionConfig(motion_detect_accel_std=detect)
+    per = Perception(cfg, OUTLINE, OUTLINE, DT)
+    square = np.array([[-0.25, -0.25], [0.25, -0.25], [0.25, 0.25], [-0.25, 0.25]])
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    confirmed = None
+    for k in range(401):
+        poly = square + np.array([0.3, 3.0 - speed * k * DT])
+        rows = per.points(state, (las.scan((0.0, 0.0, 0.0), polygon_segments(poly), k),))
+        track = int(rows.track[0])
+        if confirmed is None and per.motion.moving(track) >= 1.0:
+            confirmed = k * DT
+    return confirmed, per.motion.barrier_velocity(track)
+
+
+@pytest.mark.parametrize(("noise", "seed"), [(0.0, 0), (0.02, 3), (0.02, 4)])
+def test_a_slow_box_is_believed_moving_by_the_detector(noise, seed):
+    """``motion_detect_accel_std``: the belief that a track moves is decided by a second,
+    slower filter, whose velocity settles at a smaller standard deviation. A box at 0.15 m/s,
+    under three sigma of the responsive filter's floor (about 0.055 m/s), is confirmed within
+    a second and the barriers take its speed; with one filter (0) it is
+    confirmed late or never (the earlier default; docs/robustness.md)."""
+    truth = np.array([0.0, -0.15])
+    confirmed, used = _approach(0.05, noise, seed)
+    assert confirmed is not None and confirmed < 1.0
+    assert np.hypot(*(used - truth)) < 0.03
+    one_filter, _ = _approach(0.0, noise, seed)
+    assert one_filter is None or one_filter > confirmed
+
+
+def test_the_detector_leaves_a_static_box_static():
+    """A box that stands still is not believed moving by the slower filter either (the
+    deadband and three sigma hold for it too), noise on."""
+    for seed in (7, 8):
+        confirmed, used = _approach(0.05, 0.02, seed, speed=0.0)
+        assert confirmed is None
+        np.testing.assert_array_equal(used, [0.0, 0.0])

@@ -87,6 +87,7 @@
     follower.perception.motion_keyframe_s: 0.5
     follower.perception.motion_speed_std: 0.5
     follower.perception.motion_accel_std: 0.15
+    follower.perception.motion_detect_accel_std: 0.05
     follower.perception.motion_speed_time_s: 2.0
     follower.perception.motion_end_gap_m: 0.08
     follower.perception.range_std: 0.02

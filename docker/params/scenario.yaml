@@ -280,6 +280,7 @@ controller:
       motion_keyframe_s: 0.5
       motion_speed_std: 0.5
       motion_accel_std: 0.15
+      motion_detect_accel_std: 0.05
       motion_speed_time_s: 2.0
       motion_end_gap_m: 0.08
       range_std: 0.02
