@@ -198,6 +198,7 @@ def test_harnesses_not_imported_by_library_code() -> None:
         ("cotransport_sim/sweep.py", "cotransport_sim.run"),
         ("cotransport_sim/deploy.py", "cotransport_sim.launch"),  # the launcher's params files
         ("cotransport_sim/deploy.py", "cotransport_sim.run"),
+        ("cotransport_sim/tracking_floor.py", "cotransport_sim.run"),  # its --set parser
     }
 
 

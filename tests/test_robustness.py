@@ -66,20 +66,20 @@ def test_generated_teams_of_2_and_16_are_safe_at_l2(followers):
     assert m["qp_failures"] == 0
 
 
-def test_a_team_of_12_tracks_because_the_assist_is_not_divided_by_falling_trust():
+def test_a_team_of_12_pushes_smoothly_because_the_assist_is_not_divided_by_falling_trust():
     """Around the obstacles trust falls to about half of n - 1 in a team of 12. Divided by
-    that trust (``nominal_share: trust``) the followers' assist grows, pushes the load past
-    the course and the team fights it back; split over the expected team (the default) it
-    tracks. Measured (30 s, seed 1): RMSE 0.68 m and follower force variation 11 N/s by
-    default, 0.93 m and 59 N/s divided by trust (1.8 m before the moving obstacles' velocity
-    was seen through one face, docs/robustness.md)."""
+    that trust (``nominal_share: trust``) the followers' assist grows, and the team fights its
+    own push: split over the expected team (the default) it does not. Measured (30 s, seed 1):
+    follower force variation 11 N/s and peak force 25 N by default, 65 N/s and 77 N divided by
+    trust (tracking 0.68 against 0.70 m; 0.93 m before slow obstacles were detected by their
+    own filter, docs/robustness.md: tracking is not what this shows)."""
     team = {"team.followers": 11}
     m = metrics(team, duration=30.0)
     assert is_safe(m), safety_failures(m)
     assert m["tracking_rmse_m"] <= 1.0
     by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 30.0)
-    assert by_trust["tracking_rmse_m"] > 1.2 * m["tracking_rmse_m"]
     assert by_trust["max_follower_force_tv_nps"] > 3.0 * m["max_follower_force_tv_nps"]
+    assert by_trust["peak_force_n"] > 2.0 * m["peak_force_n"]
 
 
 @pytest.mark.parametrize(
