@@ -505,10 +505,13 @@ def test_a_reliable_subscriber_gets_the_sensors_in_both_modes(processes, probe, 
     proc = processes.start(args)
     probe.resume_when_matched(subs)
     end, period = duration_s * 1_000_000_000, 10_000_000
-    # the truth of the last step (t = duration) is the last message of the run
-    assert probe.until(lambda: end in got["truth"], 120), {k: v[-3:] for k, v in got.items()}
-    assert wait_exit(proc) == 0, proc.stderr.read()
     last = {"odom": end - period, "scan": end - period, "truth": end}  # the end has no sensors
+    # each stream's last message: topics are not ordered among themselves (the truth of the
+    # last step can be taken before the sensors of the step before it)
+    assert probe.until(lambda: all(last[k] in got[k] for k in got), 120), {
+        k: v[-3:] for k, v in got.items()
+    }
+    assert wait_exit(proc) == 0, proc.stderr.read()
     for key, stamps in got.items():
         assert stamps[0] == 0 and stamps[-1] == last[key], (key, stamps[:3], stamps[-3:])
         assert all(t % period == 0 for t in stamps), key
