@@ -282,6 +282,11 @@ class SafetyQP:
                 continue
             ok, slack, it = self._least_violation(u_nom, aa, bb, mine, fixed, achieved)
             total += it
+            if not ok and PRIORITY[level] in GIVE_UP:
+                # the solver found no least violation of a rate level (it cannot be met
+                # exactly either): the level is given up whole, the levels above kept
+                achieved[mine] = _DAQP_INF
+                continue
             if not ok:
                 return QPResult(np.zeros(n), "failed", False, np.maximum(b, 0.0),
                                 time.perf_counter() - t0, total)  # fmt: skip
@@ -341,6 +346,9 @@ class SafetyQP:
 PRIORITY = ("contact", "d", "v", "omega")
 """What an infeasible QP keeps first: no contact (each h_d row with delta_p = 0), then h_d
 (27), then the speed limit h_v (28), then the spin limit h_omega (29)."""
+GIVE_UP = ("v", "omega")
+"""Levels given up whole where the solver finds no least violation for them (DAQP can fail
+on a nearly degenerate slack problem; the contact and h_d levels then fail the step)."""
 LEVEL_REG = 1e-6
 """Weight of |u - u_nom|^2 beside the slacks while a level's least violation is found (it
 makes the problem strictly convex; the slacks are in newtons)."""

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from cotransport_agent.config import QPConfig
@@ -203,6 +203,7 @@ def test_contact_is_kept_whenever_it_can_be(inst, solver):
 
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), solver=st.sampled_from(["daqp", "osqp"]))
+@example(seed=13242, solver="daqp")  # DAQP found no least violation of the omega level
 def test_feasible_d_rows_are_kept_whatever_v_and_omega_ask(seed, solver):
     """d rows all met by one point (kept, whatever the speed and spin rows ask, which give
     way): the result is safe, and the status says ``relaxed`` exactly when some row of v or
