@@ -38,9 +38,9 @@ import numba
 import numpy as np
 from scipy.ndimage import minimum_filter
 
-from cotransport_agent.trajectory import make_trajectory
 from cotransport_sim.geometry import _polygon_segments_distance
 from cotransport_sim.obstacles import ObstacleField
+from cotransport_sim.recording import leader_trajectory
 from cotransport_sim.run import parse_overrides
 from cotransport_sim.scenario import ConfigError, Scenario, exit_config_error, load_scenario_or_exit
 
@@ -161,10 +161,7 @@ def tracking_floor(
     """The floors of ``scenario`` (module docstring), p_d(t) sampled every ``sample_s`` over
     the run's duration (at most the trajectory's end), positions on a grid ``spacing_m``
     apart within ``band_m`` of the path."""
-    traj = None
-    for cfg in scenario.agent_configs().values():
-        if cfg.role == "leader" and cfg.leader.trajectory is not None and not cfg.takes_cmd_vel:
-            traj = make_trajectory(cfg.leader.trajectory)
+    traj = leader_trajectory(scenario)
     if traj is None:
         raise ValueError("the scene's leader tracks no trajectory: no tracking floor")
     end = min(float(scenario.timing.duration_s), traj.end_s)
