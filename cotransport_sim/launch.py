@@ -80,6 +80,13 @@ from cotransport_sim.scenario import (
     Scenario,
     exit_config_error,
 )
+from cotransport_sim.spawn import (
+    SPAWN_METHODS,
+    ForkedProcess,
+    default_spawn,
+    fork_is_safe,
+    preload,
+)
 
 STOP_GRACE_S = 5.0
 """Every child is gone this long after the stop request."""
@@ -181,22 +188,38 @@ class Child:
     label: str
     cmd: list[str]
     log: Path
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen | ForkedProcess | None = None
     threads: list[threading.Thread] = field(default_factory=list)
 
-    def start(self, env: dict[str, str], echo: IO[str] | None) -> None:
+    def start(
+        self,
+        env: dict[str, str],
+        fork: Callable[[list[str]], int] | None = None,
+        close_in_child: tuple[int, ...] = (),
+    ) -> None:
+        """Start the process: executed from :attr:`cmd`, or with ``fork`` forked from this
+        one to run ``fork(argv)`` (:mod:`cotransport_sim.spawn`); its pid goes to
+        ``<label>.pid`` beside its log. Its output is read once :meth:`follow` is called."""
         self.log.parent.mkdir(parents=True, exist_ok=True)
-        self.proc = subprocess.Popen(
-            self.cmd,
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-            text=True,
-            errors="replace",
-            bufsize=1,
-        )
+        if fork is not None:
+            argv = [self.cmd[2], *self.cmd[3:]]  # [python, -m, module, args...]
+            self.proc = ForkedProcess(fork, argv, env, self.label, close_in_child)
+        else:
+            self.proc = subprocess.Popen(
+                self.cmd,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                text=True,
+                errors="replace",
+                bufsize=1,
+            )
+        self.log.with_suffix(".pid").write_text(f"{self.proc.pid}\n")
+
+    def follow(self, echo: IO[str] | None) -> None:
+        """Forward the process's output to its log (and ``echo``), in a thread."""
         t = threading.Thread(target=self._pump, args=(echo,), daemon=True)
         t.start()
         self.threads.append(t)
@@ -274,12 +297,18 @@ def launch(
     view: tuple[int, float] | None = None,
     progress: str | bool | None = None,
     start_paused: bool = False,
+    spawn: str | None = None,
 ) -> tuple[int, dict[str, Any] | None]:
     """Run the system; returns (exit code, metrics). When the simulator left no record (stopped
     or failed before its first step) the outputs say so: ``status: aborted`` with no step.
     Raises :class:`ConfigError` for a controller kind that runs in-process only. ``progress``
     (auto: on a terminal) shows a bar of the simulator's steps. ``start_paused``: the simulator
-    holds at t = 0 until ``~/resume`` or ``~/step``."""
+    holds at t = 0 until ``~/resume`` or ``~/step``. ``spawn``: how the agents' processes
+    start, ``fork`` or ``exec`` (:mod:`cotransport_sim.spawn`; default: fork where the OS has
+    it)."""
+    spawn = default_spawn() if spawn is None else spawn
+    if spawn not in SPAWN_METHODS:
+        raise ConfigError("--spawn", f"must be one of {', '.join(SPAWN_METHODS)}")
     if scenario.controller.kind in IN_PROCESS_ONLY:
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals(grace_s=None).install(follow_parent=False)
@@ -290,6 +319,7 @@ def launch(
                 scenario, out, mode, duration_s,
                 domain_id=domain_id, echo=echo, stop=stop, namespace=namespace,
                 outputs=SimOutputs(bag=bag, view=view), progress=bar, start_paused=start_paused,
+                spawn=spawn,
             )  # fmt: skip
         finally:
             bar.close()
@@ -370,11 +400,38 @@ def _precompile(scenario: Scenario, stop: StopSignals, echo: IO[str] | None) -> 
         finally:
             done.set()
 
-    threading.Thread(target=work, name="precompile", daemon=True).start()
+    thread = threading.Thread(target=work, name="precompile", daemon=True)
+    thread.start()
     while not done.wait(0.05) and stop.signum is None:
         pass
+    if done.is_set():
+        thread.join()  # gone before an agent is forked (spawn.fork_is_safe)
     if took and echo is not None:
         print(f"launch: compiled the kernels in {took[0]:.1f} s", file=echo)
+
+
+def _fork_targets(
+    scenario: Scenario, spawn: str, stop: StopSignals
+) -> dict[str, Callable[[list[str]], int]]:
+    """With ``spawn`` ``fork``: the nodes' entry points (``sim``, ``agent``), once their modules
+    and kernels are loaded here (:func:`~cotransport_sim.spawn.preload`), for the nodes to be
+    forked from this process; none (each node executed afresh) otherwise, or when loading fails
+    or another thread runs (then with a warning)."""
+    if spawn != "fork" or stop.signum is not None:
+        return {}
+    try:
+        targets = preload(scenario)
+    except Exception as e:
+        print(f"launch: warning: the nodes are executed, not forked ({e})", file=sys.stderr)
+        return {}
+    if not fork_is_safe():
+        print(
+            "launch: warning: the nodes are executed, not forked (another thread runs: "
+            f"{[t.name for t in threading.enumerate()]})",
+            file=sys.stderr,
+        )
+        return {}
+    return targets
 
 
 def _run(
@@ -390,6 +447,7 @@ def _run(
     outputs: SimOutputs,
     progress: StepFileProgress,
     start_paused: bool = False,
+    spawn: str = "exec",
 ) -> tuple[int, str]:
     """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
     if progress.shown:
@@ -409,9 +467,16 @@ def _run(
     code, failure = 0, ""
     _precompile(scenario, stop, echo)
     try:
-        for c in [*agents, sim]:
+        targets = _fork_targets(scenario, spawn, stop)
+        pipes: tuple[int, ...] = ()  # the children's output, which later children close
+        for c in [sim, *agents]:  # the simulator first: it sets up while the agents start
             if stop.signum is None:
-                c.start(env, echo)
+                c.start(env, targets.get("sim" if c is sim else "agent"), pipes)
+                if c.proc is not None and c.proc.stdout is not None:
+                    pipes += (c.proc.stdout.fileno(),)
+        for c in children:
+            if c.proc is not None:
+                c.follow(echo)
         if start_paused and stop.signum is None:
             resume = f"{node_name(SIM_NODE, namespace)}/resume"
             print(
@@ -495,6 +560,14 @@ def main(argv: list[str] | None = None) -> int:
         help="an agent that exits or stops answering ends the run (abort, the default) or "
         "applies zero from then on (continue); sets sim.on_agent_lost",
     )
+    p.add_argument(
+        "--spawn",
+        choices=SPAWN_METHODS,
+        default=default_spawn(),
+        help="start each agent's process forked from the launcher once the agent's modules "
+        "and kernels are loaded (fork, the default: about 1.5 s of CPU less per agent) or "
+        "executed afresh as python -m cotransport_agent.node (exec, as bringup.launch.py does)",
+    )
     args = p.parse_args(argv)
     try:
         extra = {"sim.mode": args.mode} if args.mode is not None else {}
@@ -532,6 +605,7 @@ def main(argv: list[str] | None = None) -> int:
         view=(args.view_port, args.view_rate) if args.view else None,
         progress=args.progress,
         start_paused=args.start_paused,
+        spawn=args.spawn,
     )
     if m is None:
         print(f"launch: no record was written -> {out}", file=sys.stderr)

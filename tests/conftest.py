@@ -8,7 +8,8 @@
   ``COTRANSPORT_EXTRAS`` must import, and under it any skip but a ``system_ros`` one fails.
 * numba compiles into a cache of this session's own (``NUMBA_CACHE_DIR``, inherited by every
   process a test starts): never the checkout's ``__pycache__``, which a benchmark run beside
-  the tests would share. ``COTRANSPORT_TEST_NUMBA_CACHE`` names a lasting one instead.
+  the tests would share. ``COTRANSPORT_TEST_NUMBA_CACHE`` names a lasting one instead. With
+  ``-n N`` the controller fills it with the default scenario's kernels before the workers start.
 * ``ffmpeg``: where none is on the PATH, the static binary of the imageio-ffmpeg wheel (the
   ``dev`` extra) is put there, so that the .mp4 path of the video runs.
 """
@@ -80,6 +81,21 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ["NUMBA_CACHE_DIR"] = cache
     _ffmpeg_on_path()
     check_imports()
+    _compile_once_for_the_workers(config)
+
+
+def _compile_once_for_the_workers(config: pytest.Config) -> None:
+    """With pytest-xdist workers, the controller compiles the default scenario's kernels into
+    the session's cache before it starts them (~45 s of one core, once), instead of every
+    worker compiling the same kernels at once in its first test that steps a controller. A
+    single-process session compiles what its tests use, as before."""
+    workers = getattr(config.option, "numprocesses", None)
+    if os.environ.get("PYTEST_XDIST_WORKER") or not workers:
+        return
+    from cotransport_sim.run import precompile_kernels
+    from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
+
+    precompile_kernels(load_scenario(DEFAULT_CONFIG))
 
 
 def pytest_unconfigure(config: pytest.Config) -> None:

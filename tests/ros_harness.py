@@ -139,6 +139,25 @@ def cmdline(pid: int) -> list[str]:
     return [p.decode() for p in raw.split(b"\0") if p]
 
 
+def process_name(pid: int) -> str:
+    """The process's ``comm`` (what ``ps`` and ``pgrep -x`` show), empty once it is gone."""
+    try:
+        return Path(f"/proc/{pid}/comm").read_text().strip()
+    except OSError:
+        return ""
+
+
+def agent_pids(pids: Iterable[int], agent: str, namespace: str = "") -> list[int]:
+    """The processes of ``agent``'s node among ``pids``: executed (``__ns:=<namespace>/<agent>``
+    on its command line) or forked by the launcher (named after the agent,
+    :mod:`cotransport_sim.spawn`)."""
+    return [
+        p
+        for p in pids
+        if f"__ns:={namespace}/{agent}" in cmdline(p) or process_name(p) == agent[:15]
+    ]
+
+
 class Processes:
     """Start tagged processes; :meth:`stop_all` leaves none of them (or their children)."""
 

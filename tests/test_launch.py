@@ -139,12 +139,23 @@ time.sleep(60)
 """
 
 
+def _stubborn(argv: list[str]) -> int:
+    """STUBBORN, for a forked child (argv: [the script, signals to ignore...])."""
+    for name in argv[1:]:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    print("ready", flush=True)
+    time.sleep(60)
+    return 0
+
+
+@pytest.mark.parametrize("spawn", ["exec", "fork"])
 def test_stop_all_escalates_sigint_sigterm_sigkill_on_its_schedule_until_every_child_is_gone(
-    tmp_path,
+    tmp_path, spawn
 ):
     """SIGINT at once, SIGTERM at 2.5 s, SIGKILL at 4.5 s, within the 5 s of STOP_GRACE_S, to
     each child still running: each dies of the first signal it does not ignore, never before
-    that signal's time, and stop_all returns once every one is gone."""
+    that signal's time, and stop_all returns once every one is gone. The same for children
+    executed and forked (cotransport_sim.spawn), whose output reaches their logs alike."""
     assert [sig for _, sig in SIGNAL_STEPS] == [signal.SIGINT, signal.SIGTERM, signal.SIGKILL]
     assert SIGNAL_STEPS[-1][0] < STOP_GRACE_S
     children = [
@@ -156,7 +167,8 @@ def test_stop_all_escalates_sigint_sigterm_sigkill_on_its_schedule_until_every_c
         )
     ]
     for c in children:
-        c.start({}, None)
+        c.start({}, _stubborn if spawn == "fork" else None)
+        c.follow(None)
 
     def ready(c: Child) -> bool:
         return c.log.exists() and "ready" in c.log.read_text()

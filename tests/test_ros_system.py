@@ -38,7 +38,7 @@ from cotransport_msgs_py.topics import (
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 from tests.extras import need
-from tests.ros_harness import Probe, claim_domain_id, cmdline, wait_until
+from tests.ros_harness import Probe, agent_pids, claim_domain_id, cmdline, wait_until
 
 rclpy = need("ros", "rclpy")
 pytestmark = pytest.mark.ros
@@ -164,7 +164,7 @@ def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
         }
         assert readers == {(SIM_NODE, "/")}
     # agents' nodes each run in a process of their own
-    pids = {a: [p for p in processes.running() if f"__ns:=/{a}" in cmdline(p)] for a in AGENTS}
+    pids = {a: agent_pids(processes.running(), a) for a in AGENTS}
     assert all(len(v) == 1 for v in pids.values()), pids
     assert len({p for v in pids.values() for p in v}) == len(AGENTS)
 
@@ -435,8 +435,12 @@ def test_nan_wrenches_from_an_outside_node_are_rejected_and_counted(processes, p
     """An outside node publishes NaN wrenches on /follower_1/wrench, stamped from /clock,
     during a lockstep launch: the run completes with a finite trajectory, and the simulator
     counts every one of the rejected commands (one that comes before the agent's own answers
-    its step with zero: ``inject_each_step``'s limit)."""
-    pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), LOCKSTEP_QOS)
+    its step with zero: ``inject_each_step``'s limit). The injector keeps all it sent (a
+    keep-last writer may drop a sample before the simulator has acknowledged it)."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+    pub = probe.node.create_publisher(WrenchStamped, wrench_topic("follower_1"), qos)
     sent, clock = inject_each_step(
         probe, lambda t, clock: pub.publish(wrench_to_msg(Wrench(math.nan, 0, math.nan, t))), 40
     )
@@ -547,7 +551,8 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_e
     with plain values: a window of the agent's steps, stamped with the newest. Judged by the
     stamps, the windows cover every step once: the windows up to one stamped t hold
     t / period + 1 steps. The run is held after 20 steps until every agent has sent a window
-    with steps, so that there is one however fast the loop runs."""
+    with steps, so that there is one however fast the loop runs; it starts once every agent's
+    participant has matched the probe's reader (one publisher matched is not all of them)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     seen: dict[str, list[tuple[int, dict[str, str]]]] = {}
@@ -560,7 +565,9 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_e
     bus = probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_bus, 100)
     args = launch_args(tmp_path, "--duration", "2", "--mode", "lockstep", "--start-paused")
     proc = processes.start(args)
-    probe.wait_matched([bus])
+    # every agent writes to the bus: each must have matched the probe's reader before the first
+    # window with steps, which comes once, about a second after those steps (CI lost one)
+    probe.wait_matched([bus], writers=[f"/{a}/{AGENT_NODE}" for a in AGENTS])
     probe.step(20)
     names = {f"{a}/controller: safety" for a in AGENTS}
 
@@ -768,7 +775,7 @@ def test_realtime_default_scenario_at_l2_noise_is_safe(processes, tmp_path):
 def test_a_crashed_agent_ends_the_run_with_a_message(processes, probe, tmp_path):
     launcher = processes.start(launch_args(tmp_path, "--duration", "120"))
     assert probe.until(lambda: probe.clock_ns > 200_000_000, 40), "the run did not start"
-    victim = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    victim = agent_pids(processes.running(), "follower_2")
     assert len(victim) == 1
     os.kill(victim[0], signal.SIGKILL)
     code = wait_exit(launcher)
@@ -794,7 +801,7 @@ def test_a_killed_agent_is_lost_and_the_run_goes_on_with_continue(processes, pro
     )  # fmt: skip
     probe.wait_matched()
     killed_at = probe.step(10)
-    (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    (victim,) = agent_pids(processes.running(), "follower_2")
     os.kill(victim, signal.SIGKILL)
     assert probe.trigger("resume").success
     code = wait_exit(launcher)
@@ -824,7 +831,7 @@ def test_a_wedged_agent_is_declared_lost_after_missed_steps(processes, probe, tm
     )  # fmt: skip
     probe.wait_matched()
     stopped_at = probe.step(10)
-    (victim,) = [p for p in processes.running() if "__ns:=/follower_3" in cmdline(p)]
+    (victim,) = agent_pids(processes.running(), "follower_3")
     os.kill(victim, signal.SIGSTOP)
     try:
         assert probe.trigger("resume").success
@@ -863,7 +870,7 @@ def test_an_agent_stalled_for_a_few_seconds_carries_on_and_misses_no_step(
     )
     probe.wait_matched()
     probe.step(10)
-    (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    (victim,) = agent_pids(processes.running(), "follower_2")
     os.kill(victim, signal.SIGSTOP)
     try:
         assert probe.trigger("resume").success

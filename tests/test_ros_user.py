@@ -21,7 +21,7 @@ import yaml
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, wrench_topic
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 from tests.extras import need
-from tests.ros_harness import Probe, cmdline
+from tests.ros_harness import Probe, agent_pids
 
 rclpy = need("ros", "rclpy")
 pytestmark = pytest.mark.ros
@@ -266,7 +266,7 @@ def test_a_killed_agent_is_reported_lost_by_its_liveliness_lease_with_the_defaul
     launcher = processes.start([*args, "--start-paused"])
     probe.wait_matched([bus.sub])
     killed_at = probe.step(10)
-    (victim,) = [p for p in processes.running() if "__ns:=/follower_2" in cmdline(p)]
+    (victim,) = agent_pids(processes.running(), "follower_2")
     os.kill(victim, signal.SIGKILL)
 
     def lost() -> dict[str, str] | None:

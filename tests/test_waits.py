@@ -19,6 +19,8 @@ ALLOWED_SLEEPS = {
     "behaviour under test",
     ("test_sweep.py", "time.sleep(0.02)"): "a poll for the sweep's outputs in a loop under a "
     "60 s deadline",
+    ("test_launch.py", "time.sleep(60)"): "the forked stand-in for a node that runs until it is "
+    "signalled (as STUBBORN, the executed one): the behaviour under test",
 }
 """(file in tests/, the call as written): why it is not a wait for delivery."""
 
