@@ -179,13 +179,22 @@ def test_graph_shows_no_agent_talks_to_another_and_sigint_stops_everything(
 
 
 # -- lockstep over ROS == in-process ------------------------------------------------------------
-def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path):
-    proc = processes.start(launch_args(tmp_path, "--duration", "5", "--mode", "lockstep"))
+@pytest.mark.parametrize("spawn", ["fork", "exec"])
+def test_lockstep_over_ros_matches_the_in_process_run(processes, tmp_path, spawn):
+    """The nodes forked from the launcher (the default) or executed afresh: the same run, bit
+    for bit, as the in-process one (5 s forked; 2 s executed), each node in a process of its
+    own whose pid the launcher logged."""
+    duration = 5.0 if spawn == "fork" else 2.0
+    args = launch_args(tmp_path, "--duration", f"{duration:g}", "--mode", "lockstep")
+    proc = processes.start([*args, "--spawn", spawn])
     assert wait_exit(proc, 90) == 0, proc.stderr.read()
+    pids = {p.stem: int(p.read_text()) for p in (tmp_path / "logs").glob("*.pid")}
+    assert set(pids) == {SIM_NODE, *AGENTS} and len(set(pids.values())) == len(pids)
+    assert proc.pid not in pids.values()
     ros = read_trajectory(tmp_path / "trajectory.csv")
-    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=5.0)
+    rec = run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=duration)
     local = np.column_stack([rec.t, rec.states])
-    assert ros.shape == local.shape == (500, 7)
+    assert ros.shape == local.shape == (round(duration * 100), 7)
     np.testing.assert_array_equal(ros, local)  # bit for bit (trajectory.csv keeps every digit)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["mode"] == "lockstep" and m["status"] == "completed"
