@@ -1030,6 +1030,64 @@ def _observed(lam, min_ratio):
     return out, 2 if small >= min_ratio * big else 1
 
 
+@numba.njit(cache=True)
+def _rekeyed(x, p, range_var):
+    """A filter's state at a new keyframe: the offset since it zero (known to the range
+    noise), the velocity and its covariance kept."""
+    q = np.zeros((4, 4))
+    q[0, 0] = q[1, 1] = range_var
+    q[2:, 2:] = p[2:, 2:]
+    out = np.zeros(4)
+    out[2:] = x[2:]
+    return out, q
+
+
+@numba.njit(cache=True)
+def _motion_step(
+    points, segments, ends, key_lines, key_ends, key_age, x, p, xd, pd, moving, detect,
+    dt, accel_var, detect_var, speed_time, range_var, gate, end_gate, max_gap, tol,
+    keyframe_steps, band, belief_step,
+):  # fmt: skip
+    """One period of a seen track's motion estimate (:class:`TrackMotion`), in one call: the
+    registration of its returns (and its silhouette ends among ``ends``) against the
+    keyframe, the detector's filter (``detect``) on its own innovation and the responsive
+    filter (:func:`_motion_update`), a new keyframe when due or when too few returns overlap
+    it, and the belief that it moves (hysteresis: towards 1 while the deciding filter's speed
+    exceeds ``band`` and three standard deviations along it, towards 0 while below half of
+    both, by ``belief_step`` a period). Returns the track's new state."""
+    mine = _ends_of(points, ends)
+    lam, eta, count, lam_end = _registration(
+        points, key_lines, mine, key_ends, x[:2] + dt * x[2:], gate, end_gate, range_var,
+        max_gap,
+    )  # fmt: skip
+    if detect:
+        # the detector's own innovation: the registration measured the offset against the
+        # responsive filter's prediction
+        ahead = x[:2] + dt * x[2:] - (xd[:2] + dt * xd[2:])
+        xd, pd = _motion_update(
+            xd, pd, lam, eta + lam @ ahead, dt, detect_var, speed_time, 0.1, moving, lam_end
+        )
+    x, p = _motion_update(x, p, lam, eta, dt, accel_var, speed_time, 0.1, moving, lam_end)
+    key_age += 1
+    if key_age >= keyframe_steps or count < max(3, points.shape[0] // 2):
+        key_lines, key_ends, key_age = _fit_lines(points, segments, tol, 0.15), mine, 0
+        x, p = _rekeyed(x, p, range_var)
+        if detect:
+            xd, pd = _rekeyed(xd, pd, range_var)
+    v = xd[2:] if detect else x[2:]
+    pv = np.ascontiguousarray((pd if detect else p)[2:, 2:])
+    speed = np.hypot(v[0], v[1])
+    sigma = 0.0
+    if speed > 1e-12:
+        u = v / speed
+        sigma = np.sqrt(max(u @ pv @ u, 0.0))
+    if speed > band and speed > 3.0 * sigma:
+        moving = min(1.0, moving + belief_step)
+    elif speed < 0.5 * band or speed < 1.5 * sigma:
+        moving = max(0.0, moving - belief_step)
+    return key_lines, key_ends, key_age, x, p, xd, pd, moving
+
+
 @dataclass
 class _Motion:
     """One track's motion estimate: the faces of a keyframe of its returns (world,
@@ -1041,7 +1099,7 @@ class _Motion:
     x: np.ndarray
     p: np.ndarray
     moving: float = 0.0
-    """Belief in [0, 1] that the track moves (``TrackMotion._moving``)."""
+    """Belief in [0, 1] that the track moves (:func:`_motion_step`)."""
     xd: np.ndarray | None = None
     pd: np.ndarray | None = None
     """The detector's state and covariance (``motion_detect_accel_std``; else unused)."""
@@ -1084,7 +1142,7 @@ class TrackMotion:
         return float(np.sqrt(max(np.linalg.eigvalsh(m.p[2:, 2:]).max(), 0.0)))
 
     def moving(self, track: int) -> float:
-        """The track's belief in [0, 1] that it moves (:meth:`_moving`); 0 if not seen before."""
+        """The track's belief in [0, 1] that it moves (:func:`_motion_step`); 0 if unseen."""
         m = self._tracks.get(track)
         return m.moving if m is not None else 0.0
 
@@ -1099,12 +1157,17 @@ class TrackMotion:
         cfg = self.config
         out: dict[int, _Motion] = {}
         tol = 3.0 * cfg.range_std
+        gate = 4.0 * cfg.range_std + 0.05
         ends = np.zeros((0, 5)) if ends is None else ends
+        detect = self._detect_var is not None
+        detect_var = self._detect_var if detect else 0.0
+        band = cfg.speed_deadband_mps
+        belief_step = self.dt / cfg.motion_confirm_s
         for t in tracks:
             seg = t.segments if t.segments is not None else np.zeros((0, 2), dtype=np.int64)
-            mine = _ends_of(t.points, ends)
             m = self._tracks.get(t.id)
             if m is None:
+                mine = _ends_of(t.points, ends)
                 p = np.zeros((4, 4))
                 p[0, 0] = p[1, 1] = self._range_var
                 p[2, 2] = p[3, 3] = self._speed_var
@@ -1113,67 +1176,18 @@ class TrackMotion:
                     xd=np.zeros(4), pd=p.copy(),
                 )  # fmt: skip
                 continue
-            gate = 4.0 * cfg.range_std + 0.05
-            lam, eta, count, lam_end = _registration(
-                t.points,
-                m.key_lines,
-                mine,
-                m.key_ends,
-                m.x[:2] + self.dt * m.x[2:],
-                gate,
-                cfg.cluster_tolerance_m,
-                self._range_var,
-                cfg.motion_end_gap_m,
-            )
-            if self._detect_var is not None:
-                # the detector's own innovation: the registration measured the offset against
-                # the responsive filter's prediction
-                ahead = m.x[:2] + self.dt * m.x[2:] - (m.xd[:2] + self.dt * m.xd[2:])
-                m.xd, m.pd = _motion_update(
-                    m.xd,
-                    m.pd,
-                    lam,
-                    eta + lam @ ahead,
-                    self.dt,
-                    self._detect_var,
-                    cfg.motion_speed_time_s,
-                    0.1,
-                    m.moving,
-                    lam_end,
-                )
-            m.x, m.p = _motion_update(
-                m.x,
-                m.p,
-                lam,
-                eta,
-                self.dt,
-                self._accel_var,
-                cfg.motion_speed_time_s,
-                0.1,
-                m.moving,
-                lam_end,
-            )
-            m.key_age += 1
-            if m.key_age >= self._keyframe_steps or count < max(3, t.points.shape[0] // 2):
-                # a new keyframe: the current returns, the offset since it zero
-                m.key_lines, m.key_ends, m.key_age = _fit_lines(t.points, seg, tol, 0.15), mine, 0
-                m.x, m.p = self._rekeyed(m.x, m.p)
-                m.xd, m.pd = self._rekeyed(m.xd, m.pd)
-            self._moving(m)
+            (m.key_lines, m.key_ends, m.key_age, m.x, m.p, m.xd, m.pd, m.moving) = _motion_step(
+                t.points, seg, ends, m.key_lines, m.key_ends, m.key_age, m.x, m.p, m.xd, m.pd,
+                m.moving, detect, self.dt, self._accel_var, detect_var,
+                cfg.motion_speed_time_s, self._range_var, gate, cfg.cluster_tolerance_m,
+                cfg.motion_end_gap_m, tol, self._keyframe_steps, band, belief_step,
+            )  # fmt: skip
             out[t.id] = m
         self._tracks = out
 
-    def _rekeyed(self, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A filter's state at a new keyframe: the offset since it zero (known to the range
-        noise), the velocity and its covariance kept."""
-        q = np.zeros((4, 4))
-        q[0, 0] = q[1, 1] = self._range_var
-        q[2:, 2:] = p[2:, 2:]
-        return np.concatenate([np.zeros(2), x[2:]]), q
-
     def barrier_velocity(self, track: int) -> np.ndarray:
         """The velocity the barriers use: p v, with v the estimate and p in [0, 1] the
-        track's belief that it moves (:meth:`_moving`): 0 for an obstacle whose estimated
+        track's belief that it moves (:func:`_motion_step`): 0 for an obstacle whose estimated
         speed is within its noise (a static obstacle's estimation noise is not read as
         motion), 1 for one confirmed moving, which then keeps its whole estimated speed (a
         shrunk speed would let a moving obstacle gain on the load at the difference)."""
@@ -1181,25 +1195,6 @@ class TrackMotion:
         if m is None:
             return np.zeros(2)
         return m.moving * m.x[2:]
-
-    def _moving(self, m: _Motion) -> None:
-        """Update the track's belief that it moves: towards 1 while its estimated speed
-        exceeds ``speed_deadband_mps`` and three standard deviations of the estimate along it,
-        towards 0 while it is below half of both, at 1 / ``motion_confirm_s`` per second
-        either way (hysteresis: an estimate in between keeps the belief)."""
-        x, p = (m.x, m.p) if self._detect_var is None else (m.xd, m.pd)
-        v = x[2:]
-        speed = float(np.hypot(v[0], v[1]))
-        sigma = 0.0
-        if speed > 1e-12:
-            u = v / speed
-            sigma = math.sqrt(max(float(u @ p[2:, 2:] @ u), 0.0))
-        band = self.config.speed_deadband_mps
-        step = self.dt / self.config.motion_confirm_s
-        if speed > band and speed > 3.0 * sigma:
-            m.moving = min(1.0, m.moving + step)
-        elif speed < 0.5 * band or speed < 1.5 * sigma:
-            m.moving = max(0.0, m.moving - step)
 
 
 @dataclass(frozen=True, slots=True)
