@@ -407,7 +407,7 @@ def write_outputs(rec: RunRecord, out: Path, report: bool = True) -> dict[str, A
     if report:
         from cotransport_sim.report import plot_report
 
-        _atomic(out / "report.png", lambda tmp: plot_report(rec, tmp))
+        _atomic(out / "report.png", lambda tmp: plot_report(rec, tmp, metrics))
     _atomic(out / "metrics.json", lambda tmp: write_metrics(metrics, tmp))
     return metrics
 

@@ -55,20 +55,21 @@ LEGEND_AGENTS = 8
 the followers (their colours are in panels (g) and (h))."""
 
 
-def plot_report(rec: RunRecord, path: Path) -> None:
-    """Draw the run summary figure of ``rec`` and save it as a PNG at ``path``."""
+def plot_report(rec: RunRecord, path: Path, metrics: dict[str, Any] | None = None) -> None:
+    """Draw the run summary figure of ``rec`` and save it as a PNG at ``path``; ``metrics``:
+    ``compute_metrics(rec)`` when the caller has it already (else computed here)."""
     path = Path(path)
-    report_figure(rec).savefig(path, dpi=DPI, format="png")
+    report_figure(rec, metrics).savefig(path, dpi=DPI, format="png")
 
 
-def report_figure(rec: RunRecord) -> Figure:
+def report_figure(rec: RunRecord, metrics: dict[str, Any] | None = None) -> Figure:
     """The run summary figure of ``rec`` (what :func:`plot_report` saves)."""
     fig = Figure(figsize=FIGSIZE, dpi=DPI)
     FigureCanvasAgg(fig)
     if not rec.t:
         _no_data(fig, rec)
     else:
-        _Report(rec, fig).draw()
+        _Report(rec, fig, metrics).draw()
     return fig
 
 
@@ -198,12 +199,12 @@ def _window(arrays: Sequence[np.ndarray], floor: float) -> tuple[tuple[float, fl
 
 # -- the figure --------------------------------------------------------------------------------
 class _Report:
-    def __init__(self, rec: RunRecord, fig: Figure) -> None:
+    def __init__(self, rec: RunRecord, fig: Figure, metrics: dict[str, Any] | None = None) -> None:
         self.rec = rec
         self.fig = fig
         sc = rec.scenario
         self.sc = sc
-        self.metrics = compute_metrics(rec)
+        self.metrics = compute_metrics(rec) if metrics is None else metrics
         self.t = np.asarray(rec.t, dtype=float)
         self.n = self.t.size
         st = np.full((self.n, 6), np.nan)
