@@ -4,8 +4,8 @@
 
 Every number is measured in this run on this machine, the anchors too, so the ratios hold
 whatever the machine. ``--quick`` (about a minute) only proves that every benchmark runs: CI
-runs it; its numbers are rougher. Sections: follower, lasers, diagnostics, messages,
-inprocess, ros, scaling.
+runs it; its numbers are rougher. Sections: commands (each command whole, as a user waits
+for it), follower, lasers, diagnostics, messages, inprocess, ros, scaling.
 """
 
 from __future__ import annotations
@@ -19,10 +19,11 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict
 
-from benchmarks import diagnostics, follower, inprocess, lasers, messages, ros_lockstep
+from benchmarks import commands, diagnostics, follower, inprocess, lasers, messages, ros_lockstep
 from benchmarks.common import Row
 
 SECTIONS: dict[str, Callable[[bool], list[Row]]] = {
+    "commands": commands.run,  # first: what a user waits for
     "follower": follower.run,
     "lasers": lasers.run,
     "diagnostics": diagnostics.run,

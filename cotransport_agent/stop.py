@@ -15,6 +15,7 @@ import os
 import signal
 import threading
 from types import FrameType
+from typing import NoReturn
 
 PARENT_PID_VAR = "COTRANSPORT_PARENT_PID"
 """Set by the launcher: the pid whose death must stop this node."""
@@ -72,3 +73,22 @@ class StopSignals:
     @property
     def requested(self) -> bool:
         return self.signum is not None
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the process with ``code`` once a command is done: the ``atexit`` handlers run
+    (logging's flush among them) and stdout and stderr are flushed, then ``os._exit`` skips the
+    interpreter's teardown, which frees every loaded module's objects one by one: about 0.6 s
+    after a run and 1.2 s after a launch, whose process has loaded numba's kernels, rclpy,
+    matplotlib and both nodes' modules (measured on 2 cores, docs/performance.md). Only for a
+    command's last line: files must be closed and child processes stopped before."""
+    import atexit
+    import sys
+
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)

@@ -198,3 +198,28 @@ def _polygon_segments_distance(polygon, segments):
             best = min(best, _point_segment_d2(ax, ay, x0, y0, x1, y1))
             best = min(best, _point_segment_d2(bx, by, x0, y0, x1, y1))
     return np.sqrt(best)
+
+
+@numba.njit(cache=True)
+def polyline_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance of each point (K, 2) from the polyline ``path`` (P >= 2, 2): the least over its
+    segments a -> b of |p - (a + t (b - a))|, t = clip((p - a).(b - a) / |b - a|^2, 0, 1)
+    (NaN for a point with a NaN coordinate)."""
+    out = np.empty(points.shape[0])
+    for k in range(points.shape[0]):
+        px, py = points[k, 0], points[k, 1]
+        if np.isnan(px) or np.isnan(py):
+            out[k] = np.nan
+            continue
+        best, bx, by = np.inf, 0.0, 0.0
+        for i in range(path.shape[0] - 1):
+            ax, ay = path[i, 0], path[i, 1]
+            abx, aby = path[i + 1, 0] - ax, path[i + 1, 1] - ay
+            len2 = max(abx * abx + aby * aby, 1e-18)
+            t = min(max(((px - ax) * abx + (py - ay) * aby) / len2, 0.0), 1.0)
+            dx, dy = px - (ax + t * abx), py - (ay + t * aby)
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best, bx, by = d2, dx, dy
+        out[k] = np.hypot(bx, by)
+    return out

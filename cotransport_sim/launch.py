@@ -12,11 +12,12 @@ role's gains and, for the leader, the trajectory), starts ``cotransport_sim.sim_
 supervises them: the run ends when the simulator finishes; a child that dies first ends it with
 a message and exit code 1. Ctrl-C or SIGTERM is forwarded to the simulator, then (once it
 has saved the run as interrupted) to every agent, each child stopped within 5 s of its first
-signal (SIGINT, then SIGTERM, then SIGKILL). Then ``metrics.json``,
-``trajectory.csv`` and ``report.png`` are written from the ground truth the simulator recorded,
-exactly as ``python -m cotransport_sim.run`` writes them. With ``--start-paused`` the simulator
-holds at t = 0, once every agent is connected, until ``/cotransport_sim/resume`` (or ``~/step``):
-attach RViz, Foxglove or a bag first, and they see the run from its first message.
+signal (SIGINT, then SIGTERM, then SIGKILL). ``metrics.json``, ``trajectory.csv`` and
+``report.png`` are written from the ground truth the simulator recorded, exactly as ``python -m
+cotransport_sim.run`` writes them: for a completed run from the moment the simulator has saved
+it, while the nodes stop; for any other once they have stopped. With ``--start-paused`` the
+simulator holds at t = 0, once every agent is connected, until ``/cotransport_sim/resume`` (or
+``~/step``): attach RViz, Foxglove or a bag first, and they see the run from its first message.
 
 DDS discovery is limited to this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) unless
 the variable is already set; ``--domain-id`` sets ``ROS_DOMAIN_ID`` to isolate parallel runs.
@@ -62,7 +63,7 @@ from typing import IO, Any
 import yaml
 
 from cotransport_agent.params import to_parameters
-from cotransport_agent.stop import PARENT_PID_VAR, StopSignals
+from cotransport_agent.stop import PARENT_PID_VAR, StopSignals, exit_now
 from cotransport_msgs_py.topics import AGENT_NODE, SIM_NODE, check_namespace
 from cotransport_sim.progress import StepFileProgress
 from cotransport_sim.recording import RunRecord, write_outputs
@@ -282,6 +283,46 @@ def ros_env(domain_id: int | None) -> dict[str, str]:
     return env
 
 
+class _OutputsWhileStopping:
+    """The outputs of a completed run, written in a thread from the moment the simulator has
+    saved it (its record file), while the simulator and the agents stop, instead of after
+    they have stopped. A record that is not ``completed`` is left to :func:`launch`'s own
+    path, which knows why the run ended (an agent's exit code, a signal)."""
+
+    def __init__(
+        self, out: Path, report: bool, on_record: Callable[[RunRecord], None] | None
+    ) -> None:
+        self.out, self.report, self.on_record = out, report, on_record
+        self.thread: threading.Thread | None = None
+        self.metrics: dict[str, Any] | None = None
+        self.error: BaseException | None = None
+
+    def start(self, rec_path: Path) -> None:
+        with rec_path.open("rb") as fh:
+            rec: RunRecord = pickle.load(fh)
+        if rec.status != "completed":
+            return
+        self.thread = threading.Thread(target=self._write, args=(rec,), name="outputs")
+        self.thread.start()
+
+    def _write(self, rec: RunRecord) -> None:
+        try:
+            self.metrics = write_outputs(rec, self.out, report=self.report)
+            if self.on_record is not None:
+                self.on_record(rec)
+        except BaseException as e:  # raised again in the launcher's thread by join()
+            self.error = e
+
+    def join(self) -> dict[str, Any] | None:
+        """The metrics written, or ``None`` if nothing was started."""
+        if self.thread is None:
+            return None
+        self.thread.join()
+        if self.error is not None:
+            raise self.error
+        return self.metrics
+
+
 def launch(
     scenario: Scenario,
     out: Path,
@@ -313,17 +354,24 @@ def launch(
         raise ConfigError("controller.kind", IN_PROCESS_ONLY[scenario.controller.kind])
     stop = StopSignals(grace_s=None).install(follow_parent=False)
     bar = StepFileProgress(out / PROGRESS_FILE, progress)
+    early = _OutputsWhileStopping(out, report, on_record)
     try:
         try:
             code, failure = _run(
                 scenario, out, mode, duration_s,
                 domain_id=domain_id, echo=echo, stop=stop, namespace=namespace,
                 outputs=SimOutputs(bag=bag, view=view), progress=bar, start_paused=start_paused,
-                spawn=spawn,
+                spawn=spawn, on_saved=early.start,
             )  # fmt: skip
         finally:
             bar.close()
+            metrics = early.join()
         rec_path = out / RECORD_FILE
+        if metrics is not None:
+            rec_path.unlink()
+            if code == 0 and stop.signum is not None:
+                code = 128 + stop.signum
+            return code, metrics
         if not rec_path.exists():
             rec = RunRecord(scenario, mode=mode)
             rec.status, rec.status_time_s = "aborted", 0.0
@@ -448,8 +496,10 @@ def _run(
     progress: StepFileProgress,
     start_paused: bool = False,
     spawn: str = "exec",
+    on_saved: Callable[[Path], None] | None = None,
 ) -> tuple[int, str]:
-    """Start, supervise and stop the nodes; returns the exit code and what failed, if any."""
+    """Start, supervise and stop the nodes; returns the exit code and what failed, if any.
+    ``on_saved(record file)`` is called once, as soon as the simulator has saved the run."""
     if progress.shown:
         outputs = dataclasses.replace(outputs, progress_file=progress.path)
     files = write_params(
@@ -497,6 +547,9 @@ def _run(
                 stop_all(agents)
                 code = 128 + stop.signum
                 break
+            if on_saved is not None and (out / RECORD_FILE).exists():
+                on_saved(out / RECORD_FILE)  # the outputs are written while the nodes stop
+                on_saved = None
             rc = sim.poll()
             if rc is not None:
                 stop_all(agents)
@@ -621,7 +674,7 @@ def cli() -> None:
         code = main()
     finally:
         _ignore_stop_signals()
-    sys.exit(code)
+    exit_now(code)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import numpy as np
 
 from cotransport_agent.allocation import wrench_limits
 from cotransport_msgs_py.types import Wrench
+from cotransport_sim.geometry import polyline_distances
 from cotransport_sim.safety import is_collision_free, safety_failures
 from cotransport_sim.scenario import Scenario
 from cotransport_sim.world import Truth
@@ -205,16 +206,7 @@ def path_deviation(positions: np.ndarray, path: np.ndarray) -> np.ndarray:
     pos = np.asarray(positions, dtype=float).reshape(-1, 2)
     if path.shape[0] < 2:
         return np.hypot(*(pos - path[:1]).T) if path.size else np.full(len(pos), np.nan)
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    out = np.empty(len(pos))
-    for i in range(0, len(pos), 512):
-        p = pos[i : i + 512, None, :]
-        t = np.clip(np.einsum("kij,ij->ki", p - a, ab) / len2, 0.0, 1.0)
-        foot = a + t[..., None] * ab
-        out[i : i + 512] = np.min(np.hypot(*(p - foot).transpose(2, 0, 1)), axis=1)
-    return out
+    return polyline_distances(np.ascontiguousarray(pos), np.ascontiguousarray(path, float))
 
 
 def tracking_metrics(rec: RunRecord, st: np.ndarray) -> dict[str, float | None]:

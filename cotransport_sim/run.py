@@ -22,18 +22,21 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cotransport_agent.config import AgentConfig
 from cotransport_agent.controller import Controller, make_controller, warm_up
 from cotransport_agent.heap import frozen
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.scripted_operator import ScriptedOperator
+from cotransport_agent.stop import exit_now
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
 from cotransport_sim.episode import Episode
 from cotransport_sim.oracle import CentralizedOracle
 from cotransport_sim.progress import progress_bar
-from cotransport_sim.recording import RunRecord, write_outputs
+from cotransport_sim.recording import RunRecord, path_deviation, write_outputs
 from cotransport_sim.safety import safety_failures, verdict
 from cotransport_sim.scenario import (
     DEFAULT_CONFIG,
@@ -227,6 +230,7 @@ def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
     episode = Episode(scenario, 0)
     for _ in range(2):
         episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
+    path_deviation(np.zeros((1, 2)), np.zeros((2, 2)))  # the outputs' metrics
     for cfg in scenario.agent_configs().values():
         if _agent_kind(cfg) not in done:
             done.append(_agent_kind(cfg))
@@ -479,5 +483,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def cli() -> None:
+    """The command: :func:`main`, then exit with its code, without the interpreter's teardown
+    (:func:`~cotransport_agent.stop.exit_now`)."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    cli()

@@ -197,3 +197,65 @@ def test_stop_all_escalates_sigint_sigterm_sigkill_on_its_schedule_until_every_c
     assert died["ignores_int"] - t0 >= at[signal.SIGTERM]  # not before its signal was due
     assert died["ignores_both"] - t0 >= at[signal.SIGKILL]
     assert died["polite"] <= died["ignores_int"] <= died["ignores_both"]
+
+
+@pytest.fixture(scope="module")
+def short_record():
+    from cotransport_sim.run import run_scenario
+
+    return run_scenario(load_scenario(DEFAULT_CONFIG), duration_s=0.05)
+
+
+def _saved(record, path):
+    import pickle
+
+    with path.open("wb") as fh:
+        pickle.dump(record, fh)
+    return path
+
+
+def test_a_completed_run_is_written_while_the_nodes_stop(short_record, tmp_path):
+    """The launcher writes a completed run's outputs in a thread from the moment the
+    simulator saved it (``_OutputsWhileStopping``); ``on_record`` runs after them, and
+    ``join`` gives the metrics the files hold."""
+    import json
+
+    from cotransport_sim.launch import _OutputsWhileStopping
+
+    assert short_record.status == "completed"
+    seen = []
+    out = tmp_path / "out"
+    early = _OutputsWhileStopping(out, False, lambda rec: seen.append(rec.status))
+    early.start(_saved(short_record, tmp_path / "record.pkl"))
+    assert early.thread is not None
+    metrics = early.join()
+    assert seen == ["completed"]
+    assert json.loads((out / "metrics.json").read_text()) == json.loads(json.dumps(metrics))
+    assert (out / "trajectory.csv").exists() and not (out / "report.png").exists()
+
+
+def test_a_run_that_did_not_complete_is_left_to_the_launcher(short_record, tmp_path):
+    """An aborted record is not written early: the launcher, which knows why the run ended
+    (an agent's exit, a signal), writes it once the nodes have stopped."""
+    import copy
+
+    from cotransport_sim.launch import _OutputsWhileStopping
+
+    rec = copy.copy(short_record)
+    rec.status = "aborted"
+    early = _OutputsWhileStopping(tmp_path / "out", True, None)
+    early.start(_saved(rec, tmp_path / "record.pkl"))
+    assert early.thread is None and early.join() is None
+    assert not (tmp_path / "out").exists()
+
+
+def test_an_error_while_writing_is_raised_by_join(short_record, tmp_path):
+    from cotransport_sim.launch import _OutputsWhileStopping
+
+    def fail(rec):
+        raise RuntimeError("the video failed")
+
+    early = _OutputsWhileStopping(tmp_path / "out", False, fail)
+    early.start(_saved(short_record, tmp_path / "record.pkl"))
+    with pytest.raises(RuntimeError, match="the video failed"):
+        early.join()

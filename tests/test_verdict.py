@@ -259,13 +259,17 @@ def brute_deviation(p: np.ndarray, path: np.ndarray) -> float:
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 1300), vertices=st.integers(2, 12))
 def test_path_deviation_equals_a_point_by_point_loop(seed, n, vertices):
-    """Many positions (more than one 512-row chunk) at once give each one's own distance."""
+    """Many positions at once give each one's own distance (the compiled loop,
+    ``geometry.polyline_distances``); a position with a NaN coordinate has none."""
     rng = np.random.default_rng(seed)
     path = np.cumsum(rng.normal(0.0, 1.0, (vertices, 2)), axis=0)
     pos = rng.normal(0.0, 3.0, (n, 2))
+    pos[n // 2, n % 2] = np.nan
     got = path_deviation(pos, path)
-    want = [brute_deviation(p, path) for p in pos[:: max(1, n // 60)]]
-    np.testing.assert_allclose(got[:: max(1, n // 60)], want, rtol=1e-12, atol=1e-12)
+    assert np.isnan(got[n // 2]) and np.isfinite(np.delete(got, n // 2)).all()
+    pick = [k for k in range(0, n, max(1, n // 60)) if k != n // 2]
+    want = [brute_deviation(pos[k], path) for k in pick]
+    np.testing.assert_allclose(got[pick], want, rtol=1e-12, atol=1e-12)
 
 
 # -- compute_metrics on a real run ----------------------------------------------------------------
