@@ -3,7 +3,7 @@
     python -m benchmarks [--quick] [--only NAME ...] [--json FILE]
 
 Every number is measured in this run on this machine, the anchors too, so the ratios hold
-whatever the machine. ``--quick`` (about a minute) only proves that every benchmark runs: CI
+whatever the machine. ``--quick`` (about 1.5 minutes) only proves that every benchmark runs: CI
 runs it; its numbers are rougher. Sections: commands (each command whole, as a user waits
 for it), follower, lasers, diagnostics, messages, inprocess, ros, scaling.
 """
