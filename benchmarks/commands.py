@@ -64,6 +64,16 @@ def sim_log_stamps(log: Path) -> tuple[float | None, float | None]:
     return first, last
 
 
+def _compile(config: Path, *overrides: str) -> None:
+    """``python -m cotransport_sim.run --compile-only``: the scenario's kernels into numba's
+    cache and the note beside it, so that a timed command finds them as a user's second one
+    does."""
+    args = [sys.executable, "-m", "cotransport_sim.run", "--config", str(config), "--compile-only"]
+    for kv in overrides:
+        args += ["--set", kv]
+    subprocess.run(args, cwd=REPO, capture_output=True, timeout=600, check=True)
+
+
 def _metrics(out: Path, what: str, rc: int, tail: str) -> dict[str, Any]:
     path = out / "metrics.json"
     if rc != 0 or not path.exists():
@@ -101,7 +111,11 @@ def time_launch(
     """``python -m cotransport_sim.launch`` whole, lockstep, with its report: its metrics plus
     ``whole_s``, ``to_first_step_s`` (start to the simulator's first step) and
     ``after_last_step_s`` (the simulator's save of the finished run to the command's exit)."""
-    group = _Group({**ros_env(domain), **(env or {})}, out.parent / f"{out.name}-logs")
+    plain_log = {  # the simulator's log lines as sim_log_stamps reads them
+        "RCUTILS_COLORIZED_OUTPUT": "0",
+        "RCUTILS_CONSOLE_OUTPUT_FORMAT": "[{severity}] [{time}] [{name}]: {message}",
+    }
+    group = _Group({**ros_env(domain), **plain_log, **(env or {})}, out.parent / f"{out.name}-logs")
     args = ["-m", "cotransport_sim.launch", "--config", str(config), "--mode", "lockstep"]
     args += ["--duration", f"{duration_s:g}", "--out", str(out), "--domain-id", str(domain)]
     args += ["--quiet"]
@@ -138,14 +152,20 @@ def _skeleton_whole(domain: int, agents: int, steps: int, logs: Path) -> float:
     return time.perf_counter() - t0
 
 
-def _launch_row(what: str, m: dict[str, Any], target: str, limit: float | None, skel: float):
+def _launch_row(
+    what: str,
+    m: dict[str, Any],
+    target: str,
+    met: bool | None,
+    skel: float,
+):
     rtf = m["sim_time_s"] / m["whole_s"]
     return Row(
         what,
         m["whole_s"],
         "s",
         target=target,
-        met=None if limit is None else m["whole_s"] <= limit,
+        met=met,
         anchor=f"{SKELETON}, whole run",
         anchor_value=skel,
         note=f"{rtf:.2f}× real time whole; loop {m['wall_time_s']:.2f} s "
@@ -164,7 +184,9 @@ def run(quick: bool) -> list[Row]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="commands-") as tmp:
         root = Path(tmp)
-        time_run(0.05, root / "warm", report=False, timeout_s=300.0)  # kernels compiled, cached
+        _compile(CONFIG)  # the kernels, and the note the launcher's precompile step reads
+        if not quick:
+            _compile(TEAM, "team.followers=15")
         with_report = time_run(run_s, root / "run", report=True, timeout_s=120.0)
         bare = time_run(run_s, root / "run-bare", report=False, timeout_s=120.0)
         rtf = with_report["sim_time_s"] / with_report["whole_s"]
@@ -191,7 +213,7 @@ def run(quick: bool) -> list[Row]:
                     "with report: whole",
                     m,
                     "30 s in ≤ 10 s whole; ≤ 2.5 s to the first step",
-                    None if quick else 10.0,
+                    None if quick else m["whole_s"] <= 10.0 and m["to_first_step_s"] <= 2.5,
                     skel,
                 )
             )
@@ -205,7 +227,7 @@ def run(quick: bool) -> list[Row]:
                         "launch, team of 16 (team.followers=15), 10 s, lockstep: whole",
                         team,
                         "≤ 18 s whole, loop ≥ 1×",
-                        18.0,
+                        team["whole_s"] <= 18.0 and team["sim_time_s"] >= team["wall_time_s"],
                         skel16,
                     )
                 )
@@ -219,7 +241,7 @@ def run(quick: bool) -> list[Row]:
                         "launch on a fresh machine (empty numba cache), default.yaml 30 s: whole",
                         cold,
                         "≤ 30 s whole",
-                        30.0,
+                        cold["whole_s"] <= 30.0,
                         skel,
                     )
                 )

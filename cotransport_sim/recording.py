@@ -206,7 +206,10 @@ def path_deviation(positions: np.ndarray, path: np.ndarray) -> np.ndarray:
     pos = np.asarray(positions, dtype=float).reshape(-1, 2)
     if path.shape[0] < 2:
         return np.hypot(*(pos - path[:1]).T) if path.size else np.full(len(pos), np.nan)
-    return polyline_distances(np.ascontiguousarray(pos), np.ascontiguousarray(path, float))
+    # fresh, writable copies: a read-only array is another numba signature, compiled on the spot
+    return polyline_distances(
+        np.array(pos, np.float64, order="C"), np.array(path, np.float64, order="C")
+    )
 
 
 def tracking_metrics(rec: RunRecord, st: np.ndarray) -> dict[str, float | None]:

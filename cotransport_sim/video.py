@@ -202,7 +202,11 @@ def ffmpeg_command(width: int, height: int, fps: float, path: Path) -> list[str]
 def _write_mp4(renderer: SceneRenderer, steps: np.ndarray, path: Path, fps: float) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     cmd = ffmpeg_command(renderer.width, renderer.height, fps, tmp)
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
+    # its own session: a Ctrl-C at the terminal, meant for the command, which finishes its
+    # outputs first, must not kill the encoder under it (its stdin's end stops it anyway)
+    proc = subprocess.Popen(
+        cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
     try:
         assert proc.stdin is not None
         try:

@@ -247,6 +247,20 @@ def test_path_deviation_of_a_single_point_or_no_path():
     assert np.all(np.isnan(path_deviation(pos, np.zeros((0, 2)))))
 
 
+def test_path_deviation_far_away_and_at_infinity():
+    """Squares that overflow still give the distance (hypot); a point at infinity or a NaN
+    vertex gives NaN, as numpy's broadcast min did; a read-only input is taken."""
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    pos = np.array([[1e200, 1e200], [np.inf, 0.0], [0.5, 0.5]])
+    pos.flags.writeable = False
+    got = path_deviation(pos, path)
+    assert got[0] == pytest.approx(math.hypot(1e200 - 1.0, 1e200 - 1.0), rel=1e-12)
+    assert np.isnan(got[1]) and got[2] == 0.5
+    bad = path.copy()
+    bad[1, 0] = np.nan
+    assert np.isnan(path_deviation(pos[2:], bad)).all()
+
+
 def brute_deviation(p: np.ndarray, path: np.ndarray) -> float:
     best = math.inf
     for a, b in itertools.pairwise(path):
