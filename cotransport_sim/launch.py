@@ -458,28 +458,28 @@ def _precompile(scenario: Scenario, stop: StopSignals, echo: IO[str] | None) -> 
         print(f"launch: compiled the kernels in {took[0]:.1f} s", file=echo)
 
 
-def _fork_targets(
-    scenario: Scenario, spawn: str, stop: StopSignals
-) -> dict[str, Callable[[list[str]], int]]:
-    """With ``spawn`` ``fork``: the nodes' entry points (``sim``, ``agent``), once their modules
-    and kernels are loaded here (:func:`~cotransport_sim.spawn.preload`), for the nodes to be
-    forked from this process; none (each node executed afresh) otherwise, or when loading fails
-    or another thread runs (then with a warning)."""
+def _fork_target(
+    scenario: Scenario, spawn: str, stop: StopSignals, kind: str
+) -> Callable[[list[str]], int] | None:
+    """With ``spawn`` ``fork``: the entry point of one kind of node (``sim``, ``agent``), once
+    its modules and kernels are loaded here (:func:`~cotransport_sim.spawn.preload`), for its
+    nodes to be forked from this process; none (they are executed afresh) otherwise, or when
+    loading fails or another thread runs (then with a warning)."""
     if spawn != "fork" or stop.signum is not None:
-        return {}
+        return None
     try:
-        targets = preload(scenario)
+        target = preload(scenario, kind)
     except Exception as e:
-        print(f"launch: warning: the nodes are executed, not forked ({e})", file=sys.stderr)
-        return {}
+        print(f"launch: warning: the {kind} nodes are executed, not forked ({e})", file=sys.stderr)
+        return None
     if not fork_is_safe():
         print(
-            "launch: warning: the nodes are executed, not forked (another thread runs: "
+            f"launch: warning: the {kind} nodes are executed, not forked (another thread runs: "
             f"{[t.name for t in threading.enumerate()]})",
             file=sys.stderr,
         )
-        return {}
-    return targets
+        return None
+    return target
 
 
 def _run(
@@ -517,11 +517,14 @@ def _run(
     code, failure = 0, ""
     _precompile(scenario, stop, echo)
     try:
-        targets = _fork_targets(scenario, spawn, stop)
         pipes: tuple[int, ...] = ()  # the children's output, which later children close
-        for c in [sim, *agents]:  # the simulator first: it sets up while the agents start
+        # the simulator first (its DDS participant first, too): it sets up while the agents'
+        # modules and kernels load here and the agents start
+        for c in [sim, *agents]:
+            if c is sim or c is agents[0]:
+                target = _fork_target(scenario, spawn, stop, "sim" if c is sim else "agent")
             if stop.signum is None:
-                c.start(env, targets.get("sim" if c is sim else "agent"), pipes)
+                c.start(env, target, pipes)
                 if c.proc is not None and c.proc.stdout is not None:
                     pipes += (c.proc.stdout.fileno(),)
         for c in children:

@@ -37,29 +37,35 @@ def default_spawn() -> str:
     return "fork" if hasattr(os, "fork") else "exec"
 
 
-def preload(scenario: Any) -> dict[str, Callable[[list[str]], int]]:
-    """Import the simulator and agent nodes and load every kernel they use (two steps of the
-    scenario's world and lasers, and :func:`~cotransport_agent.controller.warm_up` of each kind
-    of agent: role, lasers or none, operator input), so that processes forked afterwards start
-    with them. Returns the entry points by kind (``sim``, ``agent``). Bit-identity is
-    unaffected: each node builds its own world or controller after the fork, from its own params
-    file, and the kernels are pure functions."""
+def preload(scenario: Any, kind: str) -> Callable[[list[str]], int]:
+    """Import one kind of node (``sim`` or ``agent``) and load every kernel it uses, so that
+    processes forked afterwards start with them; returns its entry point. ``sim``: two steps
+    of the scenario's world and lasers; ``agent``: :func:`~cotransport_agent.controller.
+    warm_up` of each kind of agent (role, lasers or none, operator input). The launcher loads
+    the simulator's, forks it, and loads the agents' while the simulator sets up. Bit-identity
+    is unaffected: each node builds its own world or controller after the fork, from its own
+    params file, and the kernels are pure functions."""
+    if kind == "sim":
+        from cotransport_msgs_py.types import Wrench
+        from cotransport_sim.episode import Episode
+        from cotransport_sim.sim_node import main as sim_main
+
+        episode = Episode(scenario, 0)
+        for _ in range(2):
+            episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
+        return sim_main
+    if kind != "agent":
+        raise ValueError(f"no node kind {kind!r}: sim or agent")
     from cotransport_agent.controller import make_controller, warm_up
     from cotransport_agent.node import main as agent_main
-    from cotransport_msgs_py.types import Wrench
-    from cotransport_sim.episode import Episode
-    from cotransport_sim.sim_node import main as sim_main
 
-    episode = Episode(scenario, 0)
-    for _ in range(2):
-        episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
     done: list[tuple[Any, ...]] = []
     for cfg in scenario.agent_configs().values():
-        kind = (cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel)
-        if kind not in done:
-            done.append(kind)
+        agent_kind = (cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel)
+        if agent_kind not in done:
+            done.append(agent_kind)
             warm_up(make_controller(cfg), cfg)
-    return {"sim": sim_main, "agent": agent_main}
+    return agent_main
 
 
 def _set_process_name(name: str) -> None:
