@@ -40,8 +40,20 @@ def _ignore_stop_signals() -> None:
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:
+    """Outside :func:`launch` (while the modules load, the scenario is read, or once the run's
+    outputs are written) a stop signal ends the process at once with 128 + the signal: no
+    child runs then, and nothing is half written. ``os._exit``, not ``SystemExit``: a handler
+    runs wherever the main thread is, a weakref callback or a finaliser included, where an
+    exception is printed as a traceback and swallowed instead of ending the process."""
+    import os
+
     _ignore_stop_signals()
-    sys.exit(128 + signum)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # a reentrant flush (the signal came during a write), a closed pipe
+            pass
+    os._exit(128 + signum)
 
 
 if __name__ == "__main__":  # a signal while the modules below load: exit quietly, no traceback
