@@ -28,13 +28,10 @@ from benchmarks.common import Row
 from benchmarks.ros_lockstep import (
     CONFIG,
     CONTROL_PERIOD_S,
-    LAUNCH_STOP,
     REPO,
     SKELETON,
-    _Group,
-    _wait,
     claim_domain,
-    ros_env,
+    launch_lockstep,
     run_skeleton,
 )
 
@@ -115,21 +112,19 @@ def time_launch(
         "RCUTILS_COLORIZED_OUTPUT": "0",
         "RCUTILS_CONSOLE_OUTPUT_FORMAT": "[{severity}] [{time}] [{name}]: {message}",
     }
-    group = _Group({**ros_env(domain), **plain_log, **(env or {})}, out.parent / f"{out.name}-logs")
-    args = ["-m", "cotransport_sim.launch", "--config", str(config), "--mode", "lockstep"]
-    args += ["--duration", f"{duration_s:g}", "--out", str(out), "--domain-id", str(domain)]
-    args += ["--quiet"]
-    for kv in overrides:
-        args += ["--set", kv]
-    try:
-        started = time.time()
-        t0 = time.perf_counter()
-        p = group.start("launch", args, LAUNCH_STOP)
-        rc = _wait(p, timeout_s, "cotransport_sim.launch")
-        whole = time.perf_counter() - t0
-        ended = time.time()
-    finally:
-        group.stop()
+    started = time.time()
+    rc, p, whole = launch_lockstep(
+        domain,
+        duration_s,
+        out,
+        out.parent / f"{out.name}-logs",
+        overrides=overrides,
+        report=True,
+        timeout_s=timeout_s,
+        config=config,
+        env={**plain_log, **(env or {})},
+    )
+    ended = started + whole
     m = _metrics(out, "cotransport_sim.launch", rc, p.tail())
     if not (out / "report.png").exists():
         raise RuntimeError("cotransport_sim.launch wrote no report.png")

@@ -138,6 +138,36 @@ def _wait(p: _Proc, timeout_s: float, what: str) -> int:
         raise RuntimeError(f"{what}: no result within {timeout_s:.0f} s\n{p.tail()}") from None
 
 
+def launch_lockstep(
+    domain: int,
+    duration_s: float,
+    out: Path,
+    logs: Path,
+    *,
+    overrides: tuple[str, ...] = (),
+    report: bool = False,
+    timeout_s: float = 60.0,
+    config: Path = CONFIG,
+    env: dict[str, str] | None = None,
+) -> tuple[int, _Proc, float]:
+    """``python -m cotransport_sim.launch`` in lockstep, quiet, in ``domain`` (``env`` added to
+    its environment), its output logged under ``logs``: the exit code, the process and the
+    command's whole wall time (s)."""
+    group = _Group({**ros_env(domain), **(env or {})}, logs)
+    args = ["-m", "cotransport_sim.launch", "--config", str(config), "--mode", "lockstep"]
+    args += ["--duration", f"{duration_s:g}", "--out", str(out), "--domain-id", str(domain)]
+    args += ["--quiet"] + ["--no-report"] * (not report)
+    for kv in overrides:
+        args += ["--set", kv]
+    try:
+        t0 = time.perf_counter()
+        p = group.start("launch", args, LAUNCH_STOP)
+        rc = _wait(p, timeout_s, "cotransport_sim.launch")
+        return rc, p, time.perf_counter() - t0
+    finally:
+        group.stop()
+
+
 def run_launch(
     domain: int,
     duration_s: float,
@@ -147,19 +177,9 @@ def run_launch(
 ) -> dict[str, Any]:
     """One lockstep run of the real system; its ``metrics.json`` plus ``launch_wall_s`` (the
     launcher's whole wall time) and the derived ``rtf`` and ``per_step_ms`` of the loop."""
-    group = _Group(ros_env(domain), out / "bench-logs")
-    args = ["-m", "cotransport_sim.launch", "--config", str(CONFIG), "--mode", "lockstep"]
-    args += ["--duration", f"{duration_s:g}", "--out", str(out), "--domain-id", str(domain)]
-    args += ["--no-report", "--quiet"]
-    for kv in overrides:
-        args += ["--set", kv]
-    try:
-        t0 = time.perf_counter()
-        p = group.start("launch", args, LAUNCH_STOP)
-        rc = _wait(p, timeout_s, "cotransport_sim.launch")
-        launch_wall = time.perf_counter() - t0
-    finally:
-        group.stop()
+    rc, p, launch_wall = launch_lockstep(
+        domain, duration_s, out, out / "bench-logs", overrides=overrides, timeout_s=timeout_s
+    )
     metrics_file = out / "metrics.json"
     if rc != 0 or not metrics_file.exists():
         raise RuntimeError(f"cotransport_sim.launch exited with code {rc}\n{p.tail()}")

@@ -75,6 +75,17 @@ class StopSignals:
         return self.signum is not None
 
 
+def flush_stdio() -> None:
+    """Flush stdout and stderr, whatever stands in the way (a closed pipe; a reentrant flush,
+    when a signal handler runs during a write): before ``os._exit`` or ``os.fork``, which
+    leave Python's buffers unwritten or copy them."""
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+
+
 def exit_now(code: int) -> NoReturn:
     """End the process with ``code`` once a command is done: the ``atexit`` handlers run
     (logging's flush among them) and stdout and stderr are flushed, then ``os._exit`` skips the
@@ -83,12 +94,9 @@ def exit_now(code: int) -> NoReturn:
     matplotlib and both nodes' modules (measured on 2 cores, docs/performance.md). Only for a
     command's last line: files must be closed and child processes stopped before."""
     import atexit
-    import sys
 
     try:
         atexit._run_exitfuncs()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        flush_stdio()
         os._exit(code)

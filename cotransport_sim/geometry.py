@@ -201,22 +201,30 @@ def _polygon_segments_distance(polygon, segments):
 
 
 @numba.njit(cache=True)
+def _offset_from_segment(px, py, path, i):
+    """p minus its nearest point on the segment path[i] -> path[i + 1]: (p - a) - t (b - a),
+    t = clip((p - a).(b - a) / |b - a|^2, 0, 1)."""
+    ax, ay = path[i, 0], path[i, 1]
+    abx, aby = path[i + 1, 0] - ax, path[i + 1, 1] - ay
+    len2 = max(abx * abx + aby * aby, 1e-18)
+    t = min(max(((px - ax) * abx + (py - ay) * aby) / len2, 0.0), 1.0)
+    return px - (ax + t * abx), py - (ay + t * aby)
+
+
+@numba.njit(cache=True)
 def polyline_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Distance of each point (K, 2) from the polyline ``path`` (P >= 2, 2): the least over its
-    segments a -> b of |p - (a + t (b - a))|, t = clip((p - a).(b - a) / |b - a|^2, 0, 1).
-    NaN where a point's coordinate or a vertex is NaN or infinite (inf - inf on the way).
-    Segments are compared by squared distance, and the nearest one's is taken through hypot
-    (where every square overflows, hypot of each)."""
+    segments of |p - nearest point| (:func:`_offset_from_segment`). NaN where a point's
+    coordinate or a vertex is NaN or infinite (inf - inf on the way). Segments are compared by
+    squared distance, and the nearest one's is taken through hypot (where every square
+    overflows, hypot of each)."""
     out = np.empty(points.shape[0])
+    segments = path.shape[0] - 1
     for k in range(points.shape[0]):
         px, py = points[k, 0], points[k, 1]
         best, bx, by, nan = np.inf, np.inf, np.inf, False
-        for i in range(path.shape[0] - 1):
-            ax, ay = path[i, 0], path[i, 1]
-            abx, aby = path[i + 1, 0] - ax, path[i + 1, 1] - ay
-            len2 = max(abx * abx + aby * aby, 1e-18)
-            t = min(max(((px - ax) * abx + (py - ay) * aby) / len2, 0.0), 1.0)
-            dx, dy = px - (ax + t * abx), py - (ay + t * aby)
+        for i in range(segments):
+            dx, dy = _offset_from_segment(px, py, path, i)
             d2 = dx * dx + dy * dy
             if np.isnan(d2):
                 nan = True
@@ -229,11 +237,8 @@ def polyline_distances(points: np.ndarray, path: np.ndarray) -> np.ndarray:
             out[k] = np.hypot(bx, by)
         else:  # every square overflowed (or the point is at infinity)
             least = np.inf
-            for i in range(path.shape[0] - 1):
-                ax, ay = path[i, 0], path[i, 1]
-                abx, aby = path[i + 1, 0] - ax, path[i + 1, 1] - ay
-                len2 = max(abx * abx + aby * aby, 1e-18)
-                t = min(max(((px - ax) * abx + (py - ay) * aby) / len2, 0.0), 1.0)
-                least = min(least, np.hypot(px - (ax + t * abx), py - (ay + t * aby)))
+            for i in range(segments):
+                dx, dy = _offset_from_segment(px, py, path, i)
+                least = min(least, np.hypot(dx, dy))
             out[k] = least
     return out

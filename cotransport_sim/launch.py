@@ -27,8 +27,11 @@ Exit code: 0 when the run went through (whatever its safety status), 1 when a no
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+
+from cotransport_agent.stop import flush_stdio  # light (os, signal, ctypes): the handler needs it
 
 
 def _ignore_stop_signals() -> None:
@@ -45,14 +48,8 @@ def _exit_on_signal(signum: int, frame: object) -> None:
     child runs then, and nothing is half written. ``os._exit``, not ``SystemExit``: a handler
     runs wherever the main thread is, a weakref callback or a finaliser included, where an
     exception is printed as a traceback and swallowed instead of ending the process."""
-    import os
-
     _ignore_stop_signals()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # a reentrant flush (the signal came during a write), a closed pipe
-            pass
+    flush_stdio()
     os._exit(128 + signum)
 
 
@@ -62,7 +59,6 @@ if __name__ == "__main__":  # a signal while the modules below load: exit quietl
 
 import argparse
 import dataclasses
-import os
 import pickle
 import subprocess
 import threading
@@ -532,13 +528,13 @@ def _run(
         pipes: tuple[int, ...] = ()  # the children's output, which later children close
         # the simulator first (its DDS participant first, too): it sets up while the agents'
         # modules and kernels load here and the agents start
-        for c in [sim, *agents]:
-            if c is sim or c is agents[0]:
-                target = _fork_target(scenario, spawn, stop, "sim" if c is sim else "agent")
-            if stop.signum is None:
-                c.start(env, target, pipes)
-                if c.proc is not None and c.proc.stdout is not None:
-                    pipes += (c.proc.stdout.fileno(),)
+        for kind, group in (("sim", [sim]), ("agent", agents)):
+            target = _fork_target(scenario, spawn, stop, kind)
+            for c in group:
+                if stop.signum is None:
+                    c.start(env, target, pipes)
+                    if c.proc is not None and c.proc.stdout is not None:
+                        pipes += (c.proc.stdout.fileno(),)
         for c in children:
             if c.proc is not None:
                 c.follow(echo)

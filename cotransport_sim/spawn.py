@@ -28,6 +28,8 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import IO, Any
 
+from cotransport_agent.stop import flush_stdio
+
 SPAWN_METHODS = ("fork", "exec")
 """How the launcher may start an agent's process."""
 
@@ -93,9 +95,7 @@ class ForkedProcess:
         name: str,
         close_in_child: Sequence[int] = (),
     ) -> None:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        flush_stdio()
         read_fd, write_fd = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: never returns
@@ -191,7 +191,5 @@ def _child(
         traceback.print_exc()
         code = 1
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        flush_stdio()
         os._exit(code if isinstance(code, int) else 1)
