@@ -305,7 +305,16 @@ class TrustConfig(Strict):
     enabled: bool = True
     """``false``: no trust, psi = 1 (u = u_bar; the ``fig4a_no_trust`` ablation)."""
     initial: PositiveFloat | None = None
-    """psi_i(h)[0]; ``None`` means n - 1 (at least 1), the paper's optimistic value."""
+    """psi_i(h)[0], the trust a barrier starts with when it first appears (clamped to
+    [psi_min, psi_max]); ``None``: as ``start`` says."""
+    start: Literal["alone", "team"] = "alone"
+    """Where trust starts when ``initial`` is not given. ``alone`` (the default, beyond the
+    paper): at 1, so the agent first corrects as if alone, the safe side, and its trust rises
+    only as the team shows that it shares the correction (Remark 4). ``team``: n - 1 (at least
+    1), the paper's optimistic value (config/paper.yaml). From ``team``, in teams of 12 and
+    more followers the correction of a barrier every follower sees starts as a lag of n - 1
+    steps per follower, and the falling trust drove a growing oscillation of the team's moment
+    (docs/method.md)."""
     tau_max: Annotated[float, Field(gt=0, lt=1)] = 0.2
     """Bound of |tau|; < 1 keeps every update factor 1 + tau positive."""
     error_scale: dict[Literal["d", "v", "omega"], PositiveFloat] = Field(
@@ -343,10 +352,11 @@ class TrustConfig(Strict):
     u_nom) / psi; ``increment``: the nominal share u_nom / psi as in (49), and 1/psi of the
     change of safety correction the QP (solved around that share) asks for this step, so the
     team converges to the QP solution instead of to u_bar / psi (see docs/method.md)."""
-    nominal_share: Literal["initial", "trust"] = "initial"
-    """Which trust divides the nominal assist under ``apply_to: increment``: ``initial``, the
-    fixed share u_nom / psi[0] (the team's assist k_a is split over the teammates the agent
-    expects, whatever barriers are engaged), or ``trust``, u_nom / psi as in (49), so that the
+    nominal_share: Literal["team", "initial", "trust"] = "team"
+    """What divides the nominal assist under ``apply_to: increment``: ``team``, the teammates
+    the agent expects, n - 1 (at least 1; the team's assist k_a is split over them, whatever
+    barriers are engaged and whatever the trust); ``initial``, the initial trust psi[0] (the
+    same when ``initial`` is ``None``); or ``trust``, u_nom / psi as in (49), so that the
     assist grows as trust falls (in a large team that multiplies the push along the motion by
     up to n - 1; docs/method.md)."""
     update: Literal["smoothed", "paper"] = "smoothed"

@@ -434,7 +434,8 @@ class FollowerController:
         increment = self.g.trust.apply_to == "increment"
         share = u_nom
         if increment:
-            share = u_nom / (self.trust.initial if self.g.trust.nominal_share == "initial" else psi)
+            divisor = {"team": self.trust.expected, "initial": self.trust.initial}
+            share = u_nom / divisor.get(self.g.trust.nominal_share, psi)
         # the contact rows (delta_p = 0) and the braking target of the priority fallback
         delta = self.g.delta_p + self.g.robust.obstacle_margin_m
         contact = b - k[:, 0] * delta * delta
@@ -447,7 +448,7 @@ class FollowerController:
                 pd.r1,
                 pd.r2,
             )
-            / self.trust.initial
+            / self.trust.expected
         )
         res = self.qp.solve(self._smoothed_target(share), a, b, barriers.kinds, contact, brake)
         u, saturated = scale_into_octagon(

@@ -51,8 +51,14 @@ class TrustBank:
     ) -> None:
         self.config = config
         others = max(1.0, team_size - 1.0)
+        self.expected = others
+        """The teammates the agent expects, n - 1 (at least 1): what a team quantity (the
+        assist, the backup's brake) is split over."""
         self.psi_max = max(config.psi_max if config.psi_max is not None else others, config.psi_min)
-        init = config.initial if config.initial is not None else others
+        if config.initial is not None:
+            init = config.initial
+        else:
+            init = others if config.start == "team" else 1.0
         self.initial = min(max(init, config.psi_min), self.psi_max)
         self._sign = -1.0 if config.sign == "decreasing" else 1.0
         self.smoothed = config.update == "smoothed"

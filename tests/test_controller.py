@@ -60,6 +60,7 @@ PINNED = {
         "apply_to": "input",
         "update": "paper",
         "psi_max": 10.0,
+        "start": "team",
     },
     "controller.follower.max_point_force_n": None,
     "controller.leader.max_point_force_n": None,
@@ -264,17 +265,25 @@ def test_follower_without_trust_applies_the_nominal(configs):
     assert cmd.diagnostics["psi"] == 1.0
 
 
-@pytest.mark.parametrize(("share", "divisor"), [("initial", "initial"), ("trust", "psi")])
-def test_nominal_share_divides_the_assist_by_initial_trust_or_by_psi(configs, share, divisor):
-    """``apply_to: increment``: in free space the applied assist is u_nom / psi_0
-    (``nominal_share: initial``, whatever the current trust) or u_nom / psi (``trust``)."""
+@pytest.mark.parametrize(
+    ("share", "divisor"), [("team", "team"), ("initial", "initial"), ("trust", "psi")]
+)
+def test_nominal_share_divides_the_assist_by_the_team_initial_trust_or_psi(configs, share, divisor):
+    """``apply_to: increment``: in free space the applied assist is u_nom / (n - 1)
+    (``nominal_share: team``, whatever the trust), u_nom / psi_0 (``initial``, here psi_0 = 2)
+    or u_nom / psi (``trust``)."""
     cfg = configs["follower_1"]
-    trust = {**cfg.follower.trust.model_dump(), "apply_to": "increment", "nominal_share": share}
+    trust = {
+        **cfg.follower.trust.model_dump(),
+        "apply_to": "increment",
+        "nominal_share": share,
+        "initial": 2.0,
+    }
     ctrl = FollowerController(follower_with(cfg, trust=trust))
     v = np.array([0.5, -0.2])
     state = LoadState(1.0, 2.0, 0.0, v[0], v[1], 0.0)
     scans = own_scans(cfg, (1.0, 2.0, 0.0), NO_SEGMENTS, 0)
-    ctrl.step(Observation(cfg.name, 0, state, scans))  # psi = psi_0 = n - 1 at the first step
+    ctrl.step(Observation(cfg.name, 0, state, scans))  # psi = psi_0 = 2 at the first step
     ctrl.trust.set_trust("v", 1.5)
     ctrl.trust.set_trust("omega", 1.5)
     ctrl.trust._applied = 1.5  # as if trust had fallen to 1.5 over the last steps
@@ -282,7 +291,7 @@ def test_nominal_share_divides_the_assist_by_initial_trust_or_by_psi(configs, sh
     psi = cmd.diagnostics["psi"]
     assert psi == pytest.approx(1.5)
     push = cfg.follower.k_a * v / math.sqrt(v @ v + cfg.follower.v_smoothing**2)
-    expected = cfg.team_size - 1 if divisor == "initial" else psi
+    expected = {"team": cfg.team_size - 1, "initial": 2.0}.get(divisor, psi)
     np.testing.assert_allclose(cmd.wrench.as_array()[:2], push / expected, rtol=1e-6)
 
 

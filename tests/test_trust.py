@@ -19,7 +19,7 @@ U = np.zeros(4)
 
 def paper_trust(**kw) -> TrustConfig:
     """(45)/(48) as written, with the original psi_max (the defaults smooth it: see below)."""
-    return TrustConfig(**({"update": "paper", "psi_max": 10.0} | kw))
+    return TrustConfig(**({"update": "paper", "psi_max": 10.0, "start": "team"} | kw))
 
 
 def fl(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -82,6 +82,18 @@ def test_initial_trust_is_n_minus_1(n, expected):
     psi, used = bank.aggregate([barrier("v", 1.0)], [False])
     assert psi == expected
     assert used == {"v": expected}
+
+
+@pytest.mark.parametrize("n", [1, 4, 16])
+def test_trust_starts_alone_by_default(n):
+    """``start: alone`` (the default): a new barrier's trust is 1 whatever the team, the agent
+    first corrects as if alone; an explicit ``initial`` still wins."""
+    bank = TrustBank(TrustConfig(), n)
+    assert bank.aggregate([barrier("d/0/0", 1.0)], [True])[0] == 1.0
+    assert bank.expected == max(1.0, n - 1.0)  # what the assist and the brake are split over
+    assert TrustBank(TrustConfig(initial=2.0), n).aggregate([barrier("v", 1.0)], [True])[0] == (
+        min(2.0, max(1.0, n - 1.0))
+    )
 
 
 def test_initial_trust_explicit_and_clamped():

@@ -19,6 +19,7 @@ declare -A V=(
   [no-obstacle-margin]="$F.robust.obstacle_margin_m=0"
   [trust-paper-update]="$F.trust.update=paper"
   [trust-input]="$F.trust.apply_to=input"
+  [trust-start-team]="$F.trust.start=team"
   [points-nearest]="$F.perception.nearest=points"
   [points-geometry]="$F.perception.geometry=points"
   [no-point-filter]="$F.perception.point_filter_s=0"
