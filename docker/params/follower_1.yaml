@@ -53,6 +53,7 @@
     follower.robust.kappa: 1.0
     follower.robust.obstacle_margin_m: 0.02
     follower.trust.enabled: true
+    follower.trust.start: alone
     follower.trust.tau_max: 0.2
     follower.trust.error_scale.d: 0.01
     follower.trust.error_scale.v: 0.01
@@ -63,7 +64,7 @@
     follower.trust.psi_min: 1.0
     follower.trust.predict_with: qp_solution
     follower.trust.apply_to: increment
-    follower.trust.nominal_share: initial
+    follower.trust.nominal_share: team
     follower.trust.update: smoothed
     follower.trust.error_filter_s: 0.1
     follower.trust.rate_per_s: 2.0

@@ -243,6 +243,7 @@ controller:
       obstacle_margin_m: 0.02
     trust:
       enabled: true
+      start: alone
       tau_max: 0.2
       error_scale:
         d: 0.01
@@ -254,7 +255,7 @@ controller:
       psi_min: 1.0
       predict_with: qp_solution
       apply_to: increment
-      nominal_share: initial
+      nominal_share: team
       update: smoothed
       error_filter_s: 0.1
       rate_per_s: 2.0
