@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from typing import Any, Protocol
 
 import numpy as np
@@ -543,3 +544,23 @@ def warm_up(controller: Controller, config: AgentConfig) -> None:
         )
         controller.step(Observation(config.name, t_ns, state, scans))
     controller.reset()
+
+
+def agent_kind(config: AgentConfig) -> list[Any]:
+    """What decides which kernels an agent's steps meet: its role, whether it has lasers and
+    whether an operator drives it (a list, as it is noted in JSON)."""
+    return [config.role, bool(config.lasers), config.takes_cmd_vel]
+
+
+def warm_up_kinds(configs: Iterable[AgentConfig], done: list[list[Any]] | None = None):
+    """:func:`warm_up` a new controller of each kind of agent (:func:`agent_kind`) among
+    ``configs`` that is not in ``done``; returns ``done`` with those kinds added (a new list
+    when ``None``). The launcher's preload and precompile step both load the agents' kernels
+    so."""
+    done = [] if done is None else done
+    for cfg in configs:
+        kind = agent_kind(cfg)
+        if kind not in done:
+            done.append(kind)
+            warm_up(make_controller(cfg), cfg)
+    return done

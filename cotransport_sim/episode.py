@@ -283,3 +283,12 @@ def _hits(readings: Mapping[str, SensorReading]) -> np.ndarray:
         pose = (r.odom.x, r.odom.y, r.odom.theta)
         pts += [scan_points(s, pose) for s in r.scans]
     return np.concatenate(pts) if pts else np.zeros((0, 2))
+
+
+def warm_up_world(scenario: Scenario, steps: int = 2) -> None:
+    """Step a throwaway world of ``scenario`` ``steps`` times, every agent applying nothing,
+    so that the physics', lasers' and screening kernels are loaded (or compiled) before a
+    run: the launcher's preload and precompile step both do this."""
+    episode = Episode(scenario, 0)
+    for _ in range(steps):
+        episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})

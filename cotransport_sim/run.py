@@ -25,7 +25,13 @@ from typing import Any
 import numpy as np
 
 from cotransport_agent.config import AgentConfig
-from cotransport_agent.controller import Controller, make_controller, warm_up
+from cotransport_agent.controller import (
+    Controller,
+    agent_kind,
+    make_controller,
+    warm_up,
+    warm_up_kinds,
+)
 from cotransport_agent.heap import frozen
 from cotransport_agent.observation import Observation, Twist2D
 from cotransport_agent.scripted_operator import ScriptedOperator
@@ -33,7 +39,7 @@ from cotransport_agent.stop import exit_now
 from cotransport_msgs_py.odom_wire import through_odometry
 from cotransport_msgs_py.scan_wire import through_laser_scan
 from cotransport_msgs_py.types import Wrench
-from cotransport_sim.episode import Episode
+from cotransport_sim.episode import Episode, warm_up_world
 from cotransport_sim.oracle import CentralizedOracle
 from cotransport_sim.progress import progress_bar
 from cotransport_sim.recording import RunRecord, path_deviation, write_outputs
@@ -176,10 +182,6 @@ def _sources_stamp() -> dict[str, Any]:
     }
 
 
-def _agent_kind(cfg: AgentConfig) -> list[Any]:
-    return [cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel]
-
-
 def _noted_kinds(stamp: dict[str, Any]) -> list[list[Any]]:
     """The kinds of agent noted as done for ``stamp``; none if the note is missing, for other
     sources, or not one (any content is read safely)."""
@@ -201,7 +203,7 @@ def _done_kinds(scenario: Scenario, force: bool) -> tuple[dict[str, Any], list[l
     another CPU or other kinds of agent; always with ``force``), else ``None``."""
     stamp = _sources_stamp()
     done = [] if force or not _cache_present() else _noted_kinds(stamp)
-    if all(_agent_kind(c) in done for c in scenario.agent_configs().values()):
+    if all(agent_kind(c) in done for c in scenario.agent_configs().values()):
         return None
     return stamp, done
 
@@ -227,15 +229,9 @@ def precompile_kernels(scenario: Scenario, *, force: bool = False) -> float:
     if plan is None:
         return time.perf_counter() - t0
     stamp, done = plan
-    episode = Episode(scenario, 0)
-    for _ in range(2):
-        episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
+    warm_up_world(scenario)
     path_deviation(np.zeros((1, 2)), np.zeros((2, 2)))  # the outputs' metrics
-    for cfg in scenario.agent_configs().values():
-        if _agent_kind(cfg) not in done:
-            done.append(_agent_kind(cfg))
-            warm_up(make_controller(cfg), cfg)
-    _note(stamp, done)
+    _note(stamp, warm_up_kinds(scenario.agent_configs().values(), done))
     return time.perf_counter() - t0
 
 

@@ -48,25 +48,17 @@ def preload(scenario: Any, kind: str) -> Callable[[list[str]], int]:
     is unaffected: each node builds its own world or controller after the fork, from its own
     params file, and the kernels are pure functions."""
     if kind == "sim":
-        from cotransport_msgs_py.types import Wrench
-        from cotransport_sim.episode import Episode
+        from cotransport_sim.episode import warm_up_world
         from cotransport_sim.sim_node import main as sim_main
 
-        episode = Episode(scenario, 0)
-        for _ in range(2):
-            episode.step({n: Wrench(0.0, 0.0, 0.0, episode.t_ns) for n in scenario.agent_names()})
+        warm_up_world(scenario)
         return sim_main
     if kind != "agent":
         raise ValueError(f"no node kind {kind!r}: sim or agent")
-    from cotransport_agent.controller import make_controller, warm_up
+    from cotransport_agent.controller import warm_up_kinds
     from cotransport_agent.node import main as agent_main
 
-    done: list[tuple[Any, ...]] = []
-    for cfg in scenario.agent_configs().values():
-        agent_kind = (cfg.role, bool(cfg.lasers), cfg.takes_cmd_vel)
-        if agent_kind not in done:
-            done.append(agent_kind)
-            warm_up(make_controller(cfg), cfg)
+    warm_up_kinds(scenario.agent_configs().values())
     return agent_main
 
 

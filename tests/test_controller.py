@@ -515,14 +515,17 @@ def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path
     again; a torn note is no note."""
     import json
 
+    from cotransport_agent import controller
     from cotransport_sim import run
 
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # the note goes there
     cache = {"present": True}  # numba itself keeps its cache where it was at import
     monkeypatch.setattr(run, "_cache_present", lambda: cache["present"])
     warmed: list[str] = []
-    real = run.warm_up
-    monkeypatch.setattr(run, "warm_up", lambda c, cfg: warmed.append(cfg.name) or real(c, cfg))
+    real = controller.warm_up
+    monkeypatch.setattr(
+        controller, "warm_up", lambda c, cfg: warmed.append(cfg.name) or real(c, cfg)
+    )
     default = load_scenario(DEFAULT_CONFIG)
     run.precompile_kernels(default)
     assert warmed == ["leader", "follower_1"]  # the followers are all of one kind
