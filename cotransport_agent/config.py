@@ -349,16 +349,17 @@ class TrustConfig(Strict):
     teammates changing their inputs)."""
     apply_to: Literal["increment", "input", "correction"] = "increment"
     """``input``: u = u_bar / psi (eq. 49 literally); ``correction``: u = u_nom + (u_bar -
-    u_nom) / psi; ``increment``: the nominal share u_nom / psi as in (49), and 1/psi of the
+    u_nom) / psi; ``increment``: the nominal share (``nominal_share``), and 1/psi of the
     change of safety correction the QP (solved around that share) asks for this step, so the
     team converges to the QP solution instead of to u_bar / psi (see docs/method.md)."""
     nominal_share: Literal["team", "initial", "trust"] = "team"
     """What divides the nominal assist under ``apply_to: increment``: ``team``, the teammates
     the agent expects, n - 1 (at least 1; the team's assist k_a is split over them, whatever
     barriers are engaged and whatever the trust); ``initial``, the initial trust psi[0] (the
-    same when ``initial`` is ``None``); or ``trust``, u_nom / psi as in (49), so that the
-    assist grows as trust falls (in a large team that multiplies the push along the motion by
-    up to n - 1; docs/method.md)."""
+    same as ``team`` only under ``start: team``; under ``start: alone`` psi[0] is 1 unless
+    ``initial`` is set, and each follower then pushes the whole team's assist); or ``trust``,
+    u_nom / psi as in (49), so that the assist grows as trust falls (in a large team that
+    multiplies the push along the motion by up to n - 1; docs/method.md)."""
     update: Literal["smoothed", "paper"] = "smoothed"
     """``paper``: (48) at every step with the raw prediction error, and the aggregate (45) as
     is. ``smoothed``: the error is low-passed (``error_filter_s``), each step's factor is

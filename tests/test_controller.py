@@ -266,24 +266,28 @@ def test_follower_without_trust_applies_the_nominal(configs):
 
 
 @pytest.mark.parametrize(
-    ("share", "divisor"), [("team", "team"), ("initial", "initial"), ("trust", "psi")]
+    ("share", "initial", "divisor"),
+    [("team", 2.0, "team"), ("initial", 2.0, 2.0), ("initial", None, 1.0), ("trust", 2.0, "psi")],
 )
-def test_nominal_share_divides_the_assist_by_the_team_initial_trust_or_psi(configs, share, divisor):
+def test_nominal_share_divides_the_assist_by_the_team_initial_trust_or_psi(
+    configs, share, initial, divisor
+):
     """``apply_to: increment``: in free space the applied assist is u_nom / (n - 1)
-    (``nominal_share: team``, whatever the trust), u_nom / psi_0 (``initial``, here psi_0 = 2)
-    or u_nom / psi (``trust``)."""
+    (``nominal_share: team``, whatever the trust), u_nom / psi_0 (``initial``: psi_0 = 2 when
+    set, 1 under ``start: alone`` when not) or u_nom / psi (``trust``)."""
     cfg = configs["follower_1"]
     trust = {
         **cfg.follower.trust.model_dump(),
         "apply_to": "increment",
         "nominal_share": share,
-        "initial": 2.0,
+        "initial": initial,
+        "start": "alone",
     }
     ctrl = FollowerController(follower_with(cfg, trust=trust))
     v = np.array([0.5, -0.2])
     state = LoadState(1.0, 2.0, 0.0, v[0], v[1], 0.0)
     scans = own_scans(cfg, (1.0, 2.0, 0.0), NO_SEGMENTS, 0)
-    ctrl.step(Observation(cfg.name, 0, state, scans))  # psi = psi_0 = 2 at the first step
+    ctrl.step(Observation(cfg.name, 0, state, scans))  # psi = psi_0 at the first step
     ctrl.trust.set_trust("v", 1.5)
     ctrl.trust.set_trust("omega", 1.5)
     ctrl.trust._applied = 1.5  # as if trust had fallen to 1.5 over the last steps
@@ -291,7 +295,7 @@ def test_nominal_share_divides_the_assist_by_the_team_initial_trust_or_psi(confi
     psi = cmd.diagnostics["psi"]
     assert psi == pytest.approx(1.5)
     push = cfg.follower.k_a * v / math.sqrt(v @ v + cfg.follower.v_smoothing**2)
-    expected = {"team": cfg.team_size - 1, "initial": 2.0}.get(divisor, psi)
+    expected = {"team": cfg.team_size - 1, "psi": psi}.get(divisor, divisor)
     np.testing.assert_allclose(cmd.wrench.as_array()[:2], push / expected, rtol=1e-6)
 
 
