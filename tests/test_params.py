@@ -259,7 +259,9 @@ def trust(draw: st.DrawFn) -> dict[str, Any]:
         "psi_min": psi_min,
         "psi_max": draw(st.floats(min_value=psi_min, max_value=100.0)),
         "predict_with": draw(st.sampled_from(["qp_solution", "applied"])),
-        "apply_to": draw(st.sampled_from(["input", "correction"])),
+        "apply_to": draw(st.sampled_from(["input", "correction", "increment"])),
+        "start": draw(st.sampled_from(["alone", "team"])),
+        "nominal_share": draw(st.sampled_from(["team", "initial", "trust"])),
     }
 
 
