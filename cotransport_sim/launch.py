@@ -31,6 +31,10 @@ import os
 import signal
 import sys
 
+if __name__ == "__main__":  # a signal before the handler below exists: exit quietly at once
+    for _sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(_sig, lambda signum, frame: os._exit(128 + signum))
+
 from cotransport_agent.stop import flush_stdio  # light (os, signal, ctypes): the handler needs it
 
 

@@ -943,6 +943,20 @@ def test_a_burst_of_signals_while_the_launcher_exits_never_kills_it(processes, t
         assert "Traceback" not in proc.stderr.read()
 
 
+def catches_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a handler for SIGTERM (its SigCgt mask in /proc): the
+    launcher installs its stop handlers before anything else it imports; Python itself catches
+    SIGINT from its start-up on, SIGTERM not."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    for line in status.splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    return False
+
+
 def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(processes, tmp_path):
     """SIGINT or SIGTERM to the launcher at 12 random moments of a short run, one in each
     twelfth of its first 8 s (while it loads, starts the nodes, runs, writes its outputs, or
@@ -958,6 +972,9 @@ def test_signals_at_random_moments_stop_everything_and_leave_complete_outputs(pr
         args = ["-m", "cotransport_sim.launch", "--out", str(out), "--quiet", "--duration", "1.5"]
         proc = processes.start(args)  # with report.png: signals may land while it is drawn
         due = time.monotonic() + float(at)  # the moment itself is what this test varies
+        # not before the launcher's own code has taken the stop signals: one that lands while
+        # the interpreter itself starts up is Python's (a KeyboardInterrupt in site or runpy)
+        wait_until(lambda proc=proc: catches_sigterm(proc.pid) or proc.poll() is not None, 60)
         wait_until(
             lambda due=due, proc=proc: time.monotonic() >= due or proc.poll() is not None,
             at + 1,
