@@ -12,7 +12,8 @@ Families (each a list of runs, 30 s simulated unless the scene says otherwise):
 (follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
 ``rates`` (20 and 50 Hz, L2, seeds 1-3; ``rates10``: seeds 1-10), ``free`` (no obstacles,
 5/20/60 kg), ``ablation`` (default L0 and L2 seeds 1-2, a crossing and a head-on box, the
-hexagon at L2). ``KEY=VALUE`` arguments override the scenario of every run (as ``--set``).
+hexagon at L2), ``fresh`` (12 random scenes, :func:`fresh_scene`; ``freshN``: N of them).
+``KEY=VALUE`` arguments override the scenario of every run (as ``--set``).
 
 Each table row is one family member over its seeds: how many were barrier-safe and
 collision-free (cotransport_sim/safety.py), then the worst seed's h_d time below zero, min h_d,
@@ -25,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
+import random
 import sys
 import time
 
@@ -95,11 +98,107 @@ def jobs(families: list[str]) -> list[tuple]:
         out.append(("crossing 90 deg 0.35 m/s L0", CROSSING, ov, 1))
         out.append(("head-on 0.5 m/s L0", HEAD_ON, {SPEED: 0.5}, 1))
         out.append(("hexagon L2", "docs/sweeps/scenes/hexagon.yaml", NOISE["L2"], 1))
+    for fam in families:
+        if fam.startswith("fresh"):  # fresh, fresh24: random scenes, each its own seed
+            count = int(fam[5:] or 12)
+            for k in range(1, count + 1):
+                level, ov = fresh_scene(k)
+                out.append((f"fresh {k} {level}", "config/team.yaml", {**NOISE[level], **ov}, k))
     if "free" in families:
         for m in (5, 20, 60):
             ov = {"load.mass": m, "world.obstacles": [], "world.moving_obstacles": []}
             out.append((f"free {m} kg", "config/default.yaml", ov, 1))
     return out
+
+
+def _polygon(n: int, radius: float, turn: float) -> list[list[float]]:
+    """A regular n-gon about the origin (its centroid)."""
+    step = 2.0 * math.pi / n
+    angles = [turn + i * step for i in range(n)]
+    return [[radius * math.cos(a), radius * math.sin(a)] for a in angles]
+
+
+def fresh_scene(k: int) -> tuple[str, dict]:
+    """Scene ``k`` of the ``fresh`` family (its noise level and its overrides of
+    config/team.yaml): drawn from ``random.Random(k)``, never looked at before it is run, so
+    that nothing can be tuned to it. default.yaml's circle (radius 3 m, 30 s) with a load of
+    a random shape (a rectangle 0.6-1.4 x 0.5-1.0 m, or a regular triangle, pentagon or
+    hexagon 0.45-0.7 m in radius) and mass (5-60 kg), a generated team of 2-10 followers, two
+    or three static obstacles (square posts 0.3-0.5 m or walls 0.4-0.8 m long at any angle)
+    within 0.5 m of the course, at least 1.2 rad apart and 0.9 rad from the start either way;
+    in half the scenes a 0.4-0.6 m box crossing the course at 0.15-0.5 m/s from any heading
+    when the reference gets there (at least 2 m from the load's start for the first 3 s); and
+    a noise level L0-L3."""
+    rng = random.Random(k)
+    center, radius, period = (0.0, 3.0), 3.0, 30.0
+
+    def on_course(phi: float, off: float) -> tuple[float, float]:
+        r = radius + off
+        return center[0] + r * math.cos(phi), center[1] + r * math.sin(phi)
+
+    if rng.random() < 0.5:
+        w, h = rng.uniform(0.6, 1.4), rng.uniform(0.5, 1.0)
+        shape = {"type": "rectangle", "width": round(w, 3), "height": round(h, 3)}
+    else:
+        n = rng.choice((3, 5, 6))
+        points = _polygon(n, rng.uniform(0.45, 0.7), rng.uniform(0.0, 1.0))
+        shape = {"type": "polygon", "points": points}
+    start = -0.5 * math.pi
+    angles: list[float] = []
+    while len(angles) < rng.choice((2, 3)):
+        phi = start + rng.uniform(0.9, 2.0 * math.pi - 0.9)
+        if all(abs(phi - a) >= 1.2 for a in angles):
+            angles.append(phi)
+    obstacles = []
+    for phi in angles:
+        x, y = on_course(phi, rng.uniform(-0.5, 0.5))
+        turn = rng.uniform(0.0, math.pi)
+        if rng.random() < 0.5:
+            side = rng.uniform(0.3, 0.5)
+            pts = _polygon(4, side / math.sqrt(2.0), turn)
+            corners = [[round(x + px, 4), round(y + py, 4)] for px, py in pts]
+            obstacles.append({"type": "polygon", "points": corners})
+        else:
+            half = 0.5 * rng.uniform(0.4, 0.8)
+            dx, dy = half * math.cos(turn), half * math.sin(turn)
+            pts = [[round(x - dx, 4), round(y - dy, 4)], [round(x + dx, 4), round(y + dy, 4)]]
+            obstacles.append({"type": "segment", "points": pts})
+    moving = []
+    if rng.random() < 0.5:
+        half = 0.5 * rng.uniform(0.4, 0.6)
+        box = [[-half, -half], [half, -half], [half, half], [-half, half]]
+        while True:
+            phi = start + rng.uniform(0.9, 2.0 * math.pi - 0.9)
+            through = on_course(phi, 0.0)
+            at_s = (phi - start) / (2.0 * math.pi) * period
+            heading = math.radians(rng.uniform(0.0, 360.0))
+            speed = rng.uniform(0.15, 0.5)
+            # clear of the load at rest at the start (2 m from it for the first 3 s)
+            early = [
+                math.hypot(
+                    through[0] + speed * math.cos(heading) * (t - at_s),
+                    through[1] + speed * math.sin(heading) * (t - at_s),
+                )
+                for t in (0.0, 1.0, 2.0, 3.0)
+            ]
+            if all(abs(phi - a) >= 0.8 for a in angles) and min(early) >= 2.0:
+                break
+        motion = {
+            "type": "crossing",
+            "through": [round(v, 4) for v in through],
+            "at_s": round(at_s, 3),
+            "heading_deg": round(math.degrees(heading), 1),
+            "speed": round(speed, 3),
+        }
+        moving.append({"shape": {"type": "polygon", "points": box}, "motion": motion})
+    overrides = {
+        "load.shape": shape,
+        "load.mass": round(rng.uniform(5.0, 60.0), 1),
+        "team.followers": rng.randint(2, 10),
+        "world.obstacles": obstacles,
+        "world.moving_obstacles": moving,
+    }
+    return rng.choice(("L0", "L1", "L2", "L3")), overrides
 
 
 EXTRA: dict = {}

@@ -1,0 +1,71 @@
+"""The ``fresh`` family of docs/sweeps/verdicts.py: random scenes drawn by seed, never tuned to.
+Each must be a valid scenario, the same on every machine, and fair: its obstacles near the
+course but clear of the load's start, a crossing box that does not start on the load."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cotransport_sim.scenario import load_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "docs" / "sweeps"))
+import verdicts
+
+SCENES = range(1, 49)
+
+
+def _course_distance(x: float, y: float) -> float:
+    """Distance from default.yaml's circle (centre (0, 3), radius 3)."""
+    return abs(math.hypot(x, y - 3.0) - 3.0)
+
+
+def test_fresh_jobs_are_the_scenes_drawn_by_their_seed():
+    jobs = verdicts.jobs(["fresh", "fresh30"])
+    assert len(jobs) == 12 + 30
+    for label, config, overrides, seed in jobs:
+        level, drawn = verdicts.fresh_scene(seed)
+        assert label == f"fresh {seed} {level}" and config == "config/team.yaml"
+        assert {k: overrides[k] for k in drawn} == drawn
+        assert overrides == {**verdicts.NOISE[level], **drawn}
+
+
+@pytest.mark.parametrize("k", SCENES)
+def test_a_fresh_scene_is_valid_reproducible_and_fair(k):
+    level, ov = verdicts.fresh_scene(k)
+    assert verdicts.fresh_scene(k) == (level, ov)  # drawn from its own seed alone
+    assert level in ("L0", "L1", "L2", "L3")
+    sc = load_scenario("config/team.yaml", {**verdicts.NOISE[level], **ov, "seed": k})
+    assert 5.0 <= sc.load.mass <= 60.0
+    assert 2 <= len([a for a in sc.agents if a.role == "follower"]) <= 10
+    assert 2 <= len(ov["world.obstacles"]) <= 3
+    for ob in ov["world.obstacles"]:
+        pts = np.asarray(ob["points"], dtype=float)
+        c = pts.mean(axis=0)
+        assert _course_distance(*c) <= 0.5 + 1e-3
+        assert math.hypot(*c) > 2.0  # clear of the load at its start (0, 0)
+    for mo in ov["world.moving_obstacles"]:
+        m = mo["motion"]
+        assert m["type"] == "crossing" and 0.15 <= m["speed"] <= 0.5
+        assert _course_distance(*m["through"]) < 1e-3
+        a = math.radians(m["heading_deg"])
+        for t in (0.0, 1.0, 2.0, 3.0):
+            x = m["through"][0] + m["speed"] * math.cos(a) * (t - m["at_s"])
+            y = m["through"][1] + m["speed"] * math.sin(a) * (t - m["at_s"])
+            assert math.hypot(x, y) >= 2.0 - 1e-3
+
+
+def test_the_fresh_scenes_vary_what_the_held_out_scenes_vary():
+    drawn = [verdicts.fresh_scene(k) for k in SCENES]
+    levels = {level for level, _ in drawn}
+    shapes = {ov["load.shape"]["type"] for _, ov in drawn}
+    teams = {ov["team.followers"] for _, ov in drawn}
+    moving = sum(1 for _, ov in drawn if ov["world.moving_obstacles"])
+    assert levels == {"L0", "L1", "L2", "L3"}
+    assert shapes == {"rectangle", "polygon"}
+    assert len(teams) >= 6
+    assert 10 <= moving <= 38
