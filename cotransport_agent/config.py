@@ -551,6 +551,15 @@ class FollowerGains(Strict):
     circulation_h: PositiveFloat = 1.0
     """The circulation starts where the nearest h_d falls below this and is full at h_d = 0
     [m^2]."""
+    circulation_redirect: bool = False
+    """Beyond the paper: the others' push into the nearest obstacle (the disturbance
+    observer's estimate of their force, along the obstacle's normal, where it points in) is
+    turned along the circulation's tangent, with the same weight w, divided by that barrier's
+    trust (the teammates believed to share its correction): a blind leader's pull that the
+    barrier would only cancel takes the load round the obstacle instead. Off by default: it
+    cuts the median tracking error of random scenes by a third but costs teams of 11-16
+    followers their spin limit (docs/robustness.md). ``false``: the circulation is
+    ``circulation_mps2`` alone."""
     backup_brake_s: PositiveFloat = 0.5
     """Where the QP cannot keep h_d (bounded inputs, a teammate that failed), the input is the
     one nearest a brake that would stop the load's motion in this time, kept clear of contact

@@ -356,6 +356,27 @@ class FollowerController:
             bs, geometry = bs.subset(np.concatenate([[0, 1], 2 + keep])), geometry[keep]
         return bs, geometry
 
+    def _nearest_normal(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState):
+        """The nearest h_d row's index, its circulation weight w = min(1, 1 - h /
+        ``circulation_h``) and the unit normal from its obstacle point to its load point
+        (world); ``None`` where no h_d row is within ``circulation_h`` (or the two points
+        coincide)."""
+        if len(barriers) <= 2:
+            return None
+        i = int(np.argmin(barriers.h[2:]))
+        h = float(barriers.h[2 + i])
+        weight = 1.0 - h / self.g.circulation_h
+        if weight <= 0.0:
+            return None
+        c, sn = math.cos(s.theta), math.sin(s.theta)
+        body = geometry[i, 0]
+        p = np.array([s.x + c * body[0] - sn * body[1], s.y + sn * body[0] + c * body[1]])
+        n = p - geometry[i, 1]
+        norm = float(np.hypot(*n))
+        if norm < 1e-9:
+            return None
+        return i, min(weight, 1.0), n / norm
+
     def _circulation(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState) -> np.ndarray:
         """A push round the nearest obstacle, part of the nominal input (beyond the paper): a
         leader pulling the load straight at an obstacle that stands on its path, and followers
@@ -365,23 +386,30 @@ class FollowerController:
         obstacle point), with m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond
         it), the nearest h_d's h. The QP still keeps every barrier."""
         a_c = self.g.circulation_mps2
-        if a_c <= 0.0 or len(barriers) <= 2:
+        nearest = self._nearest_normal(barriers, geometry, s) if a_c > 0.0 else None
+        if nearest is None:
             return np.zeros(2)
-        i = int(np.argmin(barriers.h[2:]))
-        h = float(barriers.h[2 + i])
-        weight = 1.0 - h / self.g.circulation_h
-        if weight <= 0.0:
-            return np.zeros(2)
-        c, sn = math.cos(s.theta), math.sin(s.theta)
-        body = geometry[i, 0]
-        p = np.array([s.x + c * body[0] - sn * body[1], s.y + sn * body[0] + c * body[1]])
-        n = p - geometry[i, 1]
-        norm = float(np.hypot(*n))
-        if norm < 1e-9:
-            return np.zeros(2)
-        n /= norm
+        _, weight, n = nearest
         tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
-        return self.config.load.mass * a_c * min(weight, 1.0) * tangent
+        return self.config.load.mass * a_c * weight * tangent
+
+    def _redirect(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState, pd, trust):
+        """``circulation_redirect``: the others' predicted force into the nearest obstacle
+        (along its normal, where it points in), turned along the circulation's tangent with
+        its weight w and divided by that barrier's trust (``trust``, by rows; at least 1), as
+        the follower's attachment forces; ``None`` where there is nothing to redirect."""
+        nearest = (
+            self._nearest_normal(barriers, geometry, s) if self.g.circulation_redirect else None
+        )
+        if nearest is None:
+            return None
+        i, weight, n = nearest
+        blocked = -float(pd.others[0] * n[0] + pd.others[1] * n[1])
+        if blocked <= 0.0:
+            return None
+        tangent = np.array([n[1], -n[0]])  # as the circulation's: the obstacle on the right
+        push = blocked * weight / max(float(trust[2 + i]), 1.0) * tangent
+        return allocate(push, 0.0, pd.r1, pd.r2)
 
     def _rows(self, barriers: BarrierSet, geometry: np.ndarray, pd, u_nom: np.ndarray):
         """Constraint rows A u >= b of (43); ECBF gains for new h_d by (44); each bound raised
@@ -437,6 +465,9 @@ class FollowerController:
         if increment:
             divisor = {"team": self.trust.expected, "initial": self.trust.initial}
             share = u_nom / divisor.get(self.g.trust.nominal_share, psi)
+        redirect = self._redirect(barriers, geometry, s, pd, per_barrier)
+        if redirect is not None:
+            share = share + redirect
         # the contact rows (delta_p = 0) and the braking target of the priority fallback
         delta = self.g.delta_p + self.g.robust.obstacle_margin_m
         contact = b - k[:, 0] * delta * delta

@@ -555,3 +555,50 @@ def test_the_kernels_are_precompiled_once_per_sources_and_kind_of_agent(tmp_path
     assert not list(tmp_path.glob(".*.tmp"))
     run.precompile_kernels(default)
     assert len(warmed) == 11
+
+
+class _Rows:
+    """The two fields of a BarrierSet that the redirect reads: its length and h."""
+
+    def __init__(self, h):
+        self.h = np.asarray(h, dtype=float)
+
+    def __len__(self) -> int:
+        return self.h.size
+
+
+@pytest.mark.parametrize(
+    ("others", "enabled", "trust", "expected"),
+    [
+        ((12.0, 0.0, 0.0), True, 2.0, (0.0, 12.0 * 0.84 / 2.0, 0.0)),  # hand-worked below
+        ((12.0, 5.0, 3.0), True, 1.0, (0.0, 12.0 * 0.84, 0.0)),  # only the part into it
+        ((12.0, 0.0, 0.0), True, 0.5, (0.0, 12.0 * 0.84, 0.0)),  # trust below 1 counts 1
+        ((-12.0, 0.0, 0.0), True, 2.0, None),  # the others pull away: nothing to redirect
+        ((12.0, 0.0, 0.0), False, 2.0, None),  # the option off
+    ],
+)
+def test_the_circulation_redirects_the_others_push_into_the_obstacle(
+    configs, others, enabled, trust, expected
+):
+    """``circulation_redirect``: the load at the origin (theta = 0), its point (0.5, 0) 0.5 m
+    from an obstacle point at (1, 0): the normal from the obstacle is -x, the others push
+    +12 N into it, h = 0.25 - 0.09 = 0.16 (delta_p 0.3), w = 1 - h / circulation_h = 0.84;
+    the redirect is 12 w / trust along the tangent that keeps the obstacle on the right, +y,
+    as the follower's attachment forces (least norm, no moment)."""
+    cfg = configs["follower_1"]
+    ctrl = FollowerController(follower_with(cfg, circulation_redirect=enabled))
+    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    h_d = 0.5**2 - cfg.follower.delta_p**2
+    assert h_d == pytest.approx(0.16)
+    rows = _Rows([1.0, 1.0, h_d])
+    geometry = np.zeros((1, 5, 2))
+    geometry[0, 0] = (0.5, 0.0)  # load point, load frame
+    geometry[0, 1] = (1.0, 0.0)  # obstacle point, world
+    r1, r2 = np.array(cfg.attachments[0], float), np.array(cfg.attachments[1], float)
+    pd = dataclasses.make_dataclass("P", ["others", "r1", "r2"])(np.array(others), r1, r2)
+    u = ctrl._redirect(rows, geometry, state, pd, np.array([1.0, 1.0, trust]))
+    if expected is None:
+        assert u is None
+        return
+    np.testing.assert_allclose(net_wrench(u, r1, r2), expected, atol=1e-9)
+    np.testing.assert_allclose(u, least_norm(expected[:2], 0.0, r1, r2), atol=1e-9)

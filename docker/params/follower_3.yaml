@@ -35,6 +35,7 @@
     follower.max_point_force_n: 100.0
     follower.circulation_mps2: 1.5
     follower.circulation_h: 1.0
+    follower.circulation_redirect: false
     follower.backup_brake_s: 0.5
     follower.estimator.kind: kalman
     follower.estimator.position_std: 0.01
