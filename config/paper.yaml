@@ -24,6 +24,7 @@ controller:
     robust: {kappa: 0.0, obstacle_margin_m: 0.0}
     trust: {update: paper, apply_to: input, psi_max: 10.0, start: team}
     circulation_mps2: 0.0
+    circulation_redirect: false
     perception: {nearest: points, geometry: points, point_filter_s: 0.0, fusion_s: 0.0,
                  obstacle_motion: static, memory_s: 0.0,
                  motion_detect_accel_std: 0.0}

@@ -552,14 +552,15 @@ class FollowerGains(Strict):
     """The circulation starts where the nearest h_d falls below this and is full at h_d = 0
     [m^2]."""
     circulation_redirect: bool = False
-    """Beyond the paper: the others' push into the nearest obstacle (the disturbance
-    observer's estimate of their force, along the obstacle's normal, where it points in) is
-    turned along the circulation's tangent, with the same weight w, divided by that barrier's
-    trust (the teammates believed to share its correction): a blind leader's pull that the
-    barrier would only cancel takes the load round the obstacle instead. Off by default: it
-    cuts the median tracking error of random scenes by a third but costs teams of 11-16
-    followers their spin limit (docs/robustness.md). ``false``: the circulation is
-    ``circulation_mps2`` alone."""
+    """Beyond the paper, with the circulation on: the others' push into the nearest obstacle
+    (the prediction's estimate of their force, along the obstacle's normal, where it points
+    in) is turned along the circulation's tangent, with the same weight w, divided by that
+    barrier's trust (at least 1: the teammates believed to share its correction), and added to
+    the follower's share of the nominal input: a blind leader's pull that the barrier would
+    only cancel takes the load round the obstacle instead. Off by default: on 48 random scenes
+    the median tracking RMSE falls from 1.20 to 0.77 m, but the teams of 11, 12, 15 and 16
+    followers lose the spin limit (7 of their 8 runs) and two fast boxes at L2 lose h_d: 167 of
+    181 runs barrier-safe against 175 (docs/robustness.md)."""
     backup_brake_s: PositiveFloat = 0.5
     """Where the QP cannot keep h_d (bounded inputs, a teammate that failed), the input is the
     one nearest a brake that would stop the load's motion in this time, kept clear of contact

@@ -36,7 +36,7 @@ from cotransport_agent.nominal import (
 )
 from cotransport_agent.observation import BarrierReports, Command, Observation, Twist2D
 from cotransport_agent.perception import Perception
-from cotransport_agent.prediction import ZerothOrderPredictor, rotate
+from cotransport_agent.prediction import PredictiveDynamics, ZerothOrderPredictor, rotate
 from cotransport_agent.qp import SafetyQP, scale_into_octagon
 from cotransport_agent.robust import row_margins
 from cotransport_agent.trajectory import make_trajectory
@@ -356,7 +356,9 @@ class FollowerController:
             bs, geometry = bs.subset(np.concatenate([[0, 1], 2 + keep])), geometry[keep]
         return bs, geometry
 
-    def _nearest_normal(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState):
+    def _nearest_normal(
+        self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState
+    ) -> tuple[int, float, np.ndarray] | None:
         """The nearest h_d row's index, its circulation weight w = min(1, 1 - h /
         ``circulation_h``) and the unit normal from its obstacle point to its load point
         (world); ``None`` where no h_d row is within ``circulation_h`` (or the two points
@@ -393,14 +395,22 @@ class FollowerController:
         tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
         return self.config.load.mass * a_c * weight * tangent
 
-    def _redirect(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState, pd, trust):
-        """``circulation_redirect``: the others' predicted force into the nearest obstacle
-        (along its normal, where it points in), turned along the circulation's tangent with
-        its weight w and divided by that barrier's trust (``trust``, by rows; at least 1), as
-        the follower's attachment forces; ``None`` where there is nothing to redirect."""
-        nearest = (
-            self._nearest_normal(barriers, geometry, s) if self.g.circulation_redirect else None
-        )
+    def _redirect(
+        self,
+        barriers: BarrierSet,
+        geometry: np.ndarray,
+        s: LoadState,
+        pd: PredictiveDynamics,
+        trust: np.ndarray,
+    ) -> np.ndarray | None:
+        """``circulation_redirect`` (with the circulation on, ``circulation_mps2`` > 0): the
+        others' predicted force into the nearest obstacle (along its normal, where it points
+        in), turned along the circulation's tangent with its weight w and divided by that
+        barrier's trust (``trust``, by rows; at least 1), as the follower's attachment forces
+        (added to its share of the nominal input, after the division by the team); ``None``
+        where there is nothing to redirect."""
+        on = self.g.circulation_redirect and self.g.circulation_mps2 > 0.0
+        nearest = self._nearest_normal(barriers, geometry, s) if on else None
         if nearest is None:
             return None
         i, weight, n = nearest

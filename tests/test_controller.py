@@ -568,37 +568,50 @@ class _Rows:
 
 
 @pytest.mark.parametrize(
-    ("others", "enabled", "trust", "expected"),
+    ("others", "trust", "h_extra", "options", "expected"),
     [
-        ((12.0, 0.0, 0.0), True, 2.0, (0.0, 12.0 * 0.84 / 2.0, 0.0)),  # hand-worked below
-        ((12.0, 5.0, 3.0), True, 1.0, (0.0, 12.0 * 0.84, 0.0)),  # only the part into it
-        ((12.0, 0.0, 0.0), True, 0.5, (0.0, 12.0 * 0.84, 0.0)),  # trust below 1 counts 1
-        ((-12.0, 0.0, 0.0), True, 2.0, None),  # the others pull away: nothing to redirect
-        ((12.0, 0.0, 0.0), False, 2.0, None),  # the option off
+        ((12.0, 0.0, 0.0), 2.0, 0.0, {}, 12.0 * 0.84 / 2.0),  # hand-worked below
+        ((12.0, 5.0, 3.0), 1.0, 0.0, {}, 12.0 * 0.84),  # only the part into the obstacle
+        ((12.0, 0.0, 0.0), 0.5, 0.0, {}, 12.0 * 0.84),  # trust below 1 counts 1
+        ((12.0, 0.0, 0.0), 1.0, -0.26, {}, 12.0),  # h < 0: w capped at 1
+        ((12.0, 0.0, 0.0), 1.0, 0.9, {}, None),  # h beyond circulation_h: w < 0
+        ((-12.0, 0.0, 0.0), 2.0, 0.0, {}, None),  # the others pull away: nothing to redirect
+        ((12.0, 0.0, 0.0), 2.0, 0.0, {"circulation_redirect": False}, None),  # the option off
+        ((12.0, 0.0, 0.0), 2.0, 0.0, {"circulation_mps2": 0.0}, None),  # no circulation
     ],
 )
+@pytest.mark.parametrize("theta", [0.0, 1.1])
 def test_the_circulation_redirects_the_others_push_into_the_obstacle(
-    configs, others, enabled, trust, expected
+    configs, others, trust, h_extra, options, expected, theta
 ):
-    """``circulation_redirect``: the load at the origin (theta = 0), its point (0.5, 0) 0.5 m
-    from an obstacle point at (1, 0): the normal from the obstacle is -x, the others push
-    +12 N into it, h = 0.25 - 0.09 = 0.16 (delta_p 0.3), w = 1 - h / circulation_h = 0.84;
-    the redirect is 12 w / trust along the tangent that keeps the obstacle on the right, +y,
-    as the follower's attachment forces (least norm, no moment)."""
+    """``circulation_redirect``: the load at the origin, its point (0.5, 0) (load frame, turned
+    by theta) 0.5 m from the obstacle point at 1.5 times its position: the normal from the
+    obstacle is -(cos theta, sin theta); the others push 12 N along +x (theta = 0) into it;
+    h = 0.25 - 0.09 = 0.16 (delta_p 0.3, the row's h shifted by ``h_extra``), w = 1 - h /
+    circulation_h = 0.84; the redirect is 12 w / trust along the tangent that keeps the
+    obstacle on the right, as the follower's attachment forces (least norm, no moment). A
+    second, farther row (h = 1.2, beyond circulation_h) is not the nearest and changes nothing."""
     cfg = configs["follower_1"]
-    ctrl = FollowerController(follower_with(cfg, circulation_redirect=enabled))
-    state = LoadState(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-    h_d = 0.5**2 - cfg.follower.delta_p**2
-    assert h_d == pytest.approx(0.16)
-    rows = _Rows([1.0, 1.0, h_d])
-    geometry = np.zeros((1, 5, 2))
-    geometry[0, 0] = (0.5, 0.0)  # load point, load frame
-    geometry[0, 1] = (1.0, 0.0)  # obstacle point, world
+    opts = {"circulation_redirect": True, "circulation_mps2": 1.5, **options}
+    ctrl = FollowerController(follower_with(cfg, **opts))
+    state = LoadState(0.0, 0.0, theta, 0.0, 0.0, 0.0)
+    h_d = 0.5**2 - cfg.follower.delta_p**2 + h_extra
+    rows = _Rows([1.0, 1.0, 1.2, h_d])
+    out = np.array([math.cos(theta), math.sin(theta)])  # the load point's direction, world
+    geometry = np.zeros((2, 5, 2))
+    geometry[0, 0], geometry[0, 1] = (0.0, 0.5), (0.0, 5.0)  # the farther row
+    geometry[1, 0] = (0.5, 0.0)  # load point, load frame
+    geometry[1, 1] = 1.0 * out  # obstacle point, world: 0.5 m beyond the load point
     r1, r2 = np.array(cfg.attachments[0], float), np.array(cfg.attachments[1], float)
-    pd = dataclasses.make_dataclass("P", ["others", "r1", "r2"])(np.array(others), r1, r2)
-    u = ctrl._redirect(rows, geometry, state, pd, np.array([1.0, 1.0, trust]))
+    force = rot(theta, others[:2])
+    pd = dataclasses.make_dataclass("P", ["others", "r1", "r2"])(
+        np.array([*force, others[2]]), r1, r2
+    )
+    u = ctrl._redirect(rows, geometry, state, pd, np.array([1.0, 1.0, 3.0, trust]))
     if expected is None:
         assert u is None
         return
-    np.testing.assert_allclose(net_wrench(u, r1, r2), expected, atol=1e-9)
-    np.testing.assert_allclose(u, least_norm(expected[:2], 0.0, r1, r2), atol=1e-9)
+    tangent = np.array([-out[1], out[0]])  # J(-n) with n = -out: the obstacle on the right
+    push = expected * tangent
+    np.testing.assert_allclose(net_wrench(u, r1, r2), [*push, 0.0], atol=1e-9)
+    np.testing.assert_allclose(u, least_norm(push, 0.0, r1, r2), atol=1e-9)

@@ -24,13 +24,18 @@ def _course_distance(x: float, y: float) -> float:
     return abs(math.hypot(x, y - 3.0) - 3.0)
 
 
+def _course_angle(x: float, y: float) -> float:
+    """How far round the circle from the load's start (the bottom, (0, 0)), counter-clockwise,
+    in [0, 2 pi)."""
+    return (math.atan2(y - 3.0, x) + 0.5 * math.pi) % (2.0 * math.pi)
+
+
 def test_fresh_jobs_are_the_scenes_drawn_by_their_seed():
     jobs = verdicts.jobs(["fresh", "fresh30"])
     assert len(jobs) == 12 + 30
     for label, config, overrides, seed in jobs:
         level, drawn = verdicts.fresh_scene(seed)
         assert label == f"fresh {seed} {level}" and config == "config/team.yaml"
-        assert {k: overrides[k] for k in drawn} == drawn
         assert overrides == {**verdicts.NOISE[level], **drawn}
 
 
@@ -43,15 +48,30 @@ def test_a_fresh_scene_is_valid_reproducible_and_fair(k):
     assert 5.0 <= sc.load.mass <= 60.0
     assert 2 <= len([a for a in sc.agents if a.role == "follower"]) <= 10
     assert 2 <= len(ov["world.obstacles"]) <= 3
+    phis = []
     for ob in ov["world.obstacles"]:
         pts = np.asarray(ob["points"], dtype=float)
         c = pts.mean(axis=0)
         assert _course_distance(*c) <= 0.5 + 1e-3
-        assert math.hypot(*c) > 2.0  # clear of the load at its start (0, 0)
+        phi = _course_angle(*c)
+        assert 0.9 - 1e-3 <= phi <= 2.0 * math.pi - 0.9 + 1e-3  # clear of the start either way
+        phis.append(phi)
+        size = np.ptp(pts, axis=0)
+        if ob["type"] == "segment":
+            assert 0.4 - 1e-3 <= math.hypot(*size) <= 0.8 + 1e-3
+        else:
+            sides = np.hypot(*np.diff(np.vstack([pts, pts[:1]]), axis=0).T)
+            assert np.allclose(sides, sides[0], atol=1e-3) and 0.3 - 1e-3 <= sides[0] <= 0.5 + 1e-3
+    assert all(abs(a - b) >= 1.2 - 1e-3 for i, a in enumerate(phis) for b in phis[i + 1 :])
     for mo in ov["world.moving_obstacles"]:
         m = mo["motion"]
         assert m["type"] == "crossing" and 0.15 <= m["speed"] <= 0.5
         assert _course_distance(*m["through"]) < 1e-3
+        # when the reference (30 s a lap from the bottom of the circle) passes ``through``
+        assert m["at_s"] == pytest.approx(
+            _course_angle(*m["through"]) / (2 * math.pi) * 30, abs=2e-3
+        )
+        assert all(abs(_course_angle(*m["through"]) - a) >= 0.8 - 1e-3 for a in phis)
         a = math.radians(m["heading_deg"])
         for t in (0.0, 1.0, 2.0, 3.0):
             x = m["through"][0] + m["speed"] * math.cos(a) * (t - m["at_s"])
@@ -60,12 +80,17 @@ def test_a_fresh_scene_is_valid_reproducible_and_fair(k):
 
 
 def test_the_fresh_scenes_vary_what_the_held_out_scenes_vary():
+    """What docs/robustness.md says of the 48 scenes: every noise level and both kinds of load,
+    teams of many sizes, 22 with a crossing box, 28 with two static obstacles and 20 with
+    three."""
     drawn = [verdicts.fresh_scene(k) for k in SCENES]
     levels = {level for level, _ in drawn}
     shapes = {ov["load.shape"]["type"] for _, ov in drawn}
     teams = {ov["team.followers"] for _, ov in drawn}
     moving = sum(1 for _, ov in drawn if ov["world.moving_obstacles"])
+    static = [len(ov["world.obstacles"]) for _, ov in drawn]
     assert levels == {"L0", "L1", "L2", "L3"}
     assert shapes == {"rectangle", "polygon"}
     assert len(teams) >= 6
-    assert 10 <= moving <= 38
+    assert moving == 22
+    assert (static.count(2), static.count(3)) == (28, 20)

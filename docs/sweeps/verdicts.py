@@ -145,7 +145,8 @@ def fresh_scene(k: int) -> tuple[str, dict]:
         shape = {"type": "polygon", "points": points}
     start = -0.5 * math.pi
     angles: list[float] = []
-    while len(angles) < rng.choice((2, 3)):
+    count = rng.choice((2, 3))
+    while len(angles) < count:
         phi = start + rng.uniform(0.9, 2.0 * math.pi - 0.9)
         if all(abs(phi - a) >= 1.2 for a in angles):
             angles.append(phi)
