@@ -558,7 +558,7 @@ class FollowerGains(Strict):
     barrier's trust (at least 1: the teammates believed to share its correction), and added to
     the follower's share of the nominal input: a blind leader's pull that the barrier would
     only cancel takes the load round the obstacle instead. Off by default: on 48 random scenes
-    the median tracking RMSE falls from 1.20 to 0.77 m, but the teams of 11, 12, 15 and 16
+    the median tracking RMSE falls from 1.11 to 0.93 m, but the teams of 11, 12, 15 and 16
     followers lose the spin limit (7 of their 8 runs) and two fast boxes at L2 lose h_d: 167 of
     181 runs barrier-safe against 175 (docs/robustness.md)."""
     backup_brake_s: PositiveFloat = 0.5
