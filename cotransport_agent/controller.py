@@ -379,17 +379,17 @@ class FollowerController:
             return None
         return i, min(weight, 1.0), n / norm
 
-    def _circulation(self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState) -> np.ndarray:
+    def _circulation(self, nearest: tuple[int, float, np.ndarray] | None) -> np.ndarray:
         """A push round the nearest obstacle, part of the nominal input (beyond the paper): a
         leader pulling the load straight at an obstacle that stands on its path, and followers
         holding it off along the obstacle's normal, meet in a deadlock the minimally invasive
         QP (43) never leaves. Every follower pushes along the tangent that keeps the obstacle
         on the load's right (a rule all of them follow without talking: they see the same
         obstacle point), with m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond
-        it), the nearest h_d's h. The QP still keeps every barrier."""
+        it), the nearest h_d's h (``nearest``, :meth:`_nearest_normal`). The QP still keeps
+        every barrier."""
         a_c = self.g.circulation_mps2
-        nearest = self._nearest_normal(barriers, geometry, s) if a_c > 0.0 else None
-        if nearest is None:
+        if a_c <= 0.0 or nearest is None:
             return np.zeros(2)
         _, weight, n = nearest
         tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
@@ -397,21 +397,18 @@ class FollowerController:
 
     def _redirect(
         self,
-        barriers: BarrierSet,
-        geometry: np.ndarray,
-        s: LoadState,
+        nearest: tuple[int, float, np.ndarray] | None,
         pd: PredictiveDynamics,
         trust: np.ndarray,
     ) -> np.ndarray | None:
         """``circulation_redirect`` (with the circulation on, ``circulation_mps2`` > 0): the
-        others' predicted force into the nearest obstacle (along its normal, where it points
-        in), turned along the circulation's tangent with its weight w and divided by that
-        barrier's trust (``trust``, by rows; at least 1), as the follower's attachment forces
-        (added to its share of the nominal input, after the division by the team); ``None``
-        where there is nothing to redirect."""
+        others' predicted force into the nearest obstacle (``nearest``, :meth:`_nearest_normal`;
+        along its normal, where it points in), turned along the circulation's tangent with its
+        weight w and divided by that barrier's trust (``trust``, by rows; at least 1), as the
+        follower's attachment forces (added to its share of the nominal input, after the
+        division by the team); ``None`` where there is nothing to redirect."""
         on = self.g.circulation_redirect and self.g.circulation_mps2 > 0.0
-        nearest = self._nearest_normal(barriers, geometry, s) if on else None
-        if nearest is None:
+        if not on or nearest is None:
             return None
         i, weight, n = nearest
         blocked = -float(pd.others[0] * n[0] + pd.others[1] * n[1])
@@ -466,7 +463,11 @@ class FollowerController:
         vel = np.array([s.vx, s.vy])
         barriers, geometry = self._barriers(s, obs.scans, pd)
         push = follower_force(vel, self.g.assist_force(self.config.load.mass), self.g.v_smoothing)
-        u_nom = allocate(push + self._circulation(barriers, geometry, s), 0.0, pd.r1, pd.r2)
+        # the nearest h_d row, once for the circulation and the redirect
+        nearest = (
+            self._nearest_normal(barriers, geometry, s) if self.g.circulation_mps2 > 0.0 else None
+        )
+        u_nom = allocate(push + self._circulation(nearest), 0.0, pd.r1, pd.r2)
         a, b, k = self._rows(barriers, geometry, pd, u_nom)
         engaged = a @ u_nom < b
         psi, per_barrier = self.trust.aggregate_rows(barriers, engaged)
@@ -475,7 +476,7 @@ class FollowerController:
         if increment:
             divisor = {"team": self.trust.expected, "initial": self.trust.initial}
             share = u_nom / divisor.get(self.g.trust.nominal_share, psi)
-        redirect = self._redirect(barriers, geometry, s, pd, per_barrier)
+        redirect = self._redirect(nearest, pd, per_barrier)
         if redirect is not None:
             share = share + redirect
         # the contact rows (delta_p = 0) and the braking target of the priority fallback

@@ -607,7 +607,8 @@ def test_the_circulation_redirects_the_others_push_into_the_obstacle(
     pd = dataclasses.make_dataclass("P", ["others", "r1", "r2"])(
         np.array([*force, others[2]]), r1, r2
     )
-    u = ctrl._redirect(rows, geometry, state, pd, np.array([1.0, 1.0, 3.0, trust]))
+    nearest = ctrl._nearest_normal(rows, geometry, state)
+    u = ctrl._redirect(nearest, pd, np.array([1.0, 1.0, 3.0, trust]))
     if expected is None:
         assert u is None
         return
