@@ -1,5 +1,6 @@
 # The paper's literal reading of every choice this project made beyond it (docs/method.md):
-# the PD leader (20)-(21) with force gains on a time-indexed p_d(t), the push (25) in newtons,
+# the PD leader (20)-(21) with force gains on a time-indexed p_d(t), pulling blindly whatever
+# the team holds back (no yield) and allocating by (24) alone, the push (25) in newtons,
 # the Euler-difference prediction (38), no estimation or obstacle margins, trust (48) at every
 # step with u = u_bar / psi (49) from the optimistic psi[0] = n - 1, psi_max 10, the nearest
 # laser return to each protected point as a static obstacle point, no circulation, and no
@@ -15,6 +16,8 @@ controller:
     k_theta: 20.0
     k_omega: 15.0
     governor: {enabled: false}
+    yield_to_team: {enabled: false}
+    saturation: per_point
     max_point_force_n: null
   follower:
     k_a: 10.0

@@ -104,6 +104,40 @@ class ReferenceGovernor(Strict):
         return self
 
 
+class LeaderYield(Strict):
+    """The leader gives way to the team's resistance (beyond the paper, which has the leader
+    pull blindly to its bound): its own disturbance observer (``odometry_filter``) estimates
+    the others' force F_o, and the part of it that opposes the leader's tracking force F_l,
+    beyond the push (25) that the protocol promises, R = max(0, -(F_o - F_assist) . F_l/|F_l|),
+    is the team holding the load back (a follower's barrier, or an obstacle's contact). The
+    leader scales its force by s, which tends to 1 - (1 - floor) clip((R/m - onset_mps2) /
+    (full_mps2 - onset_mps2), 0, 1) through a first-order lag (``fall_s`` when s falls,
+    ``rise_s`` when it rises, per second, so the same at any rate). No message: what the
+    leader feels through the load, as a human carrier does. It stays blind to obstacles."""
+
+    enabled: bool = True
+    """``true``: the leader's force is scaled by s (with ``law: rates`` and
+    ``odometry_filter``, the only leader with an observer to feel the team; without them the
+    leader has nothing to feel with and pulls blindly); ``false``: the paper's blind pull."""
+    onset_mps2: NonNegFloat = 0.5
+    """Resistance (as an acceleration of the load, R/m) at which the leader starts to give
+    way [m/s^2]."""
+    full_mps2: PositiveFloat = 1.5
+    """Resistance at which the leader's force is down to ``floor`` [m/s^2]."""
+    floor: Annotated[float, Field(ge=0.0, le=1.0)] = 0.25
+    """The least fraction of its tracking force the leader keeps."""
+    fall_s: PositiveFloat = 0.2
+    """Time constant of s while it falls (the leader gives way) [s]."""
+    rise_s: PositiveFloat = 1.0
+    """Time constant of s while it rises (the leader takes its pull back) [s]."""
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.full_mps2 <= self.onset_mps2:
+            raise ValueError("full_mps2 must exceed onset_mps2")
+        return self
+
+
 class LeaderGains(Strict):
     """Nominal leader, eqs. (20)-(24), or (``input: cmd_vel``) a velocity-tracking leader
     driven by an operator's planar Twist (beyond the paper; docs/method.md).
@@ -142,6 +176,9 @@ class LeaderGains(Strict):
     heading_zeta: PositiveFloat = 0.9
     """Damping ratio of the heading loop of ``law: rates``."""
     governor: ReferenceGovernor = ReferenceGovernor()
+    yield_to_team: LeaderYield = LeaderYield()
+    """How the leader gives way to the team's resistance, felt through the load (``law:
+    rates`` with ``odometry_filter`` only; elsewhere inactive)."""
     odometry_filter: bool = True
     """Track on the load state filtered by the agent's own disturbance observer
     (``estimator``, as a follower's; beyond the paper): the raw odometry's noise times the
@@ -161,6 +198,11 @@ class LeaderGains(Strict):
     max_point_force_n: PositiveFloat | None = None
     """Actuator bound on each attachment point's force (N): the allocated input (24) is scaled
     into it."""
+    saturation: Literal["force_first", "per_point"] = "force_first"
+    """How (24) is brought within ``max_point_force_n`` (beyond the paper): ``per_point``
+    scales each attachment force into its octagon on its own; ``force_first`` keeps the force
+    (scaled whole, its direction kept) and gives the moment what capacity remains
+    (:func:`~cotransport_agent.qp.allocate_force_first`)."""
     heading_sign_from: Literal["velocity", "position"] = "velocity"
     """Vector in gamma of eq. (22): ``velocity`` uses p_d_dot (what (23) and the text intend);
     ``position`` is the literal p_d of (22)."""

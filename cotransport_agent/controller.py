@@ -19,7 +19,7 @@ import numpy as np
 
 from cotransport_agent.allocation import allocate, within_limits, wrench_limits, wrench_of
 from cotransport_agent.barrier import BarrierSet, approaching_velocities, step_barriers
-from cotransport_agent.config import AgentConfig, FollowerGains
+from cotransport_agent.config import AgentConfig, FollowerGains, LeaderGains
 from cotransport_agent.ecbf import EcbfGains, constraint_rows
 from cotransport_agent.estimation import make_estimator
 from cotransport_agent.nominal import (
@@ -37,7 +37,7 @@ from cotransport_agent.nominal import (
 from cotransport_agent.observation import BarrierReports, Command, Observation, Twist2D
 from cotransport_agent.perception import Perception
 from cotransport_agent.prediction import PredictiveDynamics, ZerothOrderPredictor, rotate
-from cotransport_agent.qp import SafetyQP, scale_into_octagon
+from cotransport_agent.qp import SafetyQP, allocate_force_first, scale_into_octagon
 from cotransport_agent.robust import row_margins
 from cotransport_agent.trajectory import make_trajectory
 from cotransport_agent.trust import TrustBank, apply_trust
@@ -97,6 +97,28 @@ class LeaderController:
         self._prev_tau: float | None = None
         self._prev_t = -math.inf
         self._integral = np.zeros(2)
+        self._yield = 1.0
+
+    def _give_way(self, force: np.ndarray, others: np.ndarray, vel: np.ndarray) -> np.ndarray:
+        """The tracking force scaled by the leader's yield s (``leader.yield_to_team``, beyond
+        the paper): s follows 1 - (1 - floor) ramp(R/m) through a first-order lag, R the
+        part of the others' estimated force, beyond the push (25) the protocol promises, that
+        opposes the leader's force."""
+        y = self.gains.yield_to_team
+        if not y.enabled:
+            return force
+        mass = self.config.load.mass
+        norm = float(np.hypot(*force))
+        if norm > 0.0:
+            promised = follower_force(vel, mass * self.gains.expected_assist_mps2, ASSIST_SMOOTHING)
+            resist = max(0.0, -float((others[:2] - promised) @ force) / norm) / mass
+        else:
+            resist = 0.0
+        ramp = min(1.0, max(0.0, (resist - y.onset_mps2) / (y.full_mps2 - y.onset_mps2)))
+        target = 1.0 - (1.0 - y.floor) * ramp
+        tau = y.fall_s if target < self._yield else y.rise_s
+        self._yield += (target - self._yield) * (1.0 - math.exp(-self.dt / tau))
+        return force * self._yield
 
     def _reference_time(self, t: float, pos: np.ndarray) -> float:
         """tau, the reference governor's clock (``leader.governor``), advanced to ``t``."""
@@ -121,8 +143,10 @@ class LeaderController:
         if not s.is_finite():
             return _idle(obs, "invalid_observation")
         g = self.gains
+        others = None
         if self.estimator is not None:
-            s = self.estimator.update(obs.stamp_ns, s, obs.previous).state
+            estimate = self.estimator.update(obs.stamp_ns, s, obs.previous)
+            s, others = estimate.state, estimate.others
         pos, vel = np.array([s.x, s.y]), np.array([s.vx, s.vy])
         tau = self._reference_time(obs.t, pos)
         p_d, v_d = self.trajectory(tau)
@@ -144,8 +168,10 @@ class LeaderController:
             force = tracking_force(pos, vel, p_d, v_d, a_d, self._integral, load.mass, g)
             # the team's push along the motion (25) that the protocol promises, taken off
             force -= follower_force(vel, load.mass * g.expected_assist_mps2, ASSIST_SMOOTHING)
+            if others is not None:
+                force = self._give_way(force, others, vel)
             moment = tracking_moment(beta, s.omega, desired_yaw_rate(v_d, a_d), load.inertia, g)
-        u, saturated = scale_into_octagon(allocate(force, moment, r1, r2), g.max_point_force_n)
+        u, saturated = bounded_allocation(force, moment, r1, r2, g)
         if g.law == "rates" and g.ki > 0.0:
             # integrate the error, bounded (anti-windup); not while the actuators saturate, nor
             # while the error is beyond the band (the followers are holding the load off)
@@ -162,8 +188,18 @@ class LeaderController:
             "tracking_error_m": float(np.hypot(*(pos - p_d))),
             "heading_error_rad": beta,
             "path_delay_s": float(obs.t - tau),
+            "yield": self._yield,
         }
         return Command(u, Wrench(float(fx), float(fy), float(mz), obs.stamp_ns), diag)
+
+
+def bounded_allocation(
+    force: np.ndarray, moment: float, r1: np.ndarray, r2: np.ndarray, gains: LeaderGains
+) -> tuple[np.ndarray, bool]:
+    """A leader's (24) within its actuator bound, as ``leader.saturation`` says."""
+    if gains.saturation == "force_first":
+        return allocate_force_first(force, moment, r1, r2, gains.max_point_force_n)
+    return scale_into_octagon(allocate(force, moment, r1, r2), gains.max_point_force_n)
 
 
 def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -242,7 +278,7 @@ class CmdVelLeader:
             s.omega, w_des, self._int_w, load.inertia, g.cmd_vel_k_omega, g.cmd_vel_ki_omega
         )
         r1, r2 = rotate(s.theta, self.a1), rotate(s.theta, self.a2)
-        u, saturated = scale_into_octagon(allocate(force, moment, r1, r2), g.max_point_force_n)
+        u, saturated = bounded_allocation(force, moment, r1, r2, g)
         fx, fy, mz = wrench_of(u, r1, r2)
         age = math.nan if obs.cmd_vel is None else (obs.stamp_ns - obs.cmd_vel.stamp_ns) * 1e-9
         diag = {

@@ -34,6 +34,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from cotransport_agent.allocation import allocate
 from cotransport_agent.config import QPConfig
 
 N_U = 4
@@ -101,6 +102,57 @@ def _scale_into_octagon(u, c, tol):
             out[2 + p] /= worst
         saturated = saturated or worst >= 1.0 - tol
     return out, saturated
+
+
+def allocate_force_first(
+    force: np.ndarray, moment: float, r1: np.ndarray, r2: np.ndarray, limit: float | None
+) -> tuple[np.ndarray, bool]:
+    """The leader's (24) within its octagons, the force before the moment (beyond the paper,
+    ``leader.saturation: force_first``). Where the least-norm u of (F, M) fits, it is used as
+    it is (what :func:`scale_into_octagon` returns then, to the bit). Otherwise the force is
+    split evenly between the two points, F/2 each (the most of F's direction that two
+    octagons can give, with the moment M_F = r_mid x F that a pull at r_mid makes), scaled
+    into the octagons whole; the capacity that remains goes to the least-norm couple towards
+    the asked moment, the largest share lambda in [0, 1] of M - M_F it holds. Scaled point by
+    point instead, a leader whose points are close together spends its bound on the couple
+    that cancels its own pull's moment: a 0.13 m pair pulling 200 N sideways at 0.5 m from
+    the centre keeps 24 N of it."""
+    u = allocate(force, moment, r1, r2)
+    if limit is None:
+        return u, False
+    c = limit * math.cos(math.pi / 8)
+    if _octagon_worst(u, c) <= 1.0:
+        return scale_into_octagon(u, limit)
+    half = 0.5 * np.asarray(force, dtype=float)
+    u_f = np.array([half[0], half[0], half[1], half[1]])
+    worst = _octagon_worst(u_f, c)
+    if worst > 1.0:
+        u_f = u_f / worst
+    pulled = u_f[[0, 2]] + u_f[[1, 3]]
+    mid = 0.5 * (np.asarray(r1) + np.asarray(r2))
+    own = float(mid[0] * pulled[1] - mid[1] * pulled[0])
+    u_m = allocate(np.zeros(2), moment - own, r1, r2)
+    share = 1.0
+    for p in range(2):
+        for m in range(4):
+            a = m * math.pi / 4
+            base = math.cos(a) * u_f[p] + math.sin(a) * u_f[2 + p]
+            rate = math.cos(a) * u_m[p] + math.sin(a) * u_m[2 + p]
+            if rate > 0.0:
+                share = min(share, (c - base) / rate)
+            elif rate < 0.0:
+                share = min(share, (-c - base) / rate)
+    return u_f + max(0.0, share) * u_m, True
+
+
+def _octagon_worst(u: np.ndarray, c: float) -> float:
+    """The largest ratio of an attachment force's octagon rows to their bound c."""
+    worst = 0.0
+    for p in range(2):
+        for m in range(4):
+            a = m * math.pi / 4
+            worst = max(worst, abs(math.cos(a) * u[p] + math.sin(a) * u[2 + p]) / c)
+    return worst
 
 
 SATURATION_TOL = 1e-6

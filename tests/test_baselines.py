@@ -111,8 +111,15 @@ def test_assist_follower_applies_the_assist_law() -> None:
 # -- closed loop on config/default.yaml ------------------------------------------------------------
 @pytest.mark.slow
 def test_no_safety_collides_on_default() -> None:
-    """The assist law alone runs into the wall at (3, 3) about 5.2 s in."""
-    rec = run_scenario(_scenario("no_safety", **{"run.stop_on_collision": True}), duration_s=7.0)
+    """The assist law alone runs into the wall at (3, 3) about 5.2 s in, behind the paper's
+    blind leader (its followers each push the whole k_a, n times the push the protocol
+    promises, which a yielding leader would feel as the team holding it back: it then pulls
+    less and the team reaches the wall later, at 12.6 s)."""
+    sc = _scenario(
+        "no_safety",
+        **{"run.stop_on_collision": True, "controller.leader.yield_to_team.enabled": False},
+    )
+    rec = run_scenario(sc, duration_s=7.0)
     m = compute_metrics(rec)
     assert m["status"] == "collision" and m["collisions"] >= 1
     assert 4.5 < m["sim_time_s"] < 6.0

@@ -31,8 +31,9 @@ def _course_angle(x: float, y: float) -> float:
 
 
 def test_fresh_jobs_are_the_scenes_drawn_by_their_seed():
-    jobs = verdicts.jobs(["fresh", "fresh30"])
-    assert len(jobs) == 12 + 30
+    jobs = verdicts.jobs(["fresh", "fresh30", "fresh49-52"])
+    assert len(jobs) == 12 + 30 + 4
+    assert [seed for *_, seed in jobs[-4:]] == [49, 50, 51, 52]  # a draw of its own
     for label, config, overrides, seed in jobs:
         level, drawn = verdicts.fresh_scene(seed)
         assert label == f"fresh {seed} {level}" and config == "config/team.yaml"

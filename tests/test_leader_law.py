@@ -16,16 +16,17 @@ from cotransport_agent.allocation import allocate, wrench_of
 from cotransport_agent.config import (
     CircleTrajectory,
     LeaderGains,
+    LeaderYield,
     ReferenceGovernor,
     WaypointTrajectory,
 )
-from cotransport_agent.controller import make_controller
+from cotransport_agent.controller import ASSIST_SMOOTHING, LeaderController, make_controller
 from cotransport_agent.nominal import desired_yaw_rate, tracking_force, tracking_moment
-from cotransport_agent.observation import Command
+from cotransport_agent.observation import Command, Observation
 from cotransport_agent.prediction import rotate
 from cotransport_agent.qp import scale_into_octagon
 from cotransport_agent.trajectory import Circle, Waypoints
-from cotransport_msgs_py.types import Wrench
+from cotransport_msgs_py.types import LoadState, Wrench
 from cotransport_sim.recording import compute_metrics
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
@@ -314,3 +315,124 @@ def test_the_governor_slows_the_reference_while_the_load_is_held(governed):
     assert np.all(np.diff(delay[t > 3.0]) >= -1e-9)  # still falling behind while held
     gov = sc.controller.leader.governor
     assert np.all(np.diff(delay) <= (1.0 - gov.sigma_min) * 0.01 + 1e-9)
+
+
+# -- the leader gives way to the team's resistance (leader.yield_to_team) -------------------------
+def yield_leader(**fields) -> LeaderController:
+    cfg = load_scenario(
+        DEFAULT_CONFIG, {"controller.leader.yield_to_team": {"enabled": True, **fields}}
+    ).agent_configs()["leader"]
+    return LeaderController(cfg)
+
+
+def test_give_way_hand_worked():
+    """20 kg, onset 0.5, full 1.5 m/s^2, floor 0.25, fall 0.2 s, rise 1 s, 100 Hz. The
+    leader pulls 100 N along +x from rest (no promised push): others of -40 N along x are
+    2 m/s^2 of resistance, past full, so s moves towards 0.25 by 1 - exp(-0.01 / 0.2) of the
+    way; -20 N is 1 m/s^2, half way up the ramp (target 0.625); a push along the pull or
+    across it is no resistance, and s rises back with the slower rise time."""
+    ctrl = yield_leader()
+    force, rest = np.array([100.0, 0.0]), np.zeros(2)
+    fall, rise = 1.0 - math.exp(-0.01 / 0.2), 1.0 - math.exp(-0.01 / 1.0)
+    out = ctrl._give_way(force, np.array([-40.0, 0.0, 0.0]), rest)
+    s1 = 1.0 + (0.25 - 1.0) * fall
+    np.testing.assert_allclose(out, force * s1, rtol=1e-12)
+    out = ctrl._give_way(force, np.array([-20.0, 5.0, 3.0]), rest)
+    s2 = s1 + (0.625 - s1) * fall
+    np.testing.assert_allclose(out, force * s2, rtol=1e-12)
+    for others in ([30.0, 0.0, 0.0], [0.0, -80.0, 0.0]):
+        before = ctrl._yield
+        out = ctrl._give_way(force, np.array(others), rest)
+        assert ctrl._yield == pytest.approx(before + (1.0 - before) * rise, rel=1e-12)
+    # the push (25) the protocol promises is not resistance: a braking leader (force against
+    # the motion) and followers pushing along it at exactly the promised k_a
+    ctrl = yield_leader()
+    vel = np.array([0.5, 0.0])
+    promised = 20.0 * 0.5 * 0.5 / math.sqrt(0.25 + ASSIST_SMOOTHING**2)
+    out = ctrl._give_way(np.array([-50.0, 0.0]), np.array([promised, 0.0, 0.0]), vel)
+    assert ctrl._yield == 1.0
+    np.testing.assert_array_equal(out, [-50.0, 0.0])
+    # no force, nothing to resist
+    np.testing.assert_array_equal(ctrl._give_way(np.zeros(2), np.array([-99.0, 0, 0]), vel), 0)
+    assert ctrl._yield == 1.0
+
+
+@pytest.mark.parametrize(
+    "fields, ok",
+    [({}, True), ({"onset_mps2": 1.0, "full_mps2": 1.0}, False), ({"floor": 1.5}, False)],
+)
+def test_leader_yield_validator(fields, ok):
+    if ok:
+        LeaderYield(**fields)
+    else:
+        with pytest.raises(ValidationError):
+            LeaderYield(**fields)
+
+
+@pytest.mark.parametrize(
+    "extra", [{"controller.leader.law": "paper"}, {"controller.leader.odometry_filter": False}]
+)
+def test_the_yield_is_inactive_without_the_leaders_observer(extra):
+    """With the paper's law, or without its odometry filter, the leader has no estimate of
+    the others' force to feel the team with: it pulls blindly, s stays 1."""
+    sc = load_scenario(DEFAULT_CONFIG, {**extra, "controller.leader.yield_to_team.enabled": True})
+    leader = LeaderController(sc.agent_configs()["leader"])
+    assert leader.estimator is None
+    for k in range(50):
+        cmd = leader.step(Observation("leader", k * 10_000_000, LoadState(0, -1, 0, 0, 0, 0)))
+        assert cmd.diagnostics["yield"] == 1.0
+
+
+def leader_log(sc, factory=None):
+    """The leader's yield s and force, step by step."""
+    log = []
+
+    def wrap(config):
+        c = factory(config) if factory is not None else make_controller(config)
+        if config.role == "leader":
+            step = c.step
+
+            def logged(obs):
+                cmd = step(obs)
+                log.append((cmd.diagnostics["yield"], math.hypot(cmd.wrench.fx, cmd.wrench.fy)))
+                return cmd
+
+            c.step = logged
+        return c
+
+    rec = run_scenario(sc, duration_s=6.0, factory=wrap)
+    return rec, np.array(log)
+
+
+def test_the_yield_is_inert_in_free_space():
+    """Started on its reference with nothing in the way, the team never resists its leader
+    beyond the promised push: s stays 1 at every step and the run is the one without it."""
+    on = load_scenario(
+        DEFAULT_CONFIG, {**FREE, **ON_REFERENCE, "controller.leader.yield_to_team.enabled": True}
+    )
+    off = load_scenario(
+        DEFAULT_CONFIG, {**FREE, **ON_REFERENCE, "controller.leader.yield_to_team.enabled": False}
+    )
+    rec_on, log = leader_log(on)
+    assert log.shape[0] == len(rec_on.t) and np.all(log[:, 0] == 1.0)
+    rec_off = run_scenario(off, duration_s=6.0)
+    np.testing.assert_array_equal(np.asarray(rec_on.states), np.asarray(rec_off.states))
+
+
+def test_the_leader_gives_way_to_a_holding_follower():
+    """One follower holds the load at its start (up to 190 N). Without the yield the
+    leader's pull grows with its error as the reference runs away (66 N by 6 s, s = 1); with
+    it s falls as soon as the holder resists and the pull stays where the resistance it meets
+    is on the ramp, below full_mps2 m = 30 N however far the reference runs."""
+    free = {**FREE, **ON_REFERENCE}
+    key = "controller.leader.yield_to_team.enabled"
+    sc_on = load_scenario(DEFAULT_CONFIG, {**free, key: True})
+    _, on = leader_log(sc_on, holding_factory)
+    sc_off = load_scenario(DEFAULT_CONFIG, {**free, key: False})
+    _, off = leader_log(sc_off, holding_factory)
+    y = sc_on.controller.leader.yield_to_team
+    late = slice(300, None)  # after 3 s
+    assert np.all(off[:, 0] == 1.0)
+    assert np.all(on[late, 0] < 0.6) and np.all(np.diff(on[late, 0]) < 0.0)
+    assert on[late, 1].max() < y.full_mps2 * sc_on.load.mass
+    assert off[-1, 1] > 2.0 * on[-1, 1]

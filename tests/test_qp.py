@@ -428,3 +428,86 @@ def test_scale_into_octagon_hand_worked():
     inside, sat = scale_into_octagon(np.array([1.0, -1.0, 2.0, 0.5]), LIMIT)
     assert not sat and inside.tolist() == [1.0, -1.0, 2.0, 0.5]
     assert scale_into_octagon(u, None) == (u, False)
+
+
+# -- the leader's allocation within its bound, the force before the moment ------------------------
+CLOSE_PAIR = (np.array([0.5, -0.065]), np.array([0.5, 0.065]))
+
+
+def _octagon_worst(u: np.ndarray, limit: float) -> float:
+    c = limit * math.cos(math.pi / 8)
+    return max(
+        abs(math.cos(m * math.pi / 4) * u[p] + math.sin(m * math.pi / 4) * u[2 + p]) / c
+        for p in range(2)
+        for m in range(4)
+    )
+
+
+def test_force_first_hand_worked():
+    """Points 0.13 m apart at 0.5 m in front of the centre, 100 N each; a pull of 200 N
+    along -y and 25 N m of heading moment. Least-norm, the couple that cancels the pull's own
+    moment (-100 N m) and adds 25 N m is about 960 N per point along x, and point by point
+    the pull falls to 24 N. Force first: each point's 100 N of pull is scaled to the octagon's
+    flat side along y, 100 cos(pi/8) = 92.39 N (pull 184.8 N, its own moment -92.39 N m); the
+    rows at 45 and 135 degrees then leave each point |x| <= 92.39 (sqrt 2 - 1) = 38.27 N for
+    the couple, 2 * 38.27 * 0.065 = 4.975 N m towards the asked moment."""
+    from cotransport_agent.allocation import allocate, wrench_of
+    from cotransport_agent.qp import allocate_force_first, scale_into_octagon
+
+    r1, r2 = CLOSE_PAIR
+    force, moment = np.array([0.0, -200.0]), 25.0
+    u, saturated = allocate_force_first(force, moment, r1, r2, 100.0)
+    assert saturated
+    inner = 100.0 * math.cos(math.pi / 8)
+    couple = 2.0 * inner * (math.sqrt(2.0) - 1.0) * 0.065
+    np.testing.assert_allclose(wrench_of(u, r1, r2), [0.0, -2 * inner, -inner + couple], atol=1e-9)
+    per_point, _ = scale_into_octagon(allocate(force, moment, r1, r2), 100.0)
+    assert math.hypot(*wrench_of(per_point, r1, r2)[:2]) < 30.0
+    # a pull within the bound: the whole force, and a share lambda in (0, 1) of the rest of the
+    # moment, a row at its bound
+    u, saturated = allocate_force_first(force / 4, moment, r1, r2, 100.0)
+    fx, fy, mz = wrench_of(u, r1, r2)
+    np.testing.assert_allclose([fx, fy], [0.0, -50.0], atol=1e-9)
+    assert saturated and -25.0 < mz < moment
+    assert _octagon_worst(u, 100.0) == pytest.approx(1.0, abs=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(-400, 400),
+    st.floats(-400, 400),
+    st.floats(-60, 60),
+    st.floats(-0.8, 0.8),
+    st.floats(-0.8, 0.8),
+    st.floats(-0.8, 0.8),
+    st.floats(-0.8, 0.8),
+)
+def test_force_first_properties(fx, fy, m, x1, y1, x2, y2):
+    """Within the octagons always; the net force is the asked one's direction, at the most an
+    even split can have; the net moment the pull's own plus a share lambda in [0, 1] of the
+    rest of the asked one; and
+    where the least-norm u fits, exactly what scale_into_octagon returns."""
+    from cotransport_agent.allocation import allocate, wrench_of
+    from cotransport_agent.qp import allocate_force_first, scale_into_octagon
+
+    r1, r2 = np.array([x1, y1]), np.array([x2, y2])
+    if math.hypot(x1 - x2, y1 - y2) < 0.05:
+        return
+    force = np.array([fx, fy])
+    u, saturated = allocate_force_first(force, m, r1, r2, 100.0)
+    assert _octagon_worst(u, 100.0) <= 1.0 + 1e-9
+    full = allocate(force, m, r1, r2)
+    if _octagon_worst(full, 100.0) <= 1.0:
+        ref, ref_sat = scale_into_octagon(full, 100.0)
+        assert u.tolist() == ref.tolist() and saturated == ref_sat
+        return
+    assert saturated
+    gx, gy, gm = wrench_of(u, r1, r2)
+    even = np.array([fx, fx, fy, fy]) / 2
+    scale = min(1.0, 1.0 / _octagon_worst(even, 100.0)) if np.any(even) else 1.0
+    np.testing.assert_allclose([gx, gy], force * scale, atol=1e-7 * (1 + abs(fx) + abs(fy)))
+    mid = (r1 + r2) / 2
+    own = mid[0] * gy - mid[1] * gx
+    if abs(m - own) > 1e-6:
+        share = (gm - own) / (m - own)
+        assert -1e-9 <= share <= 1.0 + 1e-9

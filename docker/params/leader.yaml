@@ -30,6 +30,12 @@
     leader.governor.sigma_min: 0.3
     leader.governor.sigma_max: 1.25
     leader.governor.catch_up_per_s: 0.25
+    leader.yield_to_team.enabled: true
+    leader.yield_to_team.onset_mps2: 0.5
+    leader.yield_to_team.full_mps2: 1.5
+    leader.yield_to_team.floor: 0.25
+    leader.yield_to_team.fall_s: 0.2
+    leader.yield_to_team.rise_s: 1.0
     leader.odometry_filter: true
     leader.estimator.kind: kalman
     leader.estimator.position_std: 0.01
@@ -50,6 +56,7 @@
     leader.k_theta: 20.0
     leader.k_omega: 15.0
     leader.max_point_force_n: 100.0
+    leader.saturation: force_first
     leader.heading_sign_from: velocity
     leader.trajectory.type: circle
     leader.trajectory.center: [0.0, 3.0]

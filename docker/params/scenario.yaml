@@ -160,6 +160,13 @@ controller:
       sigma_min: 0.3
       sigma_max: 1.25
       catch_up_per_s: 0.25
+    yield_to_team:
+      enabled: true
+      onset_mps2: 0.5
+      full_mps2: 1.5
+      floor: 0.25
+      fall_s: 0.2
+      rise_s: 1.0
     odometry_filter: true
     estimator:
       kind: kalman
@@ -185,6 +192,7 @@ controller:
     k_theta: 20.0
     k_omega: 15.0
     max_point_force_n: 100.0
+    saturation: force_first
     heading_sign_from: velocity
     trajectory:
       type: circle

@@ -12,7 +12,8 @@ Families (each a list of runs, 30 s simulated unless the scene says otherwise):
 (follower_1 silent or frozen at 5, 10, 15 s, L2; ``faults_follower_N`` for another follower),
 ``rates`` (20 and 50 Hz, L2, seeds 1-3; ``rates10``: seeds 1-10), ``free`` (no obstacles,
 5/20/60 kg), ``ablation`` (default L0 and L2 seeds 1-2, a crossing and a head-on box, the
-hexagon at L2), ``fresh`` (12 random scenes, :func:`fresh_scene`; ``freshN``: N of them).
+hexagon at L2), ``fresh`` (12 random scenes, :func:`fresh_scene`; ``freshN``: N of them;
+``freshA-B``: scenes A to B, a draw of its own).
 ``KEY=VALUE`` arguments override the scenario of every run (as ``--set``).
 
 Each table row is one family member over its seeds: how many were barrier-safe and
@@ -99,9 +100,9 @@ def jobs(families: list[str]) -> list[tuple]:
         out.append(("head-on 0.5 m/s L0", HEAD_ON, {SPEED: 0.5}, 1))
         out.append(("hexagon L2", "docs/sweeps/scenes/hexagon.yaml", NOISE["L2"], 1))
     for fam in families:
-        if fam.startswith("fresh"):  # fresh, fresh24: random scenes, each its own seed
-            count = int(fam[5:] or 12)
-            for k in range(1, count + 1):
+        if fam.startswith("fresh"):  # fresh, fresh24, fresh49-96: random scenes, each its seed
+            first, _, last = fam[5:].rpartition("-")
+            for k in range(int(first or 1), int(last or 12) + 1):
                 level, ov = fresh_scene(k)
                 out.append((f"fresh {k} {level}", "config/team.yaml", {**NOISE[level], **ov}, k))
     if "free" in families:
