@@ -87,14 +87,14 @@ def test_a_team_of_12_pushes_smoothly_because_the_assist_is_not_divided_by_falli
     """Around the obstacles trust is below n - 1 in a team of 12 (it starts at 1 and rises as
     the team shares the correction). Divided by that trust (``nominal_share: trust``) the
     followers' assist grows, and the team fights its own push: split over the expected team
-    (the default) it does not. Measured (30 s, seed 1): follower force variation 13 N/s and
-    peak force 26 N by default, 234 N/s and 147 N divided by trust (with trust starting at
-    n - 1: 11 N/s and 25 N against 65 N/s and 77 N; docs/robustness.md)."""
+    (the default) it does not. Measured (12 s through the first wall, seed 1): follower force
+    variation 24 N/s and peak force 42 N by default, 165 N/s and 183 N divided by trust (30 s
+    behind the blind leader: 13 N/s and 26 N against 234 N/s and 147 N; docs/robustness.md)."""
     team = {"team.followers": 11}
-    m = metrics(team, duration=30.0)
+    m = metrics(team, duration=12.0)
     assert is_safe(m), safety_failures(m)
     assert m["tracking_rmse_m"] <= 1.0
-    by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 30.0)
+    by_trust = metrics({**team, "controller.follower.trust.nominal_share": "trust"}, 12.0)
     assert by_trust["max_follower_force_tv_nps"] > 3.0 * m["max_follower_force_tv_nps"]
     assert by_trust["peak_force_n"] > 2.0 * m["peak_force_n"]
 

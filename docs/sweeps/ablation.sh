@@ -27,6 +27,8 @@ declare -A V=(
   [static-obstacles]="$F.perception.obstacle_motion=static"
   [no-circulation]="$F.circulation_mps2=0"
   [pole-rule-paper]="$F.pole_rule=paper"
+  [no-yield]="controller.leader.yield_to_team.enabled=false"
+  [per-point-saturation]="controller.leader.saturation=per_point"
 )
 for name in $(printf '%s\n' "${!V[@]}" | sort); do
   [ -s "$out/$name.md" ] && continue  # resumable
