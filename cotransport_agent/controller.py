@@ -99,18 +99,17 @@ class LeaderController:
         self._integral = np.zeros(2)
         self._yield = 1.0
 
-    def _give_way(self, force: np.ndarray, others: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    def _give_way(self, force: np.ndarray, others: np.ndarray, promised: np.ndarray) -> np.ndarray:
         """The tracking force scaled by the leader's yield s (``leader.yield_to_team``, beyond
         the paper): s follows 1 - (1 - floor) ramp(R/m) through a first-order lag, R the
-        part of the others' estimated force, beyond the push (25) the protocol promises, that
-        opposes the leader's force."""
+        part of the others' estimated force, beyond the push (25) the protocol promises
+        (``promised``), that opposes the leader's force."""
         y = self.gains.yield_to_team
         if not y.enabled:
             return force
         mass = self.config.load.mass
         norm = float(np.hypot(*force))
         if norm > 0.0:
-            promised = follower_force(vel, mass * self.gains.expected_assist_mps2, ASSIST_SMOOTHING)
             resist = max(0.0, -float((others[:2] - promised) @ force) / norm) / mass
         else:
             resist = 0.0
@@ -167,9 +166,10 @@ class LeaderController:
             a_d = a_d * rate * rate
             force = tracking_force(pos, vel, p_d, v_d, a_d, self._integral, load.mass, g)
             # the team's push along the motion (25) that the protocol promises, taken off
-            force -= follower_force(vel, load.mass * g.expected_assist_mps2, ASSIST_SMOOTHING)
+            promised = follower_force(vel, load.mass * g.expected_assist_mps2, ASSIST_SMOOTHING)
+            force -= promised
             if others is not None:
-                force = self._give_way(force, others, vel)
+                force = self._give_way(force, others, promised)
             moment = tracking_moment(beta, s.omega, desired_yaw_rate(v_d, a_d), load.inertia, g)
         u, saturated = bounded_allocation(force, moment, r1, r2, g)
         if g.law == "rates" and g.ki > 0.0:

@@ -118,41 +118,25 @@ def allocate_force_first(
     that cancels its own pull's moment: a 0.13 m pair pulling 200 N sideways at 0.5 m from
     the centre keeps 24 N of it."""
     u = allocate(force, moment, r1, r2)
-    if limit is None:
-        return u, False
-    c = limit * math.cos(math.pi / 8)
-    if _octagon_worst(u, c) <= 1.0:
-        return scale_into_octagon(u, limit)
+    scaled, saturated = scale_into_octagon(u, limit)
+    if limit is None or np.array_equal(scaled, u):
+        return scaled, saturated
+    rows, bound = octagon_rows(limit)
     half = 0.5 * np.asarray(force, dtype=float)
     u_f = np.array([half[0], half[0], half[1], half[1]])
-    worst = _octagon_worst(u_f, c)
+    worst = float(np.max(np.abs(rows @ u_f) / bound))
     if worst > 1.0:
         u_f = u_f / worst
     pulled = u_f[[0, 2]] + u_f[[1, 3]]
     mid = 0.5 * (np.asarray(r1) + np.asarray(r2))
     own = float(mid[0] * pulled[1] - mid[1] * pulled[0])
     u_m = allocate(np.zeros(2), moment - own, r1, r2)
-    share = 1.0
-    for p in range(2):
-        for m in range(4):
-            a = m * math.pi / 4
-            base = math.cos(a) * u_f[p] + math.sin(a) * u_f[2 + p]
-            rate = math.cos(a) * u_m[p] + math.sin(a) * u_m[2 + p]
-            if rate > 0.0:
-                share = min(share, (c - base) / rate)
-            elif rate < 0.0:
-                share = min(share, (-c - base) / rate)
+    # the largest share of the couple that keeps -c <= C (u_f + share u_m) <= c
+    base, rate = rows @ u_f, rows @ u_m
+    limits = np.where(rate > 0.0, bound - base, -bound - base)
+    moving = rate != 0.0
+    share = min(1.0, float(np.min(limits[moving] / rate[moving], initial=np.inf)))
     return u_f + max(0.0, share) * u_m, True
-
-
-def _octagon_worst(u: np.ndarray, c: float) -> float:
-    """The largest ratio of an attachment force's octagon rows to their bound c."""
-    worst = 0.0
-    for p in range(2):
-        for m in range(4):
-            a = m * math.pi / 4
-            worst = max(worst, abs(math.cos(a) * u[p] + math.sin(a) * u[2 + p]) / c)
-    return worst
 
 
 SATURATION_TOL = 1e-6

@@ -21,7 +21,12 @@ from cotransport_agent.config import (
     WaypointTrajectory,
 )
 from cotransport_agent.controller import ASSIST_SMOOTHING, LeaderController, make_controller
-from cotransport_agent.nominal import desired_yaw_rate, tracking_force, tracking_moment
+from cotransport_agent.nominal import (
+    desired_yaw_rate,
+    follower_force,
+    tracking_force,
+    tracking_moment,
+)
 from cotransport_agent.observation import Command, Observation
 from cotransport_agent.prediction import rotate
 from cotransport_agent.qp import scale_into_octagon
@@ -349,11 +354,13 @@ def test_give_way_hand_worked():
     ctrl = yield_leader()
     vel = np.array([0.5, 0.0])
     promised = 20.0 * 0.5 * 0.5 / math.sqrt(0.25 + ASSIST_SMOOTHING**2)
-    out = ctrl._give_way(np.array([-50.0, 0.0]), np.array([promised, 0.0, 0.0]), vel)
+    push = follower_force(vel, 20.0 * 0.5, ASSIST_SMOOTHING)
+    np.testing.assert_allclose(push, [promised, 0.0], rtol=1e-15)
+    out = ctrl._give_way(np.array([-50.0, 0.0]), np.array([promised, 0.0, 0.0]), push)
     assert ctrl._yield == 1.0
     np.testing.assert_array_equal(out, [-50.0, 0.0])
     # no force, nothing to resist
-    np.testing.assert_array_equal(ctrl._give_way(np.zeros(2), np.array([-99.0, 0, 0]), vel), 0)
+    np.testing.assert_array_equal(ctrl._give_way(np.zeros(2), np.array([-99.0, 0, 0]), push), 0)
     assert ctrl._yield == 1.0
 
 
