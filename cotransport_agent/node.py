@@ -131,7 +131,8 @@ _TYPES = {
 }
 _KEEP_STAMPS = 8
 ORPHAN_S = 3.0
-"""An agent that has had no /clock this long (after a first one) exits."""
+"""An agent that has heard nothing from the simulator (no /clock, no odometry) this long, after
+it first did, exits."""
 HOUSEKEEPING_S = 0.05
 """Period (wall clock) of the orphan check and of sending a partial diagnostics batch (one
 ``HOUSEKEEPING_S`` old: so each step's diagnostics leave within 0.1 s)."""
@@ -331,7 +332,7 @@ class AgentNode(LeanNode):
         if self.mode == "realtime":
             self.create_timer(1.0 / self.config.control_hz, self._on_timer)
         self.orphaned = False
-        self._clock_at: float | None = None
+        self._heard_at: float | None = None
         self._checked_at: float | None = None
         if not self.get_clock().ros_time_is_active:  # else rclpy's time source notes /clock
             self.create_subscription(ClockMsg, CLOCK_TOPIC, self._on_clock, CLOCK_QOS, raw=True)
@@ -521,6 +522,7 @@ class AgentNode(LeanNode):
             self._reject_input(stamp, "odometry with a non-finite value")
             return
         self._odom[stamp] = state
+        self._heard_at = time.monotonic()  # the simulator is alive (_check_simulator)
         self._arrived(stamp)
 
     def _on_cmd_vel(self, msg: Twist | TwistStamped) -> None:
@@ -663,7 +665,7 @@ class AgentNode(LeanNode):
             self._due = True
 
     def _on_clock(self, _data: bytes) -> None:
-        self._clock_at = time.monotonic()
+        self._heard_at = time.monotonic()
 
     def _new_window(self) -> None:
         self._window: dict[str, Any] = {
@@ -720,20 +722,24 @@ class AgentNode(LeanNode):
         self._check_simulator()
 
     def _check_simulator(self) -> None:
-        """Exit (``orphaned``) once no ``/clock`` has come for :data:`ORPHAN_S` after one did:
-        the simulator publishes it at least every :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S`
-        while it runs (paused or waiting included), so it is gone. The silence counts only while
-        this process runs: after it stalled itself (no check for :data:`STALL_S`: a long step, a
-        first compile, SIGSTOP) the count starts again, as the ``/clock`` that waited meanwhile
-        is taken after this timer."""
+        """Exit (``orphaned``) once nothing has come from the simulator for :data:`ORPHAN_S`
+        after something did: it publishes ``/clock`` at least every
+        :data:`~cotransport_msgs_py.qos.CLOCK_KEEPALIVE_S` while it runs (paused or waiting
+        included), so it is gone. Its odometry counts as well as its ``/clock``: an agent whose
+        ``/clock`` subscription had not matched yet when the simulator died (discovery matches
+        each pair of endpoints on its own) would otherwise wait for ever. The silence counts
+        only while this process runs: after it stalled itself (no check for :data:`STALL_S`: a
+        long step, a first compile, SIGSTOP) the count starts again, as the ``/clock`` that
+        waited meanwhile is taken after this timer."""
         now = time.monotonic()
         stalled = self._checked_at is not None and now - self._checked_at > STALL_S
         self._checked_at = now
-        if stalled and self._clock_at is not None:
-            self._clock_at = now
-        if self._clock_at is not None and now - self._clock_at > ORPHAN_S:
+        if stalled and self._heard_at is not None:
+            self._heard_at = now
+        if self._heard_at is not None and now - self._heard_at > ORPHAN_S:
             self.get_logger().warning(
-                f"no /clock for {ORPHAN_S:g} s: the simulator is gone; exiting"
+                f"nothing from the simulator (/clock, odometry) for {ORPHAN_S:g} s: "
+                "the simulator is gone; exiting"
             )
             self.orphaned = True
 

@@ -38,7 +38,7 @@ from cotransport_msgs_py.topics import (
 from cotransport_sim.run import run_scenario
 from cotransport_sim.scenario import DEFAULT_CONFIG, load_scenario
 from tests.extras import need
-from tests.ros_harness import Probe, agent_pids, claim_domain_id, cmdline, wait_until
+from tests.ros_harness import Output, Probe, agent_pids, claim_domain_id, cmdline, wait_until
 
 rclpy = need("ros", "rclpy")
 pytestmark = pytest.mark.ros
@@ -78,8 +78,9 @@ def wait_exit(proc, timeout_s: float = 120.0) -> int:
     against a hang, not a claim about how long it takes)."""
     try:
         proc.wait(timeout=timeout_s)
-    except Exception:
-        pytest.fail(f"process did not exit within {timeout_s} s")
+    except subprocess.TimeoutExpired:
+        tail = "".join(proc.stderr.lines[-20:]) if isinstance(proc.stderr, Output) else ""
+        pytest.fail(f"process did not exit within {timeout_s} s; its last stderr lines:\n{tail}")
     return proc.returncode
 
 
