@@ -79,7 +79,7 @@ from cotransport_agent.params import (
     parameter_specs,
     unknown_overrides,
 )
-from cotransport_agent.stop import StopSignals
+from cotransport_agent.stop import StopSignals, exit_now
 from cotransport_msgs_py.convert import parameter_descriptor, range_text, safety_summary_msg
 from cotransport_msgs_py.diagnostics_cdr import BatchWriter
 from cotransport_msgs_py.diagnostics_wire import INACTIVE, WARN, level_of, status_fields
@@ -821,4 +821,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())  # no interpreter teardown: nothing of DDS left to hang in (stop.py)

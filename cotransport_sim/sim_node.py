@@ -66,7 +66,7 @@ from visualization_msgs.msg import MarkerArray
 from cotransport_agent.cli import print_help_if_asked
 from cotransport_agent.heap import freeze_start_up
 from cotransport_agent.params import ParameterError, unknown_overrides
-from cotransport_agent.stop import StopSignals
+from cotransport_agent.stop import StopSignals, exit_now
 from cotransport_msgs_py.convert import (
     parameter_descriptor,
     range_text,
@@ -1045,4 +1045,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())  # no interpreter teardown: nothing of DDS left to hang in (stop.py)
