@@ -593,6 +593,19 @@ class FollowerGains(Strict):
     circulation_h: PositiveFloat = 1.0
     """The circulation starts where the nearest h_d falls below this and is full at h_d = 0
     [m^2]."""
+    circulation_side: Literal["right", "along_motion"] = "right"
+    """Which way the circulation pushes along the nearest obstacle (beyond the paper):
+    ``right`` (the default) keeps it on the load's right; ``along_motion`` does so from rest
+    and otherwise pushes the way the load already slides past it (its velocity estimate,
+    which every follower has): two groups of followers that each see one of two obstacles
+    closing on the load from opposite sides push the same way along the gap, where "on the
+    right" has them push opposite ways and squeeze the load. An option: on 229 runs it passes
+    both such pinches and follower_3 frozen at 5 s, but loses four of follower_1's six faults
+    and the team of 15 (219 barrier-safe against 221; docs/method.md)."""
+    circulation_side_speed_mps: PositiveFloat = 0.1
+    """``along_motion``: the load's speed against the "on the right" tangent at which the push
+    is wholly turned round; it turns continuously (through zero at half this), so that a noisy
+    estimate does not flip it from step to step [m/s]."""
     circulation_redirect: bool = False
     """Beyond the paper, with the circulation on: the others' push into the nearest obstacle
     (the prediction's estimate of their force, along the obstacle's normal, where it points

@@ -394,11 +394,11 @@ class FollowerController:
 
     def _nearest_normal(
         self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState
-    ) -> tuple[int, float, np.ndarray] | None:
+    ) -> tuple[int, float, np.ndarray, np.ndarray] | None:
         """The nearest h_d row's index, its circulation weight w = min(1, 1 - h /
-        ``circulation_h``) and the unit normal from its obstacle point to its load point
-        (world); ``None`` where no h_d row is within ``circulation_h`` (or the two points
-        coincide)."""
+        ``circulation_h``), the unit normal n from its obstacle point to its load point
+        (world) and the circulation's tangent (:meth:`_tangent`); ``None`` where no h_d row is
+        within ``circulation_h`` (or the two points coincide)."""
         if len(barriers) <= 2:
             return None
         i = int(np.argmin(barriers.h[2:]))
@@ -413,27 +413,45 @@ class FollowerController:
         norm = float(np.hypot(*n))
         if norm < 1e-9:
             return None
-        return i, min(weight, 1.0), n / norm
+        n = n / norm
+        return i, min(weight, 1.0), n, self._tangent(n, (s.vx, s.vy))
 
-    def _circulation(self, nearest: tuple[int, float, np.ndarray] | None) -> np.ndarray:
+    def _tangent(self, n: np.ndarray, velocity: tuple[float, float]) -> np.ndarray:
+        """The circulation's direction: -J n, which keeps the obstacle on the load's right,
+        times g in [-1, 1]. ``circulation_side: along_motion``: g = 1 - 2 min(1, -x / v_s)
+        where the load's own velocity (``velocity``, the estimate every follower has) along
+        -J n, x, is negative (v_s = ``circulation_side_speed_mps``), else 1: the load keeps
+        sliding past the obstacle the way it already slides, and every follower, whatever
+        obstacle it sees, pushes that way (two groups that each see one of two obstacles
+        closing on the load from opposite sides, each keeping its own on the right, push
+        opposite ways and squeeze it). At rest, or for ``right``, g = 1; g is continuous in the
+        estimate, so that noise does not flip it from step to step."""
+        tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
+        if self.g.circulation_side == "along_motion":
+            x = velocity[0] * tangent[0] + velocity[1] * tangent[1]
+            if x < 0.0:
+                tangent *= 1.0 - 2.0 * min(1.0, -x / self.g.circulation_side_speed_mps)
+        return tangent
+
+    def _circulation(self, nearest: tuple[int, float, np.ndarray, np.ndarray] | None) -> np.ndarray:
         """A push round the nearest obstacle, part of the nominal input (beyond the paper): a
         leader pulling the load straight at an obstacle that stands on its path, and followers
         holding it off along the obstacle's normal, meet in a deadlock the minimally invasive
         QP (43) never leaves. Every follower pushes along the tangent that keeps the obstacle
-        on the load's right (a rule all of them follow without talking: they see the same
-        obstacle point), with m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond
-        it), the nearest h_d's h (``nearest``, :meth:`_nearest_normal`). The QP still keeps
-        every barrier."""
+        on the load's right, or the way the load already slides past it (:meth:`_tangent`:
+        rules all of them follow without talking, as they see the same obstacle point and
+        estimate the same load velocity), with
+        m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond it), the nearest
+        h_d's h (``nearest``, :meth:`_nearest_normal`). The QP still keeps every barrier."""
         a_c = self.g.circulation_mps2
         if a_c <= 0.0 or nearest is None:
             return np.zeros(2)
-        _, weight, n = nearest
-        tangent = np.array([n[1], -n[0]])  # -J n: the obstacle stays on the right
+        _, weight, _, tangent = nearest
         return self.config.load.mass * a_c * weight * tangent
 
     def _redirect(
         self,
-        nearest: tuple[int, float, np.ndarray] | None,
+        nearest: tuple[int, float, np.ndarray, np.ndarray] | None,
         pd: PredictiveDynamics,
         trust: np.ndarray,
     ) -> np.ndarray | None:
@@ -446,11 +464,10 @@ class FollowerController:
         on = self.g.circulation_redirect and self.g.circulation_mps2 > 0.0
         if not on or nearest is None:
             return None
-        i, weight, n = nearest
+        i, weight, n, tangent = nearest  # the circulation's tangent
         blocked = -float(pd.others[0] * n[0] + pd.others[1] * n[1])
         if blocked <= 0.0:
             return None
-        tangent = np.array([n[1], -n[0]])  # as the circulation's: the obstacle on the right
         push = blocked * weight / max(float(trust[2 + i]), 1.0) * tangent
         return allocate(push, 0.0, pd.r1, pd.r2)
 

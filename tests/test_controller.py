@@ -616,3 +616,38 @@ def test_the_circulation_redirects_the_others_push_into_the_obstacle(
     push = expected * tangent
     np.testing.assert_allclose(net_wrench(u, r1, r2), [*push, 0.0], atol=1e-9)
     np.testing.assert_allclose(u, least_norm(push, 0.0, r1, r2), atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("v_t", "v_n", "side", "g"),
+    [
+        (0.0, 0.0, "along_motion", 1.0),  # at rest: the obstacle on the right
+        (0.3, 0.0, "along_motion", 1.0),  # sliding along the right tangent already: kept
+        (0.0, 0.5, "along_motion", 1.0),  # moving along the normal only: as at rest
+        (-0.025, 0.0, "along_motion", 0.5),  # against it at v_s / 4: g = 1 - 2 / 4
+        (-0.05, 0.3, "along_motion", 0.0),  # at v_s / 2 (the normal part changes nothing)
+        (-0.1, 0.0, "along_motion", -1.0),  # at v_s: wholly turned round
+        (-0.4, 0.0, "along_motion", -1.0),  # beyond v_s: still turned, not more
+        (-0.4, 0.0, "right", 1.0),  # the literal rule: the obstacle on the right
+    ],
+)
+@pytest.mark.parametrize("theta", [0.0, 1.1])
+def test_the_circulation_keeps_the_way_the_load_slides(configs, v_t, v_n, side, g, theta):
+    """The geometry of the redirect's test: the load point (0.5, 0) turned by theta, the
+    obstacle point 0.5 m beyond it, so n = -(cos theta, sin theta) and the tangent that keeps
+    the obstacle on the right is t = -J n = (-sin theta, cos theta); h = 0.16, w = 0.84. The
+    load moves at v = v_t t + v_n n: with ``along_motion`` and v_s = 0.1 m/s the push is
+    m a_c w g t, g = 1 - 2 min(1, -v_t / v_s) for v_t < 0, else 1."""
+    cfg = configs["follower_1"]
+    opts = {"circulation_mps2": 1.5, "circulation_side": side, "circulation_side_speed_mps": 0.1}
+    ctrl = FollowerController(follower_with(cfg, **opts))
+    out = np.array([math.cos(theta), math.sin(theta)])
+    t = np.array([-out[1], out[0]])
+    v = v_t * t - v_n * out
+    state = LoadState(0.0, 0.0, theta, float(v[0]), float(v[1]), 0.0)
+    rows = _Rows([1.0, 1.0, 0.5**2 - cfg.follower.delta_p**2])
+    geometry = np.zeros((1, 5, 2))
+    geometry[0, 0] = (0.5, 0.0)
+    geometry[0, 1] = 1.0 * out
+    push = ctrl._circulation(ctrl._nearest_normal(rows, geometry, state))
+    np.testing.assert_allclose(push, cfg.load.mass * 1.5 * 0.84 * g * t, atol=1e-12)

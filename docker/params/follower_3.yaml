@@ -35,6 +35,8 @@
     follower.max_point_force_n: 100.0
     follower.circulation_mps2: 1.5
     follower.circulation_h: 1.0
+    follower.circulation_side: right
+    follower.circulation_side_speed_mps: 0.1
     follower.circulation_redirect: false
     follower.backup_brake_s: 0.5
     follower.estimator.kind: kalman

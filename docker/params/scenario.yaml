@@ -230,6 +230,8 @@ controller:
     max_point_force_n: 100.0
     circulation_mps2: 1.5
     circulation_h: 1.0
+    circulation_side: right
+    circulation_side_speed_mps: 0.1
     circulation_redirect: false
     backup_brake_s: 0.5
     estimator:
