@@ -135,7 +135,8 @@ def allocate_force_first(
     base, rate = rows @ u_f, rows @ u_m
     limits = np.where(rate > 0.0, bound - base, -bound - base)
     moving = rate != 0.0
-    share = min(1.0, float(np.min(limits[moving] / rate[moving], initial=np.inf)))
+    with np.errstate(over="ignore"):  # a subnormal rate: that row's share is inf, as it is
+        share = min(1.0, float(np.min(limits[moving] / rate[moving], initial=np.inf)))
     return u_f + max(0.0, share) * u_m, True
 
 
