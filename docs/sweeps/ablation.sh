@@ -29,7 +29,6 @@ declare -A V=(
   [pole-rule-paper]="$F.pole_rule=paper"
   [no-yield]="controller.leader.yield_to_team.enabled=false"
   [per-point-saturation]="controller.leader.saturation=per_point"
-  [circulation-right]="$F.circulation_side=right"
 )
 for name in $(printf '%s\n' "${!V[@]}" | sort); do
   [ -s "$out/$name.md" ] && continue  # resumable
