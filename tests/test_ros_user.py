@@ -293,8 +293,9 @@ def test_a_deactivated_follower_answers_zero_the_run_stays_safe_and_it_resumes(
 ):
     """``~/deactivate`` on follower_2 at 1 s, ``~/activate`` at 4 s (each with the run
     paused, so at those times however fast the loop goes): every step in between it applies
-    zero (the simulator counts them, and says it is inactive), the other two carry the load
-    without a collision, and once active it pushes again."""
+    zero (the simulator counts them, and says it is inactive: the run is held at 2 s until its
+    summary has), the other two carry the load without a collision, and once active it pushes
+    again."""
     bus = Bus(probe)
     launcher = processes.start(launch_args(tmp_path, "--duration", "10", "--start-paused"))
     node = f"/follower_2/{AGENT_NODE}"
@@ -311,6 +312,17 @@ def test_a_deactivated_follower_answers_zero_the_run_stays_safe_and_it_resumes(
 
     off = at(1_000_000_000, "deactivate")
     assert off.message.startswith("inactive from the step after t="), off.message
+    # held at 2 s until the simulator's summary (every HEALTH_S of wall time, paused or not)
+    # has told it: a fast loop crosses 1-4 s within less than one summary period
+    name = "cotransport_sim: follower_2 commands"
+
+    def told_inactive() -> bool:
+        return any(v["active"] == "false" and lvl == 1 for _, lvl, _, v in bus.seen.get(name, []))
+
+    assert probe.trigger("resume").success
+    assert probe.until(lambda: probe.clock_ns >= 2_000_000_000, 120), "the run did not go on"
+    assert probe.trigger("pause").success
+    assert probe.until(told_inactive, 30), bus.seen.get(name, [])[-3:]
     on = at(4_000_000_000, "activate")
     assert on.message.startswith("active from the step after t="), on.message
     assert probe.trigger("resume").success
@@ -334,8 +346,8 @@ def test_a_deactivated_follower_answers_zero_the_run_stays_safe_and_it_resumes(
     assert inactive.sum() == round((t_on - t_off) * 100) > 0
     assert np.all(fx[inactive] == 0) and np.all(fy[inactive] == 0)
     assert np.any(fx[s <= t_off] != 0) and np.any(np.hypot(fx, fy)[s > t_on + 0.5] > 0)
-    statuses = bus.seen["cotransport_sim: follower_2 commands"]
-    assert any(v["active"] == "false" and lvl == 1 for _, lvl, _, v in statuses)
+    statuses = bus.seen[name]
+    assert told_inactive()
     assert 0 < max(int(v["inactive_steps"]) for *_, v in statuses) <= inactive.sum()
 
 
