@@ -561,7 +561,8 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_e
     with plain values: a window of the agent's steps, stamped with the newest. Judged by the
     stamps, the windows cover every step once: the windows up to one stamped t hold
     t / period + 1 steps. The run is held after 20 steps until every agent has sent a window
-    with steps, so that there is one however fast the loop runs; it starts once every agent's
+    with steps, and after 30 until their windows cover all 30, so that there are two however
+    fast the loop runs; it starts once every agent's
     participant has matched the probe's reader (one publisher matched is not all of them)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
@@ -585,6 +586,14 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_e
         return all(any(int(v["steps"]) > 0 for _, v in seen.get(n, ())) for n in names)
 
     assert probe.until(a_window_with_steps_from_each, 30), {n: seen.get(n, [])[-1:] for n in names}
+    # ten steps more, held again until each agent's windows cover all 30: a second window from
+    # each whatever the speed (the rest of the run may take less than one timer period)
+    probe.step(10)
+
+    def covered(count: int) -> bool:
+        return all(sum(int(v["steps"]) for _, v in seen.get(n, ())) >= count for n in names)
+
+    assert probe.until(lambda: covered(30), 30), {n: seen.get(n, [])[-2:] for n in names}
     assert probe.trigger("resume").success
     assert probe.until(lambda: proc.poll() is not None, 120), "the run did not finish"
     assert proc.returncode == 0, proc.stderr.read()
@@ -597,7 +606,7 @@ def test_each_agent_summarises_its_safety_on_the_diagnostics_bus_in_windows_of_e
             if int(values["steps"]) > 0:
                 steps += int(values["steps"])
                 assert stamp == (steps - 1) * period, (name, stamp, steps)
-        assert steps >= 21, (name, steps)
+        assert steps >= 30, (name, steps)
         busy = [v for _, v in items if int(v["steps"]) > 0]
         assert all(float(v["psi"]) > 0 for v in busy if v["psi"]), name
     followers = [f"{a}/controller: safety" for a in AGENTS if a != "leader"]
