@@ -56,6 +56,12 @@ class Controller(Protocol):
     def step(self, observation: Observation) -> Command: ...
 
 
+Nearest = tuple[int, float, np.ndarray, np.ndarray]
+"""The nearest h_d row of a follower's step (``FollowerController._nearest_normal``): its
+index, its circulation weight, the unit normal from its obstacle point to its load point and
+the circulation's tangent (world)."""
+
+
 def _idle(obs: Observation, reason: str) -> Command:
     return Command(np.zeros(4), Wrench(0.0, 0.0, 0.0, obs.stamp_ns), {"status": reason})
 
@@ -394,7 +400,7 @@ class FollowerController:
 
     def _nearest_normal(
         self, barriers: BarrierSet, geometry: np.ndarray, s: LoadState
-    ) -> tuple[int, float, np.ndarray, np.ndarray] | None:
+    ) -> Nearest | None:
         """The nearest h_d row's index, its circulation weight w = min(1, 1 - h /
         ``circulation_h``), the unit normal n from its obstacle point to its load point
         (world) and the circulation's tangent (:meth:`_tangent`); ``None`` where no h_d row is
@@ -433,16 +439,16 @@ class FollowerController:
                 tangent *= 1.0 - 2.0 * min(1.0, -x / self.g.circulation_side_speed_mps)
         return tangent
 
-    def _circulation(self, nearest: tuple[int, float, np.ndarray, np.ndarray] | None) -> np.ndarray:
+    def _circulation(self, nearest: Nearest | None) -> np.ndarray:
         """A push round the nearest obstacle, part of the nominal input (beyond the paper): a
         leader pulling the load straight at an obstacle that stands on its path, and followers
         holding it off along the obstacle's normal, meet in a deadlock the minimally invasive
         QP (43) never leaves. Every follower pushes along the tangent that keeps the obstacle
         on the load's right, or the way the load already slides past it (:meth:`_tangent`:
         rules all of them follow without talking, as they see the same obstacle point and
-        estimate the same load velocity), with
-        m ``circulation_mps2`` w, w = 1 - h / ``circulation_h`` (0 beyond it), the nearest
-        h_d's h (``nearest``, :meth:`_nearest_normal`). The QP still keeps every barrier."""
+        estimate the same load velocity), with m ``circulation_mps2`` w, w = 1 - h /
+        ``circulation_h`` (0 beyond it), the nearest h_d's h (``nearest``,
+        :meth:`_nearest_normal`). The QP still keeps every barrier."""
         a_c = self.g.circulation_mps2
         if a_c <= 0.0 or nearest is None:
             return np.zeros(2)
@@ -451,7 +457,7 @@ class FollowerController:
 
     def _redirect(
         self,
-        nearest: tuple[int, float, np.ndarray, np.ndarray] | None,
+        nearest: Nearest | None,
         pd: PredictiveDynamics,
         trust: np.ndarray,
     ) -> np.ndarray | None:

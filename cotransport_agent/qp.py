@@ -121,12 +121,10 @@ def allocate_force_first(
     scaled, saturated = scale_into_octagon(u, limit)
     if limit is None or np.array_equal(scaled, u):
         return scaled, saturated
-    rows, bound = octagon_rows(limit)
     half = 0.5 * np.asarray(force, dtype=float)
-    u_f = np.array([half[0], half[0], half[1], half[1]])
-    worst = float(np.max(np.abs(rows @ u_f) / bound))
-    if worst > 1.0:
-        u_f = u_f / worst
+    # the two points' forces are equal, so scaling each into its octagon scales the split whole
+    u_f, _ = scale_into_octagon(np.array([half[0], half[0], half[1], half[1]]), limit)
+    rows, bound = octagon_rows(limit)
     pulled = u_f[[0, 2]] + u_f[[1, 3]]
     mid = 0.5 * (np.asarray(r1) + np.asarray(r2))
     own = float(mid[0] * pulled[1] - mid[1] * pulled[0])

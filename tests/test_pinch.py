@@ -8,21 +8,14 @@ import sys
 
 import pytest
 
-from cotransport_sim.recording import compute_metrics
-from cotransport_sim.run import run_scenario
 from cotransport_sim.safety import is_safe, safety_failures
-from cotransport_sim.scenario import CONFIG_DIR, NOISE_LEVELS, load_scenario
+from cotransport_sim.scenario import CONFIG_DIR, NOISE_LEVELS
+from tests.test_robustness import metrics
 
 sys.path.insert(0, str(CONFIG_DIR.parent / "docs" / "sweeps"))
 import verdicts
 
 pytestmark = pytest.mark.slow
-
-
-def metrics(overrides, duration, seed, config):
-    return compute_metrics(
-        run_scenario(load_scenario(config, overrides), duration_s=duration, seed=seed)
-    )
 
 
 def test_a_box_closing_on_the_load_against_a_wall_is_passed_sliding_along_the_gap():
